@@ -1,0 +1,1 @@
+"""Controllers, PPO training and safety-vs-throughput curves for CHICO-HRC-v0."""

@@ -1,0 +1,54 @@
+import numpy as np
+
+from hrc_env.geometry import capsule_distances, min_capsule_distance, segment_distance
+from hrc_env.skeleton import EDGES, LIMB_RADII, NUM_LIMBS, bone_lengths, limb_segments
+
+
+def brute_segment_distance(p0, p1, q0, q1, n=401):
+    s = np.linspace(0, 1, n)
+    a = p0 + s[:, None] * (p1 - p0)
+    b = q0 + s[:, None] * (q1 - q0)
+    return np.min(np.linalg.norm(a[:, None] - b[None], axis=-1))
+
+
+def test_segment_distance_hand_cases():
+    o = np.zeros(3)
+    x = np.array([1.0, 0, 0])
+    # crossing segments at distance 1 in z
+    assert np.isclose(segment_distance(-x, x, np.array([0, -1, 1.0]), np.array([0, 1, 1.0])), 1.0)
+    # parallel, overlapping in x: distance is the gap in y
+    assert np.isclose(segment_distance(o, x, np.array([0.5, 2, 0]), np.array([1.5, 2, 0])), 2.0)
+    # collinear, disjoint: end to end
+    assert np.isclose(segment_distance(o, x, np.array([3.0, 0, 0]), np.array([4.0, 0, 0])), 2.0)
+    # point vs segment
+    assert np.isclose(segment_distance(o, o, np.array([-1, 1.0, 0]), np.array([1, 1.0, 0])), 1.0)
+
+
+def test_segment_distance_matches_brute_force_batched():
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(200, 4, 3))
+    d = segment_distance(p[:, 0], p[:, 1], p[:, 2], p[:, 3])
+    assert d.shape == (200,)
+    brute = np.array([brute_segment_distance(*q) for q in p[:40]])
+    assert np.all(d[:40] <= brute + 1e-9)
+    assert np.allclose(d[:40], brute, atol=2e-3)
+
+
+def test_min_capsule_distance_indices_and_penetration():
+    a = np.array([[[0, 0, 0], [0, 0, 1.0]], [[5, 0, 0], [5, 0, 1.0]]])
+    b = np.array([[[0.3, 0, 0.5], [0.3, 1, 0.5]]])
+    res = min_capsule_distance(a, np.array([0.1, 0.1]), b, np.array([0.1]))
+    assert np.isclose(res.distance, 0.1)
+    assert res.index_a == 0 and res.index_b == 0
+    pen = capsule_distances(a, np.array([0.2, 0.2]), b, np.array([0.2]))
+    assert np.isclose(pen[0, 0], -0.1)
+
+
+def test_limb_segments_shapes_and_head_sphere():
+    rng = np.random.default_rng(1)
+    pos = rng.normal(size=(5, 15, 3))
+    seg = limb_segments(pos)
+    assert seg.shape == (5, NUM_LIMBS, 2, 3)
+    assert len(LIMB_RADII) == NUM_LIMBS
+    assert np.allclose(seg[:, -1, 0], seg[:, -1, 1])
+    assert bone_lengths(pos).shape == (5, len(EDGES))
