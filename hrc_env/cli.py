@@ -13,7 +13,13 @@ import sys
 from importlib import import_module
 
 #: Modules that add commands; each has ``register(groups: dict[str, argparse._SubParsersAction])``.
-COMMAND_MODULES = ("hrc_env.commands", "forecaster.cli", "agents.cli")
+COMMAND_MODULES = (
+    "hrc_env.commands",
+    "hrc_env.motion.cli",
+    "hrc_env.safety.cli",
+    "forecaster.cli",
+    "agents.cli",
+)
 
 GROUPS = {
     "data": "inspect and validate operator motion data",
