@@ -1,7 +1,87 @@
-"""Commands this package adds to ``chico-hrc`` (see ``hrc_env/cli.py``)."""
+"""``chico-hrc bench env``: env steps/s against raw ``mj_step``/s of the same scene."""
 
 from __future__ import annotations
 
+import argparse
+import json
+import time
+
+import numpy as np
+
+
+def bench_env(steps: int = 2000, safety: str = "none", forecaster: str = "sesgcn",
+              motion: str = "procedural:span_light:0", seed: int = 0) -> dict:
+    """Time ``steps`` env steps at full speed (one core) and ``mj_step`` of the same model.
+
+    Returns a dict of env steps/s, mj_step/s, physics-only env-equivalent steps/s and the
+    per-stage breakdown in microseconds per env step.
+    """
+    import torch
+
+    import hrc_env  # noqa: F401  registers the env
+    import gymnasium as gym
+    import mujoco
+
+    torch.set_num_threads(1)
+    env = gym.make("CHICO-HRC-v0", safety=safety, forecaster=forecaster, motion=motion,
+                   disable_env_checker=True)
+    core = env.unwrapped
+    core.clock.enabled = True
+    action = np.ones(1, dtype=np.float32)
+    obs, info = env.reset(seed=seed)
+    done_steps, resets = 0, 0
+    core.clock.reset()
+    t0 = time.perf_counter()
+    while done_steps < steps:
+        obs, _, terminated, truncated, info = env.step(action)
+        done_steps += 1
+        if terminated or truncated:
+            env.reset()
+            resets += 1
+    wall = time.perf_counter() - t0
+    stages = core.clock.per_step_us(done_steps)
+    # Raw physics of the same model and data, same number of substeps.
+    model, data = core.scene.model, core.scene.data
+    n_phys = steps * core.config.substeps
+    t1 = time.perf_counter()
+    for _ in range(n_phys):
+        mujoco.mj_step(model, data)
+    phys_wall = time.perf_counter() - t1
+    env.close()
+    return {
+        "benchmark": "env",
+        "safety": safety,
+        "forecaster": forecaster if safety == "forecast" else None,
+        "steps": done_steps,
+        "resets": resets,
+        "env_steps_per_s": done_steps / wall,
+        "mj_step_per_s": n_phys / phys_wall,
+        "physics_only_env_steps_per_s": steps / phys_wall,
+        "substeps": core.config.substeps,
+        "stage_us_per_step": {k: round(v, 1) for k, v in sorted(stages.items())},
+    }
+
+
+def _bench_env_command(args: argparse.Namespace) -> int:
+    safeties = ["none", args.safety] if args.safety != "none" else ["none"]
+    for safety in safeties:
+        print(json.dumps(bench_env(args.steps, safety, args.forecaster, args.motion, args.seed)))
+    return 0
+
 
 def register(groups) -> None:
-    """Add this package's commands to the ``chico-hrc`` parser groups."""
+    """Add ``bench env``."""
+    p = groups["bench"].add_parser(
+        "env", help="env steps/s and raw mj_step/s (one JSON line per safety mode)",
+        description="Benchmark CHICO-HRC-v0 on one core. With --safety other than none, the "
+                    "safety='none' baseline is run first in the same process.",
+    )
+    p.add_argument("--steps", type=int, default=2000, help="env steps to time (default 2000)")
+    p.add_argument("--safety", default="none", choices=["none", "ssm", "forecast"],
+                   help="safety layer to benchmark (default none)")
+    p.add_argument("--forecaster", default="sesgcn",
+                   help="forecaster for --safety forecast (default sesgcn)")
+    p.add_argument("--motion", default="procedural:span_light:0",
+                   help="operator motion spec (default procedural:span_light:0)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_bench_env_command)

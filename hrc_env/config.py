@@ -1,0 +1,130 @@
+"""Typed configuration of the CHICO-HRC-v0 environment.
+
+``gym.make("CHICO-HRC-v0", **kwargs)`` maps keyword arguments onto :class:`EnvConfig` fields
+(see :meth:`EnvConfig.from_kwargs`); the nested configs of the scene, planner, task and safety
+layer are passed as their own dataclasses.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+from hrc_env.errors import ConfigError, choices
+from hrc_env.motion import Motion
+from hrc_env.workcell import Workcell
+
+SAFETY_MODES = ("none", "ssm", "forecast")
+FORECASTERS = ("sesgcn", "sts", "zero_velocity", "const_velocity", "oracle")
+
+#: The embedded default operator: all seven CHICO actions, procedurally generated, one drawn
+#: per reset with a fresh seed from the env's RNG.
+DEFAULT_MOTIONS: tuple[str, ...] = (
+    "procedural:hammer", "procedural:lift", "procedural:place-hp", "procedural:place-lp",
+    "procedural:polish", "procedural:span_heavy", "procedural:span_light",
+)
+
+
+@dataclass
+class RewardConfig:
+    """Reward and cost terms. The reward is ``progress - time_penalty - cost_weight * cost``."""
+
+    reward_per_cycle: float = 1.0
+    """Reward for one completed pick-and-place cycle, paid out as the cycle's phase advances."""
+    time_penalty: float = 0.001
+    """Subtracted every step, so idling is never free."""
+    cost_weight: float = 0.0
+    """Weight of ``info["cost"]`` in the reward: the knob that trades safety for throughput.
+    0 keeps the reward pure task progress (safe-RL convention: cost kept apart in info)."""
+    near_contact_distance: float = 0.10
+    """Separation (m) below which a step counts as a near contact."""
+    near_contact_cost: float = 0.1
+    """Cost of a near-contact step; a contact step costs 1."""
+
+
+@dataclass
+class EnvConfig:
+    """Everything that defines an episode of CHICO-HRC-v0. Units: metres, seconds."""
+
+    motion: Any = DEFAULT_MOTIONS
+    """Operator motion: a spec string, a :class:`Motion`, or a sequence of them (one is drawn
+    per reset with the env's seed). ``"procedural:ACTION"`` without a seed gets a fresh seed
+    from the env's RNG at every reset."""
+    safety: str = "none"
+    """Safety layer: ``"none"``, ``"ssm"`` (ISO/TS 15066 separation monitoring) or
+    ``"forecast"`` (forecast collision detector; adds the forecast to the observation)."""
+    forecaster: Any = "sesgcn"
+    """Forecaster for ``safety="forecast"``: one of FORECASTERS or an object with ``predict``."""
+    frame_dt: float = 0.04
+    """One env step = one operator frame at CHICO's 25 fps."""
+    substeps: int = 20
+    """Physics substeps per env step (0.04 s / 20 = 2 ms, i.e. 500 Hz)."""
+    history: int = 10
+    """Observed operator frames in the observation (0.4 s)."""
+    horizon: int = 25
+    """Forecast frames (1 s)."""
+    protective_stop_s: float = 1.0
+    """After a contact the robot halts this long before resuming (CHICO: 1 s)."""
+    workcell: Workcell = field(default_factory=Workcell)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    scene: Any = None
+    """:class:`hrc_env.scene.SceneConfig` or None for its defaults."""
+    task: Any = None
+    """:class:`hrc_env.task.TaskConfig` or None for its defaults."""
+    planner: Any = None
+    """:class:`hrc_env.planner.PlannerConfig` or None for its defaults."""
+    detector: Any = None
+    """:class:`hrc_env.safety.detector.DetectorConfig` or None for its defaults."""
+    shield: Any = None
+    """:class:`hrc_env.safety.shield.ShieldConfig` or None for its defaults."""
+    ssm: Any = None
+    """:class:`hrc_env.safety.ssm.SSMConfig` or None for its defaults."""
+
+    def __post_init__(self) -> None:
+        if self.safety not in SAFETY_MODES:
+            raise ConfigError(f"unknown safety mode {self.safety!r}; valid: {choices(SAFETY_MODES)}")
+        if isinstance(self.forecaster, str) and self.forecaster not in FORECASTERS:
+            raise ConfigError(
+                f"unknown forecaster {self.forecaster!r}; valid: {choices(FORECASTERS)}"
+            )
+        if not isinstance(self.forecaster, str) and not hasattr(self.forecaster, "predict"):
+            raise ConfigError("forecaster must be a name or an object with a predict(past) method")
+        if not (isinstance(self.substeps, int) and self.substeps >= 1):
+            raise ConfigError(f"substeps must be a positive integer, got {self.substeps!r}")
+        if not (np.isfinite(self.frame_dt) and self.frame_dt > 0):
+            raise ConfigError(f"frame_dt must be a positive number, got {self.frame_dt!r}")
+        if self.frame_dt / self.substeps > 0.002 + 1e-12:
+            raise ConfigError(
+                f"physics must run at >= 500 Hz: frame_dt / substeps = "
+                f"{self.frame_dt / self.substeps:.4f} s; raise substeps"
+            )
+        if not (np.isfinite(self.protective_stop_s) and self.protective_stop_s >= 0):
+            raise ConfigError(f"protective_stop_s must be >= 0, got {self.protective_stop_s!r}")
+        if self.history < 2 or self.horizon < 1:
+            raise ConfigError("history must be >= 2 and horizon >= 1 frames")
+        self.motion = _as_motion_list(self.motion)
+
+    @classmethod
+    def from_kwargs(cls, **kwargs: Any) -> "EnvConfig":
+        """Build from ``gym.make`` keyword arguments; unknown names are a clear error."""
+        names = {f.name for f in fields(cls)}
+        unknown = set(kwargs) - names
+        if unknown:
+            raise ConfigError(
+                f"unknown CHICO-HRC-v0 argument(s) {choices(unknown)}; valid: {choices(names)}"
+            )
+        return cls(**kwargs)
+
+
+def _as_motion_list(motion: Any) -> tuple:
+    if isinstance(motion, (str, Motion)):
+        return (motion,)
+    if isinstance(motion, Sequence) and len(motion) > 0:
+        for m in motion:
+            if not isinstance(m, (str, Motion)):
+                raise ConfigError(f"motion entries must be spec strings or Motion, got {type(m).__name__}")
+        return tuple(motion)
+    raise ConfigError(f"motion must be a spec string, a Motion or a non-empty list, got {motion!r}")

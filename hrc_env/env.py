@@ -1,0 +1,362 @@
+"""``CHICO-HRC-v0``: a KUKA iiwa 14 loads a bay while a recorded human operator works beside it.
+
+The env is thin glue: motion sources, the MuJoCo scene, the ruckig robot program, the safety
+layer and the forecaster each live in their own module; this one wires one 40 ms step of them
+together and speaks Gymnasium.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from hrc_env import motion as motion_sources
+from hrc_env.config import EnvConfig
+from hrc_env.errors import MotionError
+from hrc_env.geometry import min_capsule_distance
+from hrc_env.profiling import StageClock
+from hrc_env.robot import Iiwa14
+from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, NUM_JOINTS, limb_segments
+
+#: Upper bound of the "no collision within the horizon" time-to-collision observation.
+_TTC_NONE = -1.0
+
+
+class ChicoHRCEnv(gym.Env):
+    """A cobot cycle beside a human operator, with optional forecast-based safety.
+
+    ## Description
+    A KUKA LBR iiwa 14 R820 on the CHICO workbench (0.9 m x 0.6 m) runs a scripted, cyclic
+    pick-and-place that loads a bay inside the operator's reach. A recorded or generated
+    operator (15 CHICO joints at 25 fps, shown as capsule limbs) is replayed beside it. The
+    agent chooses how fast the robot runs its cycle; collisions (any limb capsule touching any
+    robot capsule) trigger the iiwa's protective stop: the robot halts for 1 s before resuming.
+    With ``safety="forecast"`` a pose forecaster predicts the operator's next second, a
+    detector compares it with the robot's planned motion, and a shield slows or stops the
+    robot before a forecast collision. The shield can only slow the robot, never speed it up.
+
+    ## Action Space
+    ``Box(-1, 1, (1,), float32)``.
+
+    | index | meaning | min | max | unit |
+    |---|---|---|---|---|
+    | 0 | speed command for the cycle: -1 = jerk-limited stop, 1 = full speed; linear between (speed scale ``(a + 1) / 2`` of the nominal velocity limits) | -1 | 1 | - |
+
+    Out-of-range actions are clipped; a NaN action is treated as a stop and flagged in
+    ``info["invalid_action"]``.
+
+    ## Observation Space
+    ``Box(-inf, inf, (n,), float32)``: n = 468 for ``safety="none"``/``"ssm"`` and 1596 for
+    ``"forecast"``. ``env.unwrapped.observation_structure`` maps names to slices.
+
+    | slice | name | meaning | unit |
+    |---|---|---|---|
+    | 0:7 | robot_q | joint positions | rad |
+    | 7:14 | robot_qd | joint velocities | rad/s |
+    | 14:16 | task_phase | sin, cos of 2 pi x cycle progress | - |
+    | 16:17 | speed_scale | speed scale the robot executed last step | - |
+    | 17:18 | protective_stop | seconds left in the protective stop | s |
+    | 18:468 | operator_history | last 10 operator frames x 15 joints x xyz, oldest first, in the robot base frame | m |
+    | 468:469 | min_separation | current minimum human-robot capsule distance (negative: overlap) | m |
+    | 469:1594 | forecast | (forecast only) next 25 frames x 15 joints x xyz, robot base frame | m |
+    | 1594:1595 | time_to_collision | (forecast only) forecast time to collision, -1 if none within 1 s | s |
+    | 1595:1596 | forecast_min_separation | (forecast only) minimum forecast separation over 1 s | m |
+
+    ## Rewards
+    ``reward = progress - time_penalty - cost_weight * cost``: progress pays ``reward_per_cycle``
+    spread over the cycle's phase (1 per completed pick-and-place by default), the time penalty
+    (0.001 per step) makes idling cost, and ``cost_weight`` (default 0) folds the safety cost
+    in. The terms are in ``info`` (``reward_progress``, ``reward_time``, ``reward_cost``) and sum
+    exactly to the reward.
+
+    ## Cost
+    ``info["cost"] = cost_contact + near_contact_cost * cost_near`` (safety-gymnasium
+    convention): ``cost_contact`` is 1 on a step in contact, ``cost_near`` is 1 on a step with a
+    separation below ``near_contact_distance`` (0.10 m) but no contact.
+
+    ## Starting State
+    The robot rests at the cycle's home configuration; the operator motion starts at its 10th
+    frame so that a full 0.4 s history exists. Motion and procedural seeds come from the reset
+    seed, so ``reset(seed=s)`` is deterministic.
+
+    ## Episode End
+    ``terminated`` is always False: a collision does not end the episode (the robot stops and
+    resumes, as the real cell does), so a collision is never hidden by an ending. ``truncated``
+    is True when the operator motion runs out of frames, or after ``max_episode_steps`` (1500
+    steps = 60 s, set at registration, applied by Gymnasium's TimeLimit).
+
+    ## Info
+    | key | meaning |
+    |---|---|
+    | cost, cost_contact, cost_near | safety cost of the step (see Cost) |
+    | min_separation_m | exact minimum limb x link capsule distance (m) |
+    | collision | True if in contact this step |
+    | collisions | number of contact onsets so far |
+    | closest_limb, closest_link | names of the closest limb and robot capsule |
+    | cycles_completed | pick-and-place cycles done |
+    | speed_command, speed_scale | agent's speed command and the speed executed after safety |
+    | protective_stop | True while the protective stop holds the robot |
+    | forecast_alarm, time_to_collision_s | (forecast) detector verdict, TTC (inf if none) |
+    | safety_interventions, time_stopped_s | shield interventions so far; time spent stopped (s) |
+    | safety_mode | shield's mode this step: "nominal", "slow" or "stop" |
+    | reward_progress, reward_time, reward_cost | the reward terms |
+    | planner_status | "ok" or the ruckig error the planner fell back from |
+    | invalid_action | True if the action was NaN |
+    | motion | spec of the operator motion, frame | its current frame index |
+
+    ## Arguments
+    Every field of :class:`hrc_env.config.EnvConfig` is a keyword of ``gym.make``: ``motion``
+    (spec, Motion, or list), ``safety`` ("none" | "ssm" | "forecast"), ``forecaster``
+    ("sesgcn" | "sts" | "zero_velocity" | "const_velocity" | "oracle" or an object with
+    ``predict``), ``frame_dt``, ``substeps``, ``history``, ``horizon``, ``protective_stop_s``,
+    ``workcell``, ``reward`` and the nested ``scene``, ``task``, ``planner``, ``detector``,
+    ``shield``, ``ssm`` configs; plus ``render_mode`` ("rgb_array" | "human").
+
+    ## Version History
+    * v0: initial release.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 25}
+
+    def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
+        from hrc_env.scene import Scene
+        from hrc_env.task import RobotProgram
+
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
+            )
+        self.config = cfg = EnvConfig.from_kwargs(**kwargs)
+        self.render_mode = render_mode
+        self.robot = Iiwa14(cfg.workcell.robot_base_transform())
+        self.scene = Scene(cfg.workcell, cfg.scene) if cfg.scene is not None else Scene(cfg.workcell)
+        self.program = RobotProgram(
+            robot=self.robot, task_config=cfg.task, planner_config=cfg.planner, workcell=cfg.workcell
+        )
+        self._base = cfg.workcell.robot_base_transform()
+        self._future_times = cfg.frame_dt * np.arange(1, cfg.horizon + 1)
+        self.safety = _make_safety(cfg, self.robot)
+        self._build_spaces()
+        self.clock = StageClock()  # per-stage timing for `chico-hrc bench env`; off by default
+        self._viewer = None
+        self._motion_cache: dict[str, motion_sources.Motion] = {}
+        self.motion: motion_sources.Motion | None = None
+
+    # ------------------------------------------------------------------ spaces
+    def _build_spaces(self) -> None:
+        cfg = self.config
+        layout = [
+            ("robot_q", 7), ("robot_qd", 7), ("task_phase", 2), ("speed_scale", 1),
+            ("protective_stop", 1), ("operator_history", cfg.history * NUM_JOINTS * 3),
+            ("min_separation", 1),
+        ]
+        if cfg.safety == "forecast":
+            layout += [("forecast", cfg.horizon * NUM_JOINTS * 3), ("time_to_collision", 1),
+                       ("forecast_min_separation", 1)]
+        self.observation_structure: dict[str, slice] = {}
+        start = 0
+        for name, size in layout:
+            self.observation_structure[name] = slice(start, start + size)
+            start += size
+        self.observation_space = spaces.Box(-np.inf, np.inf, (start,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    # ------------------------------------------------------------------ reset / step
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        self.motion = self._draw_motion(options.get("motion"))
+        if self.motion.num_frames < self.config.history + 1:
+            raise _too_short(self.motion, self.config.history)
+        self._t = self.config.history - 1
+        self.program.reset()
+        self.scene.reset(self.program.q)
+        self.safety.reset()
+        self._speed = 0.0
+        self._collisions = 0
+        self._in_contact = False
+        self._time_stopped = 0.0
+        self._last_phase = self.program.cycle_progress
+        self._detection = None
+        self._separation = self._measure_separation()
+        if self.render_mode is not None:
+            self.scene.set_operator(self.motion.positions[self._t])
+        return self._observation(), self._info(reward_terms=None, speed_command=0.0)
+
+    def step(self, action):
+        cfg, clock = self.config, self.clock
+        clock.start()
+        speed_command, invalid = _speed_from_action(action)
+        cap = self.safety.speed_cap(self)  # forecast / SSM shield: 1.0 when off
+        self._speed = min(speed_command, cap)
+        clock.lap("safety")
+        reference = self.program.advance(self._speed, cfg.substeps)
+        clock.lap("planner")
+        for k in range(cfg.substeps):
+            self.scene.set_robot_reference(reference.q[k], reference.qd[k])
+            self.scene.step()
+        clock.lap("physics")
+        self._t += 1
+        self._separation = self._measure_separation()
+        clock.lap("separation")
+        contact = self._separation.distance <= 0.0
+        if contact and not self._in_contact:
+            self._collisions += 1
+        if contact:
+            self.program.protective_stop(cfg.protective_stop_s)
+        self._in_contact = contact
+        if self._speed == 0.0 or self.program.in_protective_stop:
+            self._time_stopped += cfg.frame_dt
+        terms = self._reward_terms(contact)
+        reward = terms["reward_progress"] + terms["reward_time"] + terms["reward_cost"]
+        truncated = self._t + 1 >= self.motion.num_frames
+        if self.render_mode is not None:
+            self.scene.set_operator(self.motion.positions[self._t])
+        info = self._info(terms, speed_command)
+        info["invalid_action"] = invalid
+        obs = self._observation()
+        clock.lap("observation_info")
+        if self.render_mode == "human":
+            self.render()
+        return obs, float(reward), False, bool(truncated), info
+
+    # ------------------------------------------------------------------ pieces of a step
+    def _draw_motion(self, override) -> motion_sources.Motion:
+        """Pick this episode's operator from the configured list (seeded by the env RNG)."""
+        candidates = (override,) if override is not None else self.config.motion
+        spec = candidates[int(self.np_random.integers(len(candidates)))]
+        if isinstance(spec, motion_sources.Motion):
+            return spec
+        if spec.startswith("procedural:") and spec.count(":") == 1:
+            spec = f"{spec}:{int(self.np_random.integers(2**31 - 1))}"
+        if spec not in self._motion_cache:
+            self._motion_cache[spec] = motion_sources.load(spec)
+        return self._motion_cache[spec]
+
+    def operator_past(self) -> np.ndarray:
+        """``(history, 15, 3)`` operator frames up to now (world frame, m)."""
+        t, h = self._t, self.config.history
+        return self.motion.positions[t - h + 1 : t + 1]
+
+    def operator_future(self) -> np.ndarray:
+        """``(horizon, 15, 3)`` true future frames (the oracle), repeating the last frame."""
+        idx = np.minimum(self._t + np.arange(1, self.config.horizon + 1), self.motion.num_frames - 1)
+        return self.motion.positions[idx]
+
+    def plan_preview(self) -> np.ndarray:
+        """``(horizon, 7)`` planned joint configurations at the forecast frame times."""
+        return self.program.preview(self._future_times)
+
+    def _measure_separation(self):
+        """Exact minimum over all limb x robot-link capsule pairs, from the simulated joints."""
+        limbs = limb_segments(self.motion.positions[self._t])
+        links = self.robot.link_capsules(self.scene.robot_q)
+        return min_capsule_distance(limbs, LIMB_RADII, links, self.robot.capsule_radii)
+
+    def _reward_terms(self, contact: bool) -> dict[str, float]:
+        rc = self.config.reward
+        progress = self.program.cycle_progress
+        delta = progress - self._last_phase
+        self._last_phase = progress
+        cost_contact = float(contact)
+        cost_near = float((not contact) and self._separation.distance < rc.near_contact_distance)
+        cost = cost_contact + rc.near_contact_cost * cost_near
+        return {
+            "reward_progress": rc.reward_per_cycle * float(delta),
+            "reward_time": -rc.time_penalty,
+            "reward_cost": -rc.cost_weight * cost,
+            "cost": cost,
+            "cost_contact": cost_contact,
+            "cost_near": cost_near,
+        }
+
+    def _observation(self) -> np.ndarray:
+        cfg = self.config
+        rot, origin = self._base[:3, :3], self._base[:3, 3]
+        to_base = lambda p: (p - origin) @ rot  # noqa: E731  world -> robot base frame
+        phase = 2.0 * np.pi * (self.program.cycle_progress % 1.0)
+        parts = [
+            self.scene.robot_q, self.scene.robot_qd, [np.sin(phase), np.cos(phase)],
+            [self._speed], [self.program.protective_stop_remaining],
+            to_base(self.operator_past()).ravel(), [self._separation.distance],
+        ]
+        if cfg.safety == "forecast":
+            det = self.safety.last_detection
+            forecast = self.safety.last_forecast
+            ttc = det.time_to_collision_s if det is not None and det.alarm else _TTC_NONE
+            parts += [to_base(forecast).ravel(), [ttc],
+                      [det.min_separation_m if det is not None else 10.0]]
+        return np.concatenate([np.asarray(p, dtype=np.float64).ravel() for p in parts]).astype(np.float32)
+
+    def _info(self, reward_terms, speed_command: float) -> dict[str, Any]:
+        sep = self._separation
+        info: dict[str, Any] = dict(reward_terms or {
+            "reward_progress": 0.0, "reward_time": 0.0, "reward_cost": 0.0,
+            "cost": 0.0, "cost_contact": 0.0, "cost_near": 0.0,
+        })
+        info.update(
+            min_separation_m=float(sep.distance),
+            collision=bool(sep.distance <= 0.0),
+            collisions=self._collisions,
+            closest_limb=LIMB_NAMES[int(sep.index_a)],
+            closest_link=self.robot.capsule_names[int(sep.index_b)],
+            cycles_completed=int(self.program.cycles_completed),
+            speed_command=float(speed_command),
+            speed_scale=float(self._speed),
+            protective_stop=bool(self.program.in_protective_stop),
+            time_stopped_s=float(self._time_stopped),
+            planner_status=self.program.planner_status,
+            motion=self.motion.source,
+            frame=int(self._t),
+            invalid_action=False,
+        )
+        info.update(self.safety.info())
+        return info
+
+    # ------------------------------------------------------------------ rendering
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
+            return None
+        if self.render_mode == "rgb_array":
+            return self.scene.render()
+        if self._viewer is None:
+            import mujoco.viewer
+
+            self._viewer = mujoco.viewer.launch_passive(self.scene.model, self.scene.data)
+        self._viewer.sync()
+        return None
+
+    def close(self) -> None:
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
+        self.scene.close()
+
+
+# ---------------------------------------------------------------------- helpers
+def _too_short(motion, history: int) -> MotionError:
+    return MotionError(
+        f"motion {motion.source!r} has {motion.num_frames} frames; the env needs at least "
+        f"{history + 1} (a {history}-frame history and one step)"
+    )
+
+
+def _speed_from_action(action) -> tuple[float, bool]:
+    """Map an action in [-1, 1] to a speed scale in [0, 1]; NaN means stop."""
+    a = np.asarray(action, dtype=np.float64).reshape(-1)
+    if a.size != 1:
+        raise ValueError(f"action must have shape (1,), got {np.shape(action)}")
+    if not np.isfinite(a[0]):
+        return 0.0, True
+    return float(np.clip((a[0] + 1.0) / 2.0, 0.0, 1.0)), False
+
+
+def _make_safety(cfg: EnvConfig, robot: Iiwa14):
+    from hrc_env.safety.layer import make_safety_layer
+
+    return make_safety_layer(cfg, robot)
+
