@@ -1,0 +1,300 @@
+"""Forecast collision detector: does the forecast operator come too close to the planned robot?
+
+The paper's test (CHICO, Sec. 5.3): a collision is forecast when any operator limb comes within
+13 cm of any robot link in any of the 25 forecast frames (1 s at 25 fps). Limbs are the capsules
+of :mod:`hrc_env.skeleton`; the robot is the capsule model of :class:`hrc_env.robot.Iiwa14`
+evaluated at the plan's future configurations, or CHICO's recorded 9-point chain as 8 cm capsules.
+
+Forecast frame ``i`` (0-based) lies ``(i + 1) * dt`` in the future, so the robot plan must be
+sampled at :attr:`DetectorConfig.times`. Distances are the exact capsule-capsule minima over
+every limb x link pair and every frame, computed in one vectorised pass (no per-pair loop).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hrc_env.errors import ConfigError, ForecastError, choices
+from hrc_env.robot import CHICO_LINK_RADIUS  # the paper's 8 cm diameter robot links
+from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, NUM_JOINTS, NUM_LIMBS, limb_segments
+from hrc_env.workcell import DEFAULT_WORKCELL, Workcell
+
+#: Robot geometry presets: ``"robot"`` = the iiwa's own link capsules, ``"chico"`` = the paper's
+#: model (every link an 8 cm diameter capsule on the kinematic chain).
+GEOMETRIES = ("robot", "chico")
+
+#: Number of points in CHICO's recorded robot chain (base -> flange) and of links between them.
+CHICO_CHAIN_POINTS = 9
+CHICO_CHAIN_LINKS: tuple[str, ...] = tuple(
+    f"chain_{i}_{i + 1}" for i in range(CHICO_CHAIN_POINTS - 1)
+)
+
+_TINY = 1e-24  # m^2 floor for divisors: keeps point-like segments finite, never changes a result
+_ZERO, _ONE = np.float64(0.0), np.float64(1.0)
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Settings of :class:`ForecastCollisionDetector` (SI units)."""
+
+    threshold: float = 0.13
+    """Separation below which a forecast frame counts as a collision, m (paper: 13 cm)."""
+    horizon: int = 25
+    """Number of forecast frames checked (paper: 25 = 1 s)."""
+    dt: float = 0.04
+    """Time between forecast frames, s (CHICO's 25 fps)."""
+    geometry: str = "robot"
+    """Robot capsule preset when the detector builds its own robot; one of :data:`GEOMETRIES`."""
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.threshold) and self.threshold > 0):
+            raise ConfigError(f"DetectorConfig.threshold must be a positive distance in m, got "
+                              f"{self.threshold!r}")
+        if not (isinstance(self.horizon, (int, np.integer)) and self.horizon >= 1):
+            raise ConfigError(f"DetectorConfig.horizon must be a positive integer, got "
+                              f"{self.horizon!r}")
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise ConfigError(f"DetectorConfig.dt must be a positive time in s, got {self.dt!r}")
+        if self.geometry not in GEOMETRIES:
+            raise ConfigError(f"unknown detector geometry {self.geometry!r}; valid: "
+                              f"{choices(GEOMETRIES)}")
+
+    @property
+    def times(self) -> np.ndarray:
+        """``(horizon,)`` future times of the forecast frames, s: where to sample the robot plan."""
+        return np.arange(1, self.horizon + 1) * self.dt
+
+
+@dataclass(frozen=True)
+class Detection:
+    """Result of one forecast check.
+
+    Attributes:
+        alarm: True when some forecast frame's separation is below the threshold.
+        time_to_collision: ``(k + 1) * dt`` for the first such frame ``k``, s; ``inf`` if none.
+        limb: name of the operator limb of the closest pair in the decisive frame (the first
+            alarm frame, or the frame of minimum separation when there is no alarm).
+        link: name of the robot link of that pair.
+        min_separation: minimum forecast surface separation over all frames, m (< 0 = overlap).
+        per_frame: ``(horizon,)`` minimum separation of each forecast frame, m (read-only).
+        frame: index of the decisive frame.
+    """
+
+    alarm: bool
+    time_to_collision: float
+    limb: str
+    link: str
+    min_separation: float
+    per_frame: np.ndarray = field(repr=False)
+    frame: int
+
+
+def _limb_map() -> np.ndarray:
+    """``(2L, 15)`` linear map from joints to [limb start points; limb axis vectors].
+
+    :func:`hrc_env.skeleton.limb_segments` is linear in the joint positions (the head centre is
+    a fixed blend of nose and neck), so it is read off once from unit inputs and then applied as
+    one matrix product per call.
+    """
+    basis = np.zeros((NUM_JOINTS, NUM_JOINTS, 3))
+    basis[np.arange(NUM_JOINTS), np.arange(NUM_JOINTS), 0] = 1.0
+    seg = limb_segments(basis)[..., 0]  # (15 joints, L, 2): weight of joint j in each end point
+    start, end = seg[:, :, 0].T, seg[:, :, 1].T
+    return np.concatenate((start, end - start), axis=0)
+
+
+_LIMB_MAP = _limb_map()
+
+
+def _clip01(x: np.ndarray) -> None:
+    """Clamp to [0, 1] in place (np.clip's Python wrapper costs more than the arithmetic here)."""
+    np.minimum(np.maximum(x, _ZERO, out=x), _ONE, out=x)
+
+
+def chain_capsules(points: np.ndarray) -> np.ndarray:
+    """Segments ``(..., P-1, 2, 3)`` joining consecutive points of a chain ``(..., P, 3)``.
+
+    CHICO records its robot as 9 points base -> flange; the paper's test uses each consecutive
+    pair as a link of radius :data:`CHICO_LINK_RADIUS`.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    return np.stack((points[..., :-1, :], points[..., 1:, :]), axis=-2)
+
+
+def limb_link_distances(positions: np.ndarray, capsules: np.ndarray,
+                        radii: np.ndarray) -> np.ndarray:
+    """Exact surface distances between every operator limb and every robot capsule.
+
+    Args:
+        positions: ``(..., 15, 3)`` operator joints, m.
+        capsules: ``(..., K, 2, 3)`` robot capsule axis end points, m (same leading shape).
+        radii: ``(K,)`` robot capsule radii, m.
+
+    Returns:
+        ``(..., L, K)`` distances, m, negative where capsules overlap; equal to
+        ``geometry.capsule_distances(limb_segments(positions), LIMB_RADII, capsules, radii)``
+        within 1e-7 m (the squared distance is expanded in dot products, so axes that touch
+        come out at sqrt(rounding) ~ 2e-8 m instead of 0).
+
+    Same clamped closest-point solution as :func:`hrc_env.geometry.segment_distance`, rewritten
+    around one batched matrix product of all the dot products it needs, which makes it several
+    times faster for the detector's 25 x 17 x K pairs.
+    """
+    pos = np.asarray(positions, dtype=np.float64)
+    caps = np.asarray(capsules, dtype=np.float64)
+    nl, nk = NUM_LIMBS, caps.shape[-3]
+    # p0 + s d1: limb axes; q0 + t d2: robot capsule axes. Every cross dot product comes from
+    # one matrix product of [p0; d1] (..., 2L, 3) with [q0 | d2] (..., 3, 2K).
+    a_all = _LIMB_MAP @ pos
+    p0, d1 = a_all[..., :nl, :], a_all[..., nl:, :]
+    q0 = caps[..., 0, :]
+    d2 = caps[..., 1, :] - q0
+    b_all_t = np.concatenate((np.swapaxes(q0, -1, -2), np.swapaxes(d2, -1, -2)), axis=-1)
+    gram = a_all @ b_all_t
+    sq_a = np.einsum("...ij,...ij->...i", a_all, a_all)              # |p0|^2, |d1|^2
+    sq_b = np.einsum("...ij,...ij->...j", b_all_t, b_all_t)          # |q0|^2, |d2|^2
+    # Per-limb and per-link terms are spread to full (..., L, K) arrays once: numpy is several
+    # times slower on broadcast operands than on contiguous ones of this small size. Floors on
+    # the squared lengths keep point-like capsules (the head) finite without changing results.
+    aa = np.repeat(np.maximum(sq_a[..., nl:, None], _TINY), nk, axis=-1)
+    ee = np.repeat(np.maximum(sq_b[..., None, nk:], _TINY), nl, axis=-2)
+    b = 1.0 * gram[..., nl:, nk:]                                    # d1 . d2
+    c = np.repeat(np.einsum("...i,...i->...", d1, p0)[..., :, None], nk, axis=-1)
+    c -= gram[..., nl:, :nk]                                         # d1 . (p0 - q0)
+    f = np.repeat(np.einsum("...i,...i->...", d2, q0)[..., None, :], nl, axis=-2)
+    np.subtract(gram[..., :nl, nk:], f, out=f)                       # d2 . (p0 - q0)
+    r2 = np.repeat(sq_a[..., :nl, None], nk, axis=-1)
+    r2 += np.repeat(sq_b[..., None, :nk], nl, axis=-2)
+    r2 -= 2.0 * gram[..., :nl, :nk]                                  # |p0 - q0|^2
+    # s on the limb axis from the infinite lines, clamped; t for it, clamped; s again for t.
+    # (Parallel axes make the first s arbitrary, which the two re-projections correct.)
+    work = aa * ee
+    work -= b * b
+    np.maximum(work, _TINY, out=work)
+    s = b * f
+    s -= c * ee
+    s /= work
+    _clip01(s)
+    t = b * s
+    t += f
+    t /= ee
+    _clip01(t)
+    s = b * t
+    s -= c
+    s /= aa
+    _clip01(s)
+    # |(p0 + s d1) - (q0 + t d2)|^2 = r2 + s (s aa + 2c - 2 t b) + t (t ee - 2f)
+    b *= t
+    aa *= s
+    aa += c
+    aa += c
+    aa -= b
+    aa -= b
+    aa *= s
+    r2 += aa
+    ee *= t
+    ee -= f
+    ee -= f
+    ee *= t
+    r2 += ee
+    np.maximum(r2, _ZERO, out=r2)  # rounding can leave -1e-17 where axes touch
+    np.sqrt(r2, out=r2)
+    r2 -= LIMB_RADII[:, None] + np.asarray(radii, dtype=np.float64)
+    return r2
+
+
+def frame_separations(positions: np.ndarray, capsules: np.ndarray,
+                      radii: np.ndarray) -> np.ndarray:
+    """``(...)`` minimum limb-link surface distance per frame (leading shape of the inputs), m."""
+    d = limb_link_distances(positions, capsules, radii)
+    return d.reshape(*d.shape[:-2], -1).min(axis=-1)
+
+
+def validate_forecast(forecast: np.ndarray, horizon: int) -> np.ndarray:
+    """The forecast as float64 ``(horizon, 15, 3)``; :class:`ForecastError` if shape or values
+    are wrong."""
+    arr = np.asarray(forecast, dtype=np.float64)
+    if arr.shape != (horizon, NUM_JOINTS, 3):
+        raise ForecastError(f"forecast must have shape ({horizon}, {NUM_JOINTS}, 3) "
+                            f"(frames, joints, xyz in m), got {arr.shape}")
+    if not np.isfinite(arr).all():
+        frame, joint = np.argwhere(~np.isfinite(arr))[0][:2]
+        raise ForecastError(f"forecast has a non-finite value at frame {frame}, joint {joint}")
+    return arr
+
+
+class ForecastCollisionDetector:
+    """Checks a forecast operator against the robot's planned motion over the same horizon.
+
+    Args:
+        config: thresholds, horizon and robot geometry preset.
+        robot: an object with ``link_capsules(q (..., 7)) -> (..., K, 2, 3)``, ``capsule_radii``
+            ``(K,)`` and ``capsule_names``; default: ``hrc_env.robot.Iiwa14`` mounted per
+            ``workcell`` with ``config.geometry`` capsules.
+        workcell: where the default robot stands.
+    """
+
+    def __init__(self, config: DetectorConfig | None = None, robot=None,
+                 workcell: Workcell = DEFAULT_WORKCELL) -> None:
+        self.config = config or DetectorConfig()
+        if robot is None:
+            from hrc_env.robot import Iiwa14
+
+            robot = Iiwa14(workcell.robot_base_transform(), geometry=self.config.geometry)
+        self.robot = robot
+        self.link_radii = np.asarray(robot.capsule_radii, dtype=np.float64)
+        self.link_names = tuple(robot.capsule_names)
+
+    def detect(self, forecast: np.ndarray, plan_q: np.ndarray) -> Detection:
+        """Check ``forecast`` ``(H, 15, 3)`` against the plan ``plan_q`` ``(H, 7)`` (rad), both
+        at :attr:`DetectorConfig.times`."""
+        horizon = self.config.horizon
+        q = np.asarray(plan_q, dtype=np.float64)
+        if q.shape != (horizon, 7) or not np.isfinite(q).all():
+            raise ConfigError(f"plan_q must be a finite ({horizon}, 7) array of joint angles in "
+                              f"rad (the plan at DetectorConfig.times), got shape {q.shape}")
+        capsules = self.robot.link_capsules(q)
+        return self.detect_capsules(forecast, capsules, self.link_radii, self.link_names)
+
+    def detect_chain(self, forecast: np.ndarray, robot_points: np.ndarray) -> Detection:
+        """Check against CHICO's recorded robot chain ``(H, 9, 3)`` m as 8 cm capsules."""
+        pts = np.asarray(robot_points, dtype=np.float64)
+        if pts.shape != (self.config.horizon, CHICO_CHAIN_POINTS, 3):
+            raise ConfigError(f"robot_points must have shape ({self.config.horizon}, "
+                              f"{CHICO_CHAIN_POINTS}, 3), got {pts.shape}")
+        radii = np.full(CHICO_CHAIN_POINTS - 1, CHICO_LINK_RADIUS)
+        return self.detect_capsules(forecast, chain_capsules(pts), radii, CHICO_CHAIN_LINKS)
+
+    def detect_capsules(self, forecast: np.ndarray, capsules: np.ndarray,
+                        radii: np.ndarray | None = None,
+                        names: tuple[str, ...] | None = None) -> Detection:
+        """Check ``forecast`` ``(H, 15, 3)`` against robot capsules ``(H, K, 2, 3)`` m with
+        ``radii`` ``(K,)`` and link ``names`` (default: this detector's robot's)."""
+        cfg = self.config
+        fc = validate_forecast(forecast, cfg.horizon)
+        caps = np.asarray(capsules, dtype=np.float64)
+        radii = self.link_radii if radii is None else np.asarray(radii, dtype=np.float64)
+        names = self.link_names if names is None else tuple(names)
+        nk = len(names)
+        if caps.shape != (cfg.horizon, nk, 2, 3) or radii.shape != (nk,):
+            raise ConfigError(f"robot capsules must have shape ({cfg.horizon}, {nk}, 2, 3) with "
+                              f"{nk} radii, got {caps.shape} and {radii.shape}")
+        pairs = limb_link_distances(fc, caps, radii).reshape(cfg.horizon, -1)
+        best = pairs.argmin(axis=1)
+        per_frame = pairs[np.arange(cfg.horizon), best]
+        below = np.flatnonzero(per_frame < cfg.threshold)
+        alarm = below.size > 0
+        frame = int(below[0]) if alarm else int(per_frame.argmin())
+        limb, link = divmod(int(best[frame]), nk)
+        per_frame.setflags(write=False)
+        return Detection(
+            alarm=bool(alarm),
+            time_to_collision=(frame + 1) * cfg.dt if alarm else float("inf"),
+            limb=LIMB_NAMES[limb],
+            link=names[link],
+            min_separation=float(per_frame.min()),
+            per_frame=per_frame,
+            frame=frame,
+        )

@@ -1,0 +1,248 @@
+"""Speed and separation monitoring (SSM) after ISO/TS 15066: the classic, forecast-free baseline.
+
+The robot must be able to stop before the operator reaches it. ISO/TS 15066 (clause 5.5.4) asks
+that the measured human-robot separation never falls below the protective separation distance
+
+    S_p = S_h + S_r + S_s + C + Z_d + Z_r
+
+with ``S_h = v_h (T_r + T_s)`` the operator's travel while the robot reacts and stops,
+``S_r = v_r T_r`` the robot's travel during its reaction time, ``S_s`` its stopping distance,
+``C`` the intrusion distance and ``Z_d``, ``Z_r`` the position uncertainties of operator and
+robot. The operator's speed follows ISO 13855: 2.0 m/s, or 1.6 m/s where that already gives a
+distance beyond 0.5 m (never less than 0.5 m then). :class:`SSMMonitor` stops the robot below
+``S_p`` and slows it within a further ``slow_margin``, the knob that trades safety for throughput.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hrc_env.errors import ConfigError, choices
+from hrc_env.geometry import min_capsule_distance
+from hrc_env.skeleton import LIMB_RADII, NUM_JOINTS, limb_segments
+
+#: Which planner limits bound the stop: ``"nominal"`` (the jerk-limited stop the shield commands
+#: with speed 0) or ``"protective"`` (the planner's fastest, protective stop).
+STOP_LIMITS = ("nominal", "protective")
+#: SSM decisions, least to most restrictive.
+SSM_MODES = ("nominal", "slow", "stop")
+
+_FD_STEP = 1e-6  # s: forward-difference step for link point velocities (exact to ~1e-6 m/s)
+
+
+@dataclass(frozen=True)
+class SSMConfig:
+    """Parameters of the protective separation distance (SI units)."""
+
+    human_speed_near: float = 2.0
+    """Operator approach speed when S_p comes out within ``near_distance``, m/s (ISO 13855)."""
+    human_speed_far: float = 1.6
+    """Operator approach speed when S_p with ``human_speed_near`` exceeds ``near_distance``,
+    m/s (ISO 13855: walking speed)."""
+    near_distance: float = 0.5
+    """Distance at which ISO 13855 switches between the two speeds, m."""
+    reaction_time: float = 0.1
+    """T_r, s: time from the operator's move to the robot starting to brake. Estimate: one
+    40 ms camera frame, one 40 ms control step, 20 ms of pose estimation."""
+    intrusion_distance: float = 0.0
+    """C, m: reach past the sensing. Zero because every limb is tracked as its own capsule
+    (ISO 13855's body-part allowances assume a sensor that only sees the body's outline)."""
+    human_uncertainty: float = 0.025
+    """Z_d, m: operator pose error; CHICO's Voxelpose MPJPE is 24.99 mm."""
+    robot_uncertainty: float = 0.0001
+    """Z_r, m: robot position error; the iiwa 14's declared repeatability is +-0.1 mm."""
+    slow_margin: float = 0.2
+    """Extra distance beyond S_p in which the robot slows instead of running at full speed, m."""
+    stop_limits: str = "nominal"
+    """Planner limits the stopping time is computed with; one of :data:`STOP_LIMITS`."""
+
+    def __post_init__(self) -> None:
+        for name in ("human_speed_near", "human_speed_far", "near_distance", "reaction_time",
+                     "intrusion_distance", "human_uncertainty", "robot_uncertainty",
+                     "slow_margin"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float, np.floating)) and np.isfinite(value)
+                    and value >= 0):
+                raise ConfigError(f"SSMConfig.{name} must be a finite number >= 0, got {value!r}")
+        if self.stop_limits not in STOP_LIMITS:
+            raise ConfigError(f"unknown SSMConfig.stop_limits {self.stop_limits!r}; valid: "
+                              f"{choices(STOP_LIMITS)}")
+
+
+@dataclass(frozen=True)
+class SeparationTerms:
+    """The terms of ``S_p`` for one instant, m (``human_speed`` in m/s)."""
+
+    human: float
+    robot_reaction: float
+    robot_stopping: float
+    intrusion: float
+    human_uncertainty: float
+    robot_uncertainty: float
+    human_speed: float
+
+    @property
+    def total(self) -> float:
+        """The protective separation distance S_p, m."""
+        return (self.human + self.robot_reaction + self.robot_stopping + self.intrusion
+                + self.human_uncertainty + self.robot_uncertainty)
+
+
+@dataclass(frozen=True)
+class SSMVerdict:
+    """One SSM decision.
+
+    Attributes:
+        mode: ``"nominal"``, ``"slow"`` or ``"stop"``.
+        separation: measured operator-robot surface separation, m.
+        protective_distance: S_p, m.
+        slow_distance: S_p + slow margin, m.
+        robot_speed: robot speed towards the operator, m/s.
+        stop_time: time the robot needs to stop, s.
+        terms: the terms of S_p.
+    """
+
+    mode: str
+    separation: float
+    protective_distance: float
+    slow_distance: float
+    robot_speed: float
+    stop_time: float
+    terms: SeparationTerms
+
+    @property
+    def reason(self) -> str:
+        return (f"ssm: separation {self.separation:.3f} m, S_p {self.protective_distance:.3f} m "
+                f"(robot {self.robot_speed:.2f} m/s, stop {self.stop_time:.2f} s)")
+
+
+def stopping_time(qd: np.ndarray, max_deceleration: np.ndarray, max_jerk: np.ndarray) -> float:
+    """Time a jerk-limited stop from joint speeds ``qd`` (zero acceleration) takes, s.
+
+    Per joint with speed ``v``, deceleration limit ``A`` and jerk limit ``J``, the time-optimal
+    stop is ``v / A + A / J`` when it reaches ``A`` (``v >= A^2 / J``), else ``2 sqrt(v / J)``;
+    the joints are synchronised to the slowest (ruckig's time synchronisation).
+    """
+    v = np.abs(np.asarray(qd, dtype=np.float64))
+    acc = np.asarray(max_deceleration, dtype=np.float64)
+    jerk = np.asarray(max_jerk, dtype=np.float64)
+    reaches = v >= acc * acc / jerk
+    t = np.where(reaches, v / acc + acc / jerk, 2.0 * np.sqrt(v / jerk))
+    return float(t.max(initial=0.0))
+
+
+def approach_speed(points: np.ndarray, velocities: np.ndarray, operator: np.ndarray) -> float:
+    """Largest speed of a robot point towards the operator, m/s (0 when all move away).
+
+    Args:
+        points: ``(N, 3)`` robot points (capsule end points), m.
+        velocities: ``(N, 3)`` their velocities, m/s.
+        operator: ``(15, 3)`` joint positions, m; each point's direction is towards the closest
+            point of the closest limb axis.
+    """
+    seg = limb_segments(operator)                                 # (L, 2, 3)
+    a, d = seg[:, 0], seg[:, 1] - seg[:, 0]
+    rel = points[:, None, :] - a[None]                            # (N, L, 3)
+    dd = np.maximum(np.einsum("li,li->l", d, d), 1e-24)
+    s = np.clip(np.einsum("nli,li->nl", rel, d) / dd, 0.0, 1.0)
+    closest = a[None] + s[..., None] * d[None]                    # (N, L, 3)
+    gap = closest - points[:, None, :]
+    dist = np.linalg.norm(gap, axis=-1)
+    nearest = dist.argmin(axis=1)
+    rows = np.arange(len(points))
+    unit = gap[rows, nearest] / np.maximum(dist[rows, nearest], 1e-12)[:, None]
+    return float(max(0.0, np.einsum("ni,ni->n", velocities, unit).max(initial=0.0)))
+
+
+class SSMMonitor:
+    """Decides stop / slow / nominal from the measured separation and the robot's motion.
+
+    Args:
+        config: the S_p parameters.
+        robot: ``hrc_env.robot.Iiwa14`` (or an object with ``link_capsules``, ``capsule_radii``)
+            for :meth:`assess`; default: the iiwa in the default workcell.
+        planner_config: ``hrc_env.planner.PlannerConfig`` whose limits bound the stop.
+    """
+
+    def __init__(self, config: SSMConfig | None = None, robot=None, planner_config=None) -> None:
+        self.config = config or SSMConfig()
+        if robot is None:
+            from hrc_env.robot import Iiwa14
+
+            robot = Iiwa14()
+        if planner_config is None:
+            from hrc_env.planner import PlannerConfig
+
+            planner_config = PlannerConfig()
+        self.robot = robot
+        if self.config.stop_limits == "nominal":
+            acc, jerk = planner_config.max_acceleration, planner_config.max_jerk
+        else:
+            acc, jerk = planner_config.stop_acceleration, planner_config.stop_jerk
+        self.stop_deceleration = np.asarray(acc, dtype=np.float64)
+        self.stop_jerk = np.asarray(jerk, dtype=np.float64)
+
+    def terms(self, robot_speed: float, stop_time: float,
+              stop_distance: float | None = None) -> SeparationTerms:
+        """The terms of S_p for a robot moving towards the operator at ``robot_speed`` (m/s)
+        that needs ``stop_time`` (s) and ``stop_distance`` (m; default ``v_r T_s / 2``, exact
+        for a deceleration profile symmetric in time, as a jerk-limited stop's is)."""
+        for name, value in (("robot_speed", robot_speed), ("stop_time", stop_time)):
+            if not (np.isfinite(value) and value >= 0):
+                raise ConfigError(f"SSM {name} must be a finite number >= 0, got {value!r}")
+        cfg = self.config
+        s_s = 0.5 * robot_speed * stop_time if stop_distance is None else float(stop_distance)
+        fixed = (robot_speed * cfg.reaction_time + s_s + cfg.intrusion_distance
+                 + cfg.human_uncertainty + cfg.robot_uncertainty)
+        human_time = cfg.reaction_time + stop_time
+        v_h = cfg.human_speed_near
+        if v_h * human_time + fixed > cfg.near_distance:
+            # ISO 13855: beyond 0.5 m the slower walking speed applies, but not below 0.5 m.
+            v_h = cfg.human_speed_far
+            human_time = max(human_time, (cfg.near_distance - fixed) / v_h)
+        return SeparationTerms(
+            human=v_h * human_time,
+            robot_reaction=robot_speed * cfg.reaction_time,
+            robot_stopping=s_s,
+            intrusion=cfg.intrusion_distance,
+            human_uncertainty=cfg.human_uncertainty,
+            robot_uncertainty=cfg.robot_uncertainty,
+            human_speed=v_h,
+        )
+
+    def check(self, separation: float, robot_speed: float, stop_time: float,
+              stop_distance: float | None = None) -> SSMVerdict:
+        """Decide from a measured ``separation`` (m) and the robot's motion (see :meth:`terms`)."""
+        if not np.isfinite(separation):
+            raise ConfigError(f"SSM separation must be finite, got {separation!r}")
+        terms = self.terms(robot_speed, stop_time, stop_distance)
+        s_p = terms.total
+        slow = s_p + self.config.slow_margin
+        mode = "stop" if separation < s_p else "slow" if separation < slow else "nominal"
+        return SSMVerdict(mode=mode, separation=float(separation), protective_distance=s_p,
+                          slow_distance=slow, robot_speed=float(robot_speed),
+                          stop_time=float(stop_time), terms=terms)
+
+    def assess(self, operator: np.ndarray, q: np.ndarray, qd: np.ndarray) -> SSMVerdict:
+        """Full check from the operator's joints ``(15, 3)`` m and the robot state ``q``, ``qd``
+        ``(7,)`` (rad, rad/s): separation by exact capsule distances, link point velocities by
+        forward kinematics, stopping time by :func:`stopping_time` with the planner's limits."""
+        op = np.asarray(operator, dtype=np.float64)
+        q = np.asarray(q, dtype=np.float64)
+        qd = np.asarray(qd, dtype=np.float64)
+        if op.shape != (NUM_JOINTS, 3) or not np.isfinite(op).all():
+            raise ConfigError(f"operator must be a finite ({NUM_JOINTS}, 3) array in m, got "
+                              f"shape {op.shape}")
+        if q.shape != (7,) or qd.shape != (7,) or not (np.isfinite(q).all()
+                                                       and np.isfinite(qd).all()):
+            raise ConfigError(f"q and qd must be finite (7,) arrays, got {q.shape}, {qd.shape}")
+        caps = self.robot.link_capsules(np.stack((q, q + _FD_STEP * qd)))  # (2, K, 2, 3)
+        separation = min_capsule_distance(limb_segments(op), LIMB_RADII, caps[0],
+                                          self.robot.capsule_radii).distance
+        points = caps[0].reshape(-1, 3)
+        velocities = (caps[1] - caps[0]).reshape(-1, 3) / _FD_STEP
+        v_r = approach_speed(points, velocities, op)
+        t_s = stopping_time(qd, self.stop_deceleration, self.stop_jerk)
+        return self.check(float(separation), v_r, t_s)
