@@ -1,0 +1,649 @@
+"""Jerk-limited joint trajectories for the iiwa: goals, online slowdown, stops and a preview.
+
+The planner is the robot's reference generator. It executes a queue of joint-space goals, each
+reached at rest and held for a dwell time, as a chain of state-to-state ruckig trajectories
+(community edition: no intermediate waypoints, which call a cloud service, and no speed scaling,
+which is Pro only). Online commands change the plan from the current state:
+
+- a speed scale ``s`` in [0, 1] lowers the velocity limits to ``s`` times the nominal ones;
+  ruckig brakes jerk-limited into a lowered limit when the robot is faster;
+- ``s == 0`` pauses the program: a jerk-limited stop (``ControlInterface.Velocity`` to zero
+  velocity), then standstill until ``s > 0`` again;
+- :meth:`Planner.protective_stop` halts as fast as the stop limits allow and ignores speed
+  commands until a hold time has passed after standstill (the iiwa after a contact; CHICO: 1 s).
+
+Trajectories are computed once per command change (``Ruckig.calculate``, microseconds) and
+sampled with ``Trajectory.at_time``, so :meth:`Planner.advance` (the substeps the position servos
+track) and :meth:`Planner.preview` (the plan at future times, for the collision detector) walk the
+same timeline: the preview is exactly what is executed while the command does not change.
+
+Every ruckig call is checked. A failure (``RuckigError``, or a result other than ``Working``)
+falls back to a stop with the protective limits, or, if even that fails, to holding the current
+position at zero velocity; it is recorded in :attr:`Planner.status`, and the planner stays stopped
+until the next command change. No exception leaves :meth:`advance` or :meth:`preview`.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import ruckig
+
+from hrc_env.errors import ConfigError, PlannerError
+from hrc_env.robot import JOINT_RANGE, MAX_VELOCITY
+
+N_JOINTS = 7
+_ZERO = (0.0,) * N_JOINTS  # velocity and acceleration at rest
+
+# Acceleration and jerk limits are not in KUKA's data sheet; these are estimates expressed as the
+# time the limit needs to reach the next quantity (smooth cobot motion; a category-1 stop of a few
+# tenths of a second from full speed).
+NOMINAL_ACCELERATION_TIME = 0.5
+"""s from rest to data-sheet speed at the nominal acceleration."""
+NOMINAL_JERK_TIME = 0.1
+"""s from zero to the nominal acceleration at the nominal jerk."""
+STOP_ACCELERATION_TIME = 0.2
+"""s from data-sheet speed to rest at the protective-stop deceleration."""
+STOP_JERK_TIME = 0.05
+"""s from zero to the protective-stop deceleration at the stop jerk."""
+
+_DATASHEET = tuple(float(v) for v in MAX_VELOCITY)
+_NOMINAL_ACC = tuple(v / NOMINAL_ACCELERATION_TIME for v in _DATASHEET)
+_STOP_ACC = tuple(v / STOP_ACCELERATION_TIME for v in _DATASHEET)
+
+# ruckig's Python enum lacks some C++ codes; calculate() then raises ValueError with the number.
+_RESULT_NAMES = {-101: "ErrorTrajectoryDuration", -110: "ErrorZeroLimits"}
+
+
+def _vector(name: str, value, positive: bool = True) -> tuple[float, ...]:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (N_JOINTS,):
+        raise ConfigError(f"{name} must have shape ({N_JOINTS},), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f"{name} must be finite, got {arr.tolist()}")
+    if positive and np.any(arr <= 0.0):
+        raise ConfigError(f"{name} must be > 0 for every joint, got {arr.tolist()}")
+    return tuple(float(v) for v in arr)
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Limits and timing of the planner. SI units: s, rad, rad/s, rad/s^2, rad/s^3."""
+
+    control_period: float = 0.002
+    """Seconds between reference samples: the physics substep (500 Hz)."""
+    velocity_fraction: float = 0.25
+    """Nominal speed at scale 1 as a fraction of the data-sheet joint speeds. CHICO capped the
+    cobot's Cartesian link speed at 200 mm/s for the operator's safety; a quarter of the data-sheet
+    speeds gives a peak tool-tip (and link) speed of 0.25 m/s on the default pick-and-place, the
+    "reduced speed" of ISO 10218-1, and a 10.5 s cycle (``scripts/bench_planner.py``)."""
+    max_velocity: tuple[float, ...] = _DATASHEET
+    """Data-sheet joint speeds (KUKA LBR iiwa 14 R820: 85, 85, 100, 75, 130, 135, 135 deg/s)."""
+    max_acceleration: tuple[float, ...] = _NOMINAL_ACC
+    """Nominal joint acceleration (estimate: data-sheet speed in NOMINAL_ACCELERATION_TIME)."""
+    max_jerk: tuple[float, ...] = tuple(a / NOMINAL_JERK_TIME for a in _NOMINAL_ACC)
+    """Nominal joint jerk (estimate: nominal acceleration in NOMINAL_JERK_TIME)."""
+    stop_acceleration: tuple[float, ...] = _STOP_ACC
+    """Protective-stop deceleration (estimate: data-sheet speed to rest in STOP_ACCELERATION_TIME);
+    also used by the fallback stop after a ruckig error. At least the nominal acceleration."""
+    stop_jerk: tuple[float, ...] = tuple(a / STOP_JERK_TIME for a in _STOP_ACC)
+    """Protective-stop jerk (estimate: stop deceleration in STOP_JERK_TIME); >= the nominal."""
+    protective_hold: float = 1.0
+    """Seconds a protective stop holds after standstill (CHICO: the robot stops for 1 s)."""
+    min_speed_scale: float = 0.01
+    """Speed scales below this are a stop: ruckig cannot plan with near-zero velocity limits (its
+    trajectories are limited to a few thousand seconds)."""
+    speed_quantum: float = 0.01
+    """Speed scales are rounded down to multiples of this, so that a continuous speed command
+    replans only when it changes by a step (0 disables rounding)."""
+    joint_range: tuple[tuple[float, float], ...] = tuple(
+        (float(lo), float(hi)) for lo, hi in np.asarray(JOINT_RANGE)
+    )
+    """Joint position limits (rad); goals outside are rejected (ruckig community has none)."""
+
+    def __post_init__(self) -> None:
+        for name in ("control_period", "velocity_fraction", "protective_hold",
+                     "min_speed_scale", "speed_quantum"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+                raise ConfigError(
+                    f"PlannerConfig.{name} must be a finite number >= 0, got {value!r}"
+                )
+        if self.control_period <= 0:
+            raise ConfigError(
+                f"PlannerConfig.control_period must be > 0, got {self.control_period}"
+            )
+        if not 0 < self.velocity_fraction <= 1:
+            raise ConfigError(
+                f"PlannerConfig.velocity_fraction must be in (0, 1], got {self.velocity_fraction}"
+            )
+        if not 0 < self.min_speed_scale <= 1 or self.speed_quantum > 1:
+            raise ConfigError(
+                "PlannerConfig.min_speed_scale must be in (0, 1] and speed_quantum in [0, 1], got "
+                f"{self.min_speed_scale} and {self.speed_quantum}"
+            )
+        for name in ("max_velocity", "max_acceleration", "max_jerk", "stop_acceleration",
+                     "stop_jerk"):
+            object.__setattr__(self, name, _vector(f"PlannerConfig.{name}", getattr(self, name)))
+        for stop, nominal in (("stop_acceleration", "max_acceleration"), ("stop_jerk", "max_jerk")):
+            if any(s < n for s, n in zip(getattr(self, stop), getattr(self, nominal))):
+                raise ConfigError(f"PlannerConfig.{stop} must be >= {nominal} for every joint")
+        rng = np.asarray(self.joint_range, dtype=float)
+        well_formed = rng.shape == (N_JOINTS, 2) and np.all(np.isfinite(rng))
+        if not well_formed or np.any(rng[:, 0] >= rng[:, 1]):
+            raise ConfigError(
+                f"PlannerConfig.joint_range must be {N_JOINTS} finite (low, high) pairs with "
+                f"low < high, got {rng.tolist()}"
+            )
+        object.__setattr__(self, "joint_range", tuple((float(a), float(b)) for a, b in rng))
+
+    @property
+    def nominal_velocity(self) -> np.ndarray:
+        """Joint speed limits at speed scale 1 (rad/s)."""
+        return self.velocity_fraction * np.asarray(self.max_velocity)
+
+
+class Mode(enum.Enum):
+    """What the planner is doing."""
+
+    IDLE = "idle"                        # at rest, no goal
+    MOVING = "moving"                    # following a trajectory to the active goal
+    DWELLING = "dwelling"                # at rest at the active goal, dwell time running
+    STOPPING = "stopping"                # braking to rest (speed 0, or goals cleared)
+    STOPPED = "stopped"                  # at rest, paused by speed 0
+    PROTECTIVE_STOP = "protective_stop"  # braking or holding after a protective stop
+    FAULT = "fault"                      # a ruckig error: stopped until the command changes
+
+
+@dataclass(frozen=True)
+class Goal:
+    """A joint configuration to reach at rest, then hold for ``dwell`` seconds."""
+
+    q: tuple[float, ...]
+    dwell: float = 0.0
+    label: str = ""
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Reference samples for the position servos, one row per control period."""
+
+    t: np.ndarray
+    """(n,) planner time of each sample (s since reset)."""
+    q: np.ndarray
+    """(n, 7) joint positions (rad)."""
+    qd: np.ndarray
+    """(n, 7) joint velocities (rad/s)."""
+    qdd: np.ndarray
+    """(n, 7) joint accelerations (rad/s^2)."""
+
+
+@dataclass(frozen=True)
+class PlannerStatus:
+    """A snapshot of the planner's state, for info dicts and logs."""
+
+    mode: Mode
+    speed_scale: float
+    """Effective speed scale (after the stop threshold and rounding)."""
+    goals_completed: int
+    """Goals reached and dwelt at since reset."""
+    replans: int
+    """ruckig trajectories computed for the executed timeline (cache hits not counted)."""
+    errors: int
+    """ruckig failures since reset."""
+    last_error: str | None
+    protective_hold_left: float
+    """Seconds of protective hold still to run after standstill (0 when none)."""
+
+
+@dataclass
+class _Cursor:
+    """Where a timeline stands: the executed one, or a copy walked ahead by preview()."""
+
+    head: int = 0                     # index of the active goal in Planner._goals
+    completed: int = 0
+    traj: ruckig.Trajectory | None = None
+    t: float = 0.0                    # time within traj
+    kind: str = ""                    # "goal", "stop" or "pstop" while traj is set
+    q: tuple[float, ...] = field(default=(0.0,) * N_JOINTS)  # rest position when traj is None
+    arrived: bool = False             # at the active goal, dwelling
+    dwell_left: float = 0.0
+    protective: bool = False
+    hold_left: float = 0.0
+    fault: bool = False
+    replans: int = 0
+    errors: int = 0
+    last_error: str | None = None
+
+    def copy(self) -> _Cursor:
+        new = _Cursor.__new__(_Cursor)
+        new.__dict__.update(self.__dict__)
+        return new
+
+
+class Planner:
+    """Online ruckig planner for the 7 iiwa joints (see the module docstring).
+
+    Typical use, once per 40 ms env step: ``set_speed_scale(s)``, ``advance(20)`` for the servo
+    references, ``preview(times)`` for the detector; ``push_goal`` keeps the goal queue filled.
+    """
+
+    _CACHE_SIZE = 4096  # rest-to-rest segments x speed levels of a cyclic task fit
+
+    def __init__(self, config: PlannerConfig | None = None, q0: Sequence[float] | None = None):
+        self.config = config if config is not None else PlannerConfig()
+        if not isinstance(self.config, PlannerConfig):
+            raise ConfigError(f"config must be a PlannerConfig, got {type(self.config).__name__}")
+        cfg = self.config
+        self._dt = cfg.control_period
+        self._range = np.asarray(cfg.joint_range)
+        self._nominal_v = cfg.nominal_velocity
+        self._otg = ruckig.Ruckig(N_JOINTS)
+        self._inp_goal = self._input(ruckig.ControlInterface.Position, ruckig.Synchronization.Time,
+                                     cfg.max_acceleration, cfg.max_jerk)
+        self._inp_stop = self._input(ruckig.ControlInterface.Velocity, ruckig.Synchronization.Time,
+                                     cfg.max_acceleration, cfg.max_jerk)
+        self._inp_pstop = self._input(ruckig.ControlInterface.Velocity, ruckig.Synchronization.No,
+                                      cfg.stop_acceleration, cfg.stop_jerk)
+        self._cache: dict[tuple, ruckig.Trajectory | str] = {}
+        self.reset(np.zeros(N_JOINTS) if q0 is None else q0)
+
+    def _input(self, interface, sync, acc, jerk) -> ruckig.InputParameter:
+        inp = ruckig.InputParameter(N_JOINTS)
+        inp.control_interface = interface
+        inp.synchronization = sync
+        inp.max_velocity = list(self.config.max_velocity)
+        inp.max_acceleration = list(acc)
+        inp.max_jerk = list(jerk)
+        inp.target_velocity = [0.0] * N_JOINTS
+        inp.target_acceleration = [0.0] * N_JOINTS
+        return inp
+
+    # ----------------------------------------------------------------------------- commands
+    def reset(self, q: Sequence[float], qd: Sequence[float] | None = None,
+              qdd: Sequence[float] | None = None) -> None:
+        """Start over at joint state ``q`` (rest unless ``qd``/``qdd`` are given), no goals,
+        speed scale 1, clock 0. A moving state is braked to rest with the nominal limits."""
+        q = self._check_q("reset q", q)
+        qd = _ZERO if qd is None else _vector("reset qd", qd, positive=False)
+        qdd = _ZERO if qdd is None else _vector("reset qdd", qdd, positive=False)
+        self._goals: list[Goal] = []
+        self._scale = 1.0
+        self._time = 0.0
+        self._cur = _Cursor(q=q)
+        if qd != _ZERO or qdd != _ZERO:
+            self._apply_command(self._cur, self._scale, (q, qd, qdd))
+
+    def push_goal(self, q: Sequence[float], dwell: float = 0.0, label: str = "") -> Goal:
+        """Append a goal: reach ``q`` (rad, in the joint range) at rest, then hold ``dwell`` s."""
+        goal = Goal(self._check_q("goal q", q), float(dwell), str(label))
+        if not math.isfinite(goal.dwell) or goal.dwell < 0:
+            raise ConfigError(f"goal dwell must be a finite number of seconds >= 0, got {dwell!r}")
+        self._trim()
+        self._goals.append(goal)
+        if len(self._goals) == self._cur.head + 1:  # it became the active goal: a new command
+            self._cur.fault = False
+            self._apply_command(self._cur, self._scale)
+        return goal
+
+    def clear_goals(self) -> None:
+        """Drop the active and pending goals; a moving robot brakes to rest (nominal limits)."""
+        c = self._cur
+        del self._goals[c.head:]
+        c.arrived, c.dwell_left, c.fault = False, 0.0, False
+        self._apply_command(c, self._scale)
+
+    def set_speed_scale(self, scale: float) -> None:
+        """Command a speed scale in [0, 1] (fraction of the nominal velocity limits); replans
+        only when the effective (thresholded, rounded) scale changes."""
+        s = self._effective_scale(scale)
+        if s != self._scale:
+            self._scale = s
+            self._cur.fault = False
+            self._apply_command(self._cur, s)
+
+    def protective_stop(self, hold_s: float | None = None) -> None:
+        """Stop as fast as the stop limits allow and ignore speed commands until ``hold_s``
+        (default ``config.protective_hold``) seconds have passed after standstill."""
+        hold = self.config.protective_hold if hold_s is None else hold_s
+        if not isinstance(hold, (int, float)) or not math.isfinite(hold) or hold < 0:
+            raise ConfigError(
+                f"protective stop hold_s must be a finite number >= 0, got {hold_s!r}"
+            )
+        c = self._cur
+        c.hold_left = max(c.hold_left, float(hold)) if c.protective else float(hold)
+        if c.traj is not None and c.kind != "pstop":
+            self._stop(c, self._state(c), protective=True)
+        c.protective = True
+
+    def duration(self, q_from: Sequence[float], q_to: Sequence[float],
+                 speed_scale: float = 1.0) -> float:
+        """Seconds of the rest-to-rest motion ``q_from -> q_to`` at ``speed_scale`` (> 0).
+
+        Raises PlannerError if ruckig cannot plan it (this is not part of the step path)."""
+        start = self._check_q("q_from", q_from)
+        scale = self._effective_scale(speed_scale)
+        if scale == 0.0:
+            raise ConfigError(
+                f"duration needs a speed scale >= min_speed_scale "
+                f"({self.config.min_speed_scale}), got {speed_scale!r}"
+            )
+        goal = Goal(self._check_q("q_to", q_to))
+        traj = self._plan_goal(_Cursor(), (start, _ZERO, _ZERO), goal, scale, at_rest=True)
+        if isinstance(traj, str):
+            raise PlannerError(f"no trajectory from {list(start)} to {list(goal.q)}: {traj}")
+        return float(traj.duration)
+
+    # ---------------------------------------------------------------------------- execution
+    def advance(self, n_substeps: int = 1) -> Reference:
+        """Execute ``n_substeps`` control periods and return the reference at the end of each."""
+        if not isinstance(n_substeps, (int, np.integer)) or n_substeps < 1:
+            raise ConfigError(f"n_substeps must be a positive integer, got {n_substeps!r}")
+        n, dt, c = int(n_substeps), self._dt, self._cur
+        t = self._time + dt * np.arange(1, n + 1)
+        self._time = float(t[-1])
+        flat: list[float] = []  # q, qd, qdd of each sample, one flat list: cheapest to convert
+        if c.traj is not None and c.t + n * dt < c.traj.duration:
+            # Fast path: all samples inside the current trajectory.
+            at = c.traj.at_time
+            times = (c.t + dt * np.arange(1, n + 1)).tolist()
+            c.t = times[-1]
+            for x in times:
+                for row in at(x):
+                    flat.extend(row)
+        else:
+            for _ in range(n):
+                self._elapse(c, dt, self._scale)
+                for row in (c.traj.at_time(c.t) if c.traj is not None else (c.q, _ZERO, _ZERO)):
+                    flat.extend(row)
+        pva = np.fromiter(flat, float, 3 * N_JOINTS * n).reshape(n, 3, N_JOINTS)
+        return Reference(t=t, q=pva[:, 0], qd=pva[:, 1], qdd=pva[:, 2])
+
+    def preview(self, times, speed_scale: float | None = None) -> np.ndarray:
+        """Planned joint positions ``(N, 7)`` at ``times`` s from now (non-decreasing, >= 0).
+
+        Walks the current command through the goal queue (dwell times included) without changing
+        the planner; ``speed_scale`` previews a hypothetical command instead (e.g. 0: the stop).
+        """
+        ts = np.asarray(times, dtype=float)
+        tl = ts.tolist() if ts.ndim == 1 else None
+        # Plain-Python checks: cheaper than numpy calls for the detector's 25 times.
+        if tl is None or not all(map(math.isfinite, tl)) or (tl and tl[0] < 0) or tl != sorted(tl):
+            raise ConfigError(
+                f"preview times must be a 1-D non-decreasing array >= 0, got {times!r}"
+            )
+        c = self._cur.copy()
+        scale = self._scale if speed_scale is None else self._effective_scale(speed_scale)
+        if scale != self._scale:
+            c.fault = False
+            self._apply_command(c, scale)
+        flat: list[float] = []
+        prev = 0.0
+        for ti in tl:
+            dt, prev = ti - prev, ti
+            if c.traj is not None and c.t + dt < c.traj.duration:
+                c.t += dt
+            else:
+                self._elapse(c, dt, scale)
+            flat.extend(c.traj.at_time(c.t)[0] if c.traj is not None else c.q)
+        return np.fromiter(flat, float, N_JOINTS * len(tl)).reshape(len(tl), N_JOINTS)
+
+    # ------------------------------------------------------------------------------- state
+    @property
+    def q(self) -> np.ndarray:
+        """Current reference joint positions (rad)."""
+        return np.array(self._state(self._cur)[0])
+
+    @property
+    def qd(self) -> np.ndarray:
+        """Current reference joint velocities (rad/s)."""
+        return np.array(self._state(self._cur)[1])
+
+    @property
+    def qdd(self) -> np.ndarray:
+        """Current reference joint accelerations (rad/s^2)."""
+        return np.array(self._state(self._cur)[2])
+
+    @property
+    def time(self) -> float:
+        """Seconds executed since reset."""
+        return self._time
+
+    @property
+    def speed_scale(self) -> float:
+        """The effective speed scale now in force."""
+        return self._scale
+
+    @property
+    def goals_completed(self) -> int:
+        """Goals reached and dwelt at since reset."""
+        return self._cur.completed
+
+    @property
+    def active_goal(self) -> Goal | None:
+        """The goal being approached or dwelt at (None when idle)."""
+        return self._goal(self._cur.head)
+
+    @property
+    def pending_goals(self) -> int:
+        """Number of goals not yet completed, the active one included."""
+        return len(self._goals) - self._cur.head
+
+    @property
+    def arrived(self) -> bool:
+        """True while at rest at the active goal (dwelling)."""
+        return self._cur.arrived
+
+    @property
+    def dwell_remaining(self) -> float:
+        """Seconds of dwell left at the active goal (0 unless dwelling)."""
+        return self._cur.dwell_left if self._cur.arrived else 0.0
+
+    @property
+    def mode(self) -> Mode:
+        c = self._cur
+        if c.fault:
+            return Mode.FAULT
+        if c.protective:
+            return Mode.PROTECTIVE_STOP
+        if c.traj is not None:
+            return Mode.MOVING if c.kind == "goal" else Mode.STOPPING
+        if self._goal(c.head) is None:
+            return Mode.IDLE
+        if self._scale == 0.0:
+            return Mode.STOPPED
+        return Mode.DWELLING if c.arrived else Mode.MOVING
+
+    @property
+    def is_stopped(self) -> bool:
+        """True at standstill because of a stop: speed 0, protective stop or fault."""
+        return self._cur.traj is None and self.mode in (Mode.STOPPED, Mode.PROTECTIVE_STOP,
+                                                        Mode.FAULT)
+
+    @property
+    def status(self) -> PlannerStatus:
+        c = self._cur
+        return PlannerStatus(
+            mode=self.mode, speed_scale=self._scale, goals_completed=c.completed,
+            replans=c.replans, errors=c.errors, last_error=c.last_error,
+            protective_hold_left=c.hold_left if c.protective else 0.0,
+        )
+
+    # ---------------------------------------------------------------------------- internals
+    def _goal(self, index: int) -> Goal | None:
+        return self._goals[index] if index < len(self._goals) else None
+
+    def _trim(self) -> None:
+        """Forget completed goals now and then (cursor heads index into the list)."""
+        if self._cur.head > 64:
+            del self._goals[: self._cur.head]
+            self._cur.head = 0
+
+    def _check_q(self, name: str, q) -> tuple[float, ...]:
+        values = _vector(name, q, positive=False)
+        arr = np.asarray(values)
+        bad = np.flatnonzero((arr < self._range[:, 0]) | (arr > self._range[:, 1]))
+        if bad.size:
+            j = int(bad[0])
+            lo, hi = self._range[j]
+            raise ConfigError(
+                f"{name}: joint {j + 1} = {arr[j]:.4f} rad is outside its range "
+                f"[{lo:.4f}, {hi:.4f}]"
+            )
+        return values
+
+    def _effective_scale(self, scale: float) -> float:
+        if not isinstance(scale, (int, float, np.floating, np.integer)) or not 0.0 <= scale <= 1.0:
+            raise ConfigError(f"speed scale must be a number in [0, 1], got {scale!r}")
+        s = float(scale)
+        if s < self.config.min_speed_scale:
+            return 0.0
+        q = self.config.speed_quantum
+        if q > 0:
+            s = math.floor(s / q + 1e-9) * q
+        return max(min(s, 1.0), self.config.min_speed_scale)
+
+    @staticmethod
+    def _state(c: _Cursor):
+        """(q, qd, qdd) of a cursor as sequences."""
+        if c.traj is not None:
+            return c.traj.at_time(c.t)
+        return c.q, _ZERO, _ZERO
+
+    def _calculate(self, c: _Cursor, inp: ruckig.InputParameter) -> ruckig.Trajectory | str:
+        """Run ruckig; return the trajectory, or a message saying why it failed."""
+        traj = ruckig.Trajectory(N_JOINTS)
+        try:
+            result = self._otg.calculate(inp, traj)
+        except ruckig.RuckigError as err:
+            return "ruckig: " + " ".join(str(err).split()).removeprefix("[ruckig] ")[:300]
+        except ValueError as err:  # a result code the Python enum does not know
+            code = re.match(r"-?\d+", str(err))
+            if code is None:
+                return f"ruckig: {err}"
+            value = int(code.group())
+            return f"ruckig: result {value} ({_RESULT_NAMES.get(value, 'unknown')})"
+        if result != ruckig.Result.Working or not math.isfinite(traj.duration):
+            return f"ruckig: calculate returned {result}, duration {traj.duration}"
+        c.replans += 1
+        return traj
+
+    def _plan_goal(self, c: _Cursor, state, goal: Goal, scale: float,
+                   at_rest: bool) -> ruckig.Trajectory | str:
+        """Trajectory from ``state`` to rest at ``goal`` with velocity limits scaled by ``scale``.
+        From rest it is cached: the chained segments of a cyclic task repeat."""
+        key = (tuple(state[0]), goal.q, scale)
+        if at_rest and key in self._cache:
+            return self._cache[key]
+        inp = self._inp_goal
+        inp.current_position, inp.current_velocity, inp.current_acceleration = state
+        inp.target_position = goal.q
+        inp.max_velocity = (scale * self._nominal_v).tolist()
+        traj = self._calculate(c, inp)
+        if at_rest:
+            if len(self._cache) >= self._CACHE_SIZE:
+                self._cache.clear()
+            self._cache[key] = traj
+        return traj
+
+    def _stop(self, c: _Cursor, state, protective: bool) -> None:
+        """Plan a jerk-limited stop from the moving ``state`` (protective: fastest per joint)."""
+        inp = self._inp_pstop if protective else self._inp_stop
+        inp.current_position, inp.current_velocity, inp.current_acceleration = state
+        traj = self._calculate(c, inp)
+        if isinstance(traj, str):
+            self._fault(c, state, traj, moving=True)
+        else:
+            c.traj, c.t, c.kind = traj, 0.0, "pstop" if protective else "stop"
+
+    def _fault(self, c: _Cursor, state, message: str, moving: bool) -> None:
+        """Record a ruckig failure; a moving robot stops with the protective limits or, if ruckig
+        fails on that too, holds where it is (zero velocity); it stays stopped until the next
+        command change."""
+        c.errors += 1
+        c.last_error = message
+        c.traj, c.t, c.kind = None, 0.0, ""
+        c.q = tuple(float(v) for v in state[0])
+        if moving:
+            inp = self._inp_pstop
+            inp.current_position, inp.current_velocity, inp.current_acceleration = state
+            traj = self._calculate(c, inp)
+            if isinstance(traj, str):
+                c.errors += 1
+                c.last_error = f"{message}; fallback stop failed too, holding: {traj}"
+            else:
+                c.traj, c.kind = traj, "pstop"
+        c.fault = True
+
+    def _apply_command(self, c: _Cursor, scale: float, state=None) -> None:
+        """Replan from the cursor's current state (or ``state``, a moving one) after a change."""
+        if c.protective:
+            return  # commands wait for the end of the hold
+        moving = c.traj is not None or state is not None
+        state = self._state(c) if state is None else state
+        goal = self._goal(c.head)
+        if scale == 0.0 or goal is None or c.arrived:
+            if moving:
+                self._stop(c, state, protective=False)
+            return
+        traj = self._plan_goal(c, state, goal, scale, at_rest=not moving)
+        if isinstance(traj, str):
+            self._fault(c, state, traj, moving)
+        else:
+            c.traj, c.t, c.kind = traj, 0.0, "goal"
+
+    def _elapse(self, c: _Cursor, dt: float, scale: float) -> None:
+        """Walk a cursor ``dt`` seconds along its timeline, through trajectory ends, holds,
+        dwells and the following goals."""
+        while True:
+            if c.traj is not None:
+                left = c.traj.duration - c.t
+                if dt < left:
+                    c.t += dt
+                    return
+                dt -= left
+                self._finish(c)
+                continue
+            if c.fault or (scale == 0.0 and not c.protective):
+                return  # paused at rest
+            if c.protective:
+                if dt < c.hold_left:
+                    c.hold_left -= dt
+                    return
+                dt -= c.hold_left
+                c.protective, c.hold_left = False, 0.0
+                continue
+            goal = self._goal(c.head)
+            if goal is None:
+                return  # idle
+            if c.arrived:
+                if dt < c.dwell_left:
+                    c.dwell_left -= dt
+                    return
+                dt -= c.dwell_left
+                c.arrived, c.dwell_left = False, 0.0
+                c.head += 1
+                c.completed += 1
+                continue
+            traj = self._plan_goal(c, (c.q, _ZERO, _ZERO), goal, scale, at_rest=True)
+            if isinstance(traj, str):
+                self._fault(c, (c.q, _ZERO, _ZERO), traj, moving=False)
+                return
+            c.traj, c.t, c.kind = traj, 0.0, "goal"
+
+    def _finish(self, c: _Cursor) -> None:
+        """A trajectory ended: come to rest at its end (exactly at the goal for a goal)."""
+        if c.kind == "goal":
+            goal = self._goals[c.head]
+            c.q, c.arrived, c.dwell_left = goal.q, True, goal.dwell
+        else:
+            c.q = tuple(c.traj.at_time(c.traj.duration)[0])
+        c.traj, c.t, c.kind = None, 0.0, ""
+
+
+__all__ = ["Goal", "Mode", "Planner", "PlannerConfig", "PlannerStatus", "Reference", "N_JOINTS"]
