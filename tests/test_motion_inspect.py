@@ -1,0 +1,126 @@
+"""``inspect_motion`` / ``inspect_path`` and the ``chico-hrc data inspect`` command."""
+
+from __future__ import annotations
+
+import json
+import pickle
+
+import numpy as np
+import pytest
+
+from hrc_env.cli import main
+from hrc_env.errors import MotionError
+from hrc_env.motion import Motion
+from hrc_env.motion.inspect import inspect_motion, inspect_path
+from hrc_env.skeleton import EDGES, JOINT_INDEX
+
+# A rigid T-pose-ish skeleton (m); only its bone lengths matter here.
+_POSE = np.array([
+    [0, 0, 1.0], [0.1, 0, 1.0], [0.1, 0, 0.55], [0.1, 0, 0.1], [-0.1, 0, 1.0], [-0.1, 0, 0.55],
+    [-0.1, 0, 0.1], [0, 0.1, 1.65], [0, 0, 1.5], [0.18, 0, 1.45], [0.45, 0, 1.45],
+    [0.7, 0, 1.45], [-0.18, 0, 1.45], [-0.45, 0, 1.45], [-0.7, 0, 1.45],
+])
+
+
+def _walking(num_frames: int = 50, speed: float = 1.0) -> Motion:
+    """The rigid skeleton translating along +y at ``speed`` m/s, 25 fps."""
+    t = np.arange(num_frames) / 25.0
+    pos = _POSE[None] + (speed * t)[:, None, None] * np.array([0.0, 1.0, 0.0])
+    return Motion(pos, np.ones((num_frames, 15), dtype=bool), 25.0, "test:walk")
+
+
+def test_inspect_motion_known_answers():
+    report = inspect_motion(_walking(50, 1.0))
+    assert report.frames == 50 and report.duration == pytest.approx(2.0) and report.fps == 25
+    assert all(c == 1.0 for c in report.joint_coverage.values())
+    assert len(report.bones) == len(EDGES)
+    thigh = next(b for b in report.bones if b.name == "r_hip-r_knee")
+    assert thigh.mean == pytest.approx(0.45) and thigh.std == pytest.approx(0.0, abs=1e-12)
+    assert report.max_bone_relative_std == pytest.approx(0.0, abs=1e-9)
+    w = report.wrist_speed
+    assert (w.p50, w.p99, w.max) == pytest.approx((1.0, 1.0, 1.0)) and w.samples == 2 * 49
+    # the wrists pass the robot base (0.38, 0, 0.85) at 0.6 m height difference and 0.32 m in x
+    reach = report.wrist_to_robot_base
+    assert reach.min == pytest.approx(np.hypot(0.32, 0.6), abs=0.02)
+    assert reach.min <= reach.p5 <= reach.p50
+
+
+def test_inspect_motion_respects_the_valid_mask():
+    m = _walking(20)
+    pos = m.positions.copy()
+    pos[10, JOINT_INDEX["r_wrist"]] += (0.0, 0.0, 0.5)   # a glitch ...
+    valid = m.valid.copy()
+    valid[10, JOINT_INDEX["r_wrist"]] = False           # ... marked invalid
+    valid[:, JOINT_INDEX["l_ankle"]] = False
+    report = inspect_motion(Motion(pos, valid, 25.0, "test:glitch"))
+    assert report.wrist_speed.max == pytest.approx(1.0)
+    assert report.joint_coverage["r_wrist"] == pytest.approx(0.95)
+    assert report.joint_coverage["l_ankle"] == 0.0
+    shank = next(b for b in report.bones if b.name == "l_knee-l_ankle")
+    assert shank.mean is None and shank.frames == 0
+    forearm = next(b for b in report.bones if b.name == "r_elbow-r_wrist")
+    assert forearm.frames == 19 and forearm.std == pytest.approx(0.0, abs=1e-12)
+    # the unmasked glitch would show
+    loud = inspect_motion(Motion(pos, m.valid, 25.0, "test:glitch"))
+    assert loud.wrist_speed.max > 10 and loud.max_bone_relative_std > 0.1
+
+
+def _chico_file(path, frames=30):
+    rng = np.random.default_rng(0)
+    human = (_POSE + rng.normal(scale=1e-3, size=(frames, 15, 3))) * 1000
+    robot = np.linspace([0, 0, 0], [0, 0, 900.0], 9)[None].repeat(frames, 0)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(pickle.dumps([[h.tolist(), r.tolist()] for h, r in zip(human, robot,
+                                                                             strict=True)]))
+
+
+@pytest.fixture
+def folder(tmp_path):
+    _chico_file(tmp_path / "S02" / "hammer.pkl")
+    _chico_file(tmp_path / "S03" / "lift.pkl", 20)
+    (tmp_path / "S03" / "polish.pkl").write_bytes(b"\x80\x04broken")
+    return tmp_path
+
+
+def test_inspect_path_collects_failures(folder):
+    result = inspect_path(str(folder))
+    assert len(result.reports) == 2 and not result.ok
+    assert [s for s, _ in result.errors] == [f"chico:{folder}/S03/polish.pkl"]
+    assert "pickle" in result.errors[0][1]
+    assert result.total_duration == pytest.approx(2.0)
+    assert all(r.has_robot and r.load_seconds > 0 for r in result.reports)
+    good = inspect_path(str(folder / "S02" / "hammer.pkl"))
+    assert good.ok and good.reports[0].frames == 30
+    with pytest.raises(MotionError):
+        inspect_path(str(folder / "missing"))
+
+
+def test_cli_text_json_and_exit_codes(folder, capsys):
+    assert main(["data", "inspect", str(folder / "S02" / "hammer.pkl")]) == 0
+    out = capsys.readouterr().out
+    assert "frames 30, 1.20 s at 25 fps" in out and "wrist speed m/s p50" in out
+    assert "r_hip-r_knee 0.450/" in out and "1 motions, 1.2 s, 0 errors" in out
+    assert main(["data", "inspect", str(folder), "--json"]) == 1
+    data = json.loads(capsys.readouterr().out)
+    assert data["ok"] is False and data["motions"] == 2 and len(data["errors"]) == 1
+    report = data["reports"][0]
+    assert set(report) >= {"frames", "duration", "fps", "joint_coverage", "bones", "wrist_speed",
+                           "max_bone_relative_std"}
+    assert report["bones"][0]["name"] == "pelvis-r_hip"
+    assert main(["data", "inspect", str(folder / "nothing")]) == 2
+    assert "neither an existing file" in capsys.readouterr().err
+
+
+def test_cli_on_real_clips(shared_motion, capsys):
+    clip = shared_motion / "cmu-mocap-subject62" / "62_18.bvh"
+    assert main(["data", "inspect", str(clip), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)["reports"][0]
+    limbs = {"r_hip-r_knee", "r_knee-r_ankle", "r_shoulder-r_elbow", "r_elbow-r_wrist"}
+    assert all(b["std"] < 1e-3 for b in report["bones"] if b["name"] in limbs)
+    assert report["fps"] == 25 and report["source_fps"] == pytest.approx(120)
+    assert 0 < report["wrist_speed"]["p50"] < report["wrist_speed"]["p99"] < 3.5
+    csv = shared_motion / "human-robot-animations" / "ObjectInspection" / "0.csv"
+    assert main(["data", "inspect", str(csv), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)["reports"][0]
+    assert report["joint_coverage"]["r_knee"] == 0.0 and report["joint_coverage"]["neck"] == 1.0
+    assert "r_knee" in report["synthetic_joints"]
