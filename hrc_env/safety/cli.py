@@ -1,7 +1,80 @@
-"""Commands this package adds to ``chico-hrc`` (see ``hrc_env/cli.py``)."""
+"""Commands this package adds to ``chico-hrc`` (see ``hrc_env/cli.py``): ``eval collisions``."""
 
 from __future__ import annotations
+
+import argparse
+import sys
+
+from hrc_env.errors import ConfigError
 
 
 def register(groups) -> None:
     """Add this package's commands to the ``chico-hrc`` parser groups."""
+    from hrc_env.safety.evaluate import DEFAULT_DATA, FORECASTERS, CollisionEvalConfig
+
+    defaults = CollisionEvalConfig()
+    parser = groups["eval"].add_parser(
+        "collisions",
+        help="collision-detection benchmark (paper Table 4): precision, recall, F1 per "
+             "forecaster and source",
+        description="Windows of 10 observed + 25 future frames (stride 10); a window is positive "
+                    "when a limb comes within the threshold of the robot in the true future, "
+                    "predicted positive when the forecast does. The robot is the scripted cycle "
+                    "at full speed, or the recorded chain for CHICO files (from a folder, only "
+                    "*_CRASH recordings are used).",
+    )
+    parser.add_argument("--data", nargs="+", default=list(DEFAULT_DATA), metavar="SPEC",
+                        help="motion specs, files, folders or globs (default: every procedural "
+                             "action, operators 0 and 1)")
+    parser.add_argument("--json", metavar="OUT", help="write {\"results\": [...]} here")
+    parser.add_argument("--forecasters", nargs="+", choices=FORECASTERS, metavar="NAME",
+                        help=f"subset of {', '.join(FORECASTERS)} (default: all; learnt ones "
+                             "without weights are skipped)")
+    parser.add_argument("--checkpoint", action="append", default=[], metavar="[NAME=]PATH",
+                        help="weights of a learnt forecaster (a bare PATH is for sesgcn; "
+                             "default sesgcn: the shipped student); repeatable")
+    parser.add_argument("--limit", type=int, default=None, metavar="N",
+                        help="at most N windows per motion, evenly spread (quick runs)")
+    parser.add_argument("--threshold", type=float, default=defaults.threshold,
+                        help=f"collision distance, m (default {defaults.threshold})")
+    parser.add_argument("--stride", type=int, default=defaults.stride,
+                        help=f"frames between windows (default {defaults.stride})")
+    parser.add_argument("--geometry", choices=("chico", "robot"), default=defaults.geometry,
+                        help="capsules of the scripted robot (default: chico, the paper's 8 cm)")
+    parser.set_defaults(func=collisions_command)
+
+
+def parse_checkpoints(items: list[str]) -> dict[str, str]:
+    """``["PATH", "sts=PATH2"]`` -> ``{"sesgcn": "PATH", "sts": "PATH2"}``."""
+    from hrc_env.safety.evaluate import LEARNT
+
+    out: dict[str, str] = {}
+    for item in items:
+        name, sep, path = item.partition("=")
+        if not sep:
+            name, path = "sesgcn", item
+        if name not in LEARNT:
+            raise ConfigError(f"--checkpoint {item!r}: {name!r} is not a learnt forecaster; "
+                              f"valid: {', '.join(LEARNT)}")
+        out[name] = path
+    return out
+
+
+def collisions_command(args: argparse.Namespace) -> int:
+    from hrc_env.safety.evaluate import (
+        CollisionEvalConfig,
+        evaluate_collisions,
+        format_table,
+        write_json,
+    )
+
+    config = CollisionEvalConfig(threshold=args.threshold, stride=args.stride,
+                                 geometry=args.geometry, limit=args.limit)
+    scores = evaluate_collisions(
+        args.data, args.forecasters, config, parse_checkpoints(args.checkpoint),
+        log=lambda message: print(message, file=sys.stderr),
+    )
+    print(format_table(scores))
+    if args.json:
+        print(f"wrote {write_json(scores, args.json)}")
+    return 0
