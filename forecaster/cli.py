@@ -1,7 +1,150 @@
-"""Commands this package adds to ``chico-hrc`` (see ``hrc_env/cli.py``)."""
+"""Commands this package adds to ``chico-hrc`` (see ``hrc_env/cli.py``).
+
+``forecaster train``, ``forecaster eval`` and ``bench forecaster``: thin wrappers over
+:func:`forecaster.train.train_from_specs`, :func:`forecaster.evaluate.evaluate` and
+:func:`forecaster.bench.benchmark`.
+"""
 
 from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from forecaster.errors import ForecasterError
+
+
+def _guard(func):
+    """Report a ForecasterError as one line (exit 2), like the package's other errors."""
+
+    def run(args):
+        try:
+            return func(args)
+        except ForecasterError as exc:
+            print(f"chico-hrc: error: {exc}", file=sys.stderr)
+            return 2
+
+    return run
+
+
+def _train(args) -> int:
+    from forecaster.train import TrainConfig, phase_config, train_from_specs
+
+    base = TrainConfig()
+    config = TrainConfig(
+        arch=args.arch, predict_offsets=not args.absolute,
+        teacher=phase_config(base.teacher, epochs=args.teacher_epochs, batch_size=args.batch,
+                             lr=args.teacher_lr if args.teacher_lr is not None else args.lr),
+        student=phase_config(base.student, epochs=args.student_epochs, batch_size=args.batch,
+                             lr=args.student_lr if args.student_lr is not None else args.lr),
+        seed=args.seed, device=args.device, threads=args.threads,
+        time_budget_s=args.time_budget, progress=not args.no_progress,
+    )
+    result = train_from_specs(args.data, args.out, val=args.val, config=config,
+                              stride=args.stride, resume=not args.no_resume)
+    print(json.dumps({"teacher": str(result.teacher_path), "student": str(result.student_path),
+                      "log": str(result.log_path), "teacher_val_mm": result.teacher_val,
+                      "student_val_mm": result.student_val,
+                      "teacher_epochs": result.teacher_epochs,
+                      "student_epochs": result.student_epochs, "wall_s": round(result.wall_s, 1),
+                      "parameters": result.parameters, "nonzero": result.nonzero}, indent=2))
+    return 0
+
+
+def _eval(args) -> int:
+    from pathlib import Path
+
+    import forecaster
+    from forecaster.data import expand_specs, load_motions, make_windows, split_role
+    from forecaster.evaluate import evaluate, format_table, plot_per_joint, write_json
+
+    specs = expand_specs(args.data)
+    if args.split != "all":
+        specs = [s for s in specs if split_role(s) == args.split]
+    if not specs:
+        raise ForecasterError(f"no clips in split {args.split!r} among {args.data}")
+    windows = make_windows(load_motions(specs), stride=args.stride)
+    if args.checkpoint:
+        model = forecaster.load(args.checkpoint, fast=not args.eager)
+    else:
+        model = forecaster.load_pretrained(fast=not args.eager)
+    models = {"sesgcn": model, "zero_velocity": forecaster.make("zero_velocity"),
+              "const_velocity": forecaster.make("const_velocity")}
+    report = evaluate(models, windows, group=args.group)
+    print(format_table(report))
+    if args.json:
+        write_json(report, args.json)
+        print(f"wrote {args.json}")
+    plot = args.plot or (str(Path(args.json).with_suffix(".png")) if args.json else None)
+    if plot:
+        from hrc_env.skeleton import JOINT_NAMES
+
+        plot_per_joint(report, plot, JOINT_NAMES)
+        print(f"wrote {plot}")
+    return 0
+
+
+def _bench(args) -> int:
+    from forecaster.bench import benchmark
+
+    print(json.dumps(benchmark(args.checkpoint, repeats=args.repeats), indent=2))
+    return 0
 
 
 def register(groups) -> None:
     """Add this package's commands to the ``chico-hrc`` parser groups."""
+    fmt = argparse.ArgumentDefaultsHelpFormatter
+    p = groups["forecaster"].add_parser(
+        "train", formatter_class=fmt,
+        help="teacher-student training of SeS-GCN on motion specs",
+        description="Train the dense teacher, derive masks |tanh(W)| > 0.03, train the sparse "
+                    "student; writes teacher.pt, student.pt, log.csv, last.pt (resume) to --out.")
+    p.add_argument("--data", nargs="+", required=True, metavar="SPEC",
+                   help="motion specs or folders (hrc_env.motion), e.g. ../shared/motion "
+                        "procedural:hammer:0")
+    p.add_argument("--val", nargs="+", default=None, metavar="SPEC",
+                   help="validation clips (default: CHICO subjects S00/S04 and the recorded "
+                        "validation clips of FACTS.md among --data)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--arch", default="sesgcn", choices=["sesgcn", "sts"])
+    p.add_argument("--teacher-epochs", type=int, default=None, help="default 25")
+    p.add_argument("--student-epochs", type=int, default=None, help="default 20")
+    p.add_argument("--batch", type=int, default=None, help="default 64")
+    p.add_argument("--lr", type=float, default=None, help="both phases (default 0.1)")
+    p.add_argument("--teacher-lr", type=float, default=None)
+    p.add_argument("--student-lr", type=float, default=None)
+    p.add_argument("--absolute", action="store_true",
+                   help="forecast absolute body-frame poses (official) instead of displacements")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    p.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
+                   help="wall-clock budget for both phases (half each by default)")
+    p.add_argument("--stride", type=int, default=1, help="frames between window starts")
+    p.add_argument("--no-resume", action="store_true", help="ignore an existing last.pt")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_guard(_train))
+
+    p = groups["forecaster"].add_parser(
+        "eval", formatter_class=fmt,
+        help="MPJPE at 400 ms / 1000 ms of a checkpoint and the baselines",
+        description="MPJPE per clip (or action) and per source for the model, zero velocity and "
+                    "constant velocity; prints a table, writes JSON and a per-joint plot.")
+    p.add_argument("--checkpoint", default=None, help="checkpoint (default: the shipped student)")
+    p.add_argument("--data", nargs="+", required=True, metavar="SPEC")
+    p.add_argument("--split", default="all", choices=["all", "train", "val", "test"],
+                   help="keep only clips of this role in the default split")
+    p.add_argument("--group", default="clip", choices=["clip", "action"])
+    p.add_argument("--stride", type=int, default=1)
+    p.add_argument("--json", default=None, help="write results JSON here")
+    p.add_argument("--plot", default=None, help="per-joint PNG (default: next to --json)")
+    p.add_argument("--eager", action="store_true", help="evaluate the eager torch model")
+    p.set_defaults(func=_guard(_eval))
+
+    p = groups["bench"].add_parser(
+        "forecaster", formatter_class=fmt,
+        help="forecaster latency: eager torch vs the exported path, batch 1 and 64",
+        description="Median latency on one CPU thread; prints JSON.")
+    p.add_argument("--checkpoint", default=None, help="checkpoint (default: the shipped student)")
+    p.add_argument("--repeats", type=int, default=200)
+    p.set_defaults(func=_guard(_bench))

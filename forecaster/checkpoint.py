@@ -1,0 +1,82 @@
+"""Checkpoints: plain dicts of tensors, numbers and strings that ``torch.load(weights_only=True)``
+reads, carrying the model configuration (joint layout, frame counts, body-frame convention)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from forecaster.errors import ForecasterError
+from forecaster.layout import CHICO_LAYOUT, PoseLayout
+from forecaster.models import GCNConfig, GCNForecasterNet
+
+FORMAT = "chico-hrc-forecaster"
+VERSION = 1
+#: How inputs are normalised before the network sees them (see forecaster.layout).
+NORMALISATION = "body frame: last observed pelvis origin, heading about z"
+
+
+def checkpoint_dict(net: GCNForecasterNet, extra: dict | None = None) -> dict:
+    """The dict saved to disk for ``net`` (``extra``: training state, metrics, provenance)."""
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "config": net.config.to_dict(),
+        "normalisation": NORMALISATION,
+        "state_dict": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
+        **(extra or {}),
+    }
+
+
+def save(path: str | Path, net: GCNForecasterNet, extra: dict | None = None) -> Path:
+    """Write ``net`` (weights, masks, config) and ``extra`` to ``path`` atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(checkpoint_dict(net, extra), tmp)
+    tmp.replace(path)
+    return path
+
+
+def read(path: str | Path) -> dict:
+    """Load a checkpoint dict safely (no pickled code) and check its format."""
+    path = Path(path)
+    if not path.is_file():
+        raise ForecasterError(f"checkpoint {str(path)!r} does not exist")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for corrupt / unsafe files
+        raise ForecasterError(f"cannot read checkpoint {str(path)!r}: {exc}") from exc
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        raise ForecasterError(f"{str(path)!r} is not a {FORMAT} checkpoint")
+    if ckpt.get("version") != VERSION:
+        raise ForecasterError(f"{str(path)!r} has checkpoint version {ckpt.get('version')!r}; "
+                              f"this code reads version {VERSION}")
+    return ckpt
+
+
+def net_from_dict(ckpt: dict, expect_layout: PoseLayout | None = CHICO_LAYOUT,
+                  source: str = "checkpoint") -> GCNForecasterNet:
+    """Rebuild the network of a checkpoint dict; ``expect_layout`` rejects other configurations."""
+    try:
+        config = GCNConfig.from_dict(ckpt["config"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ForecasterError(f"{source} has a malformed config: {exc}") from exc
+    if expect_layout is not None and config.layout != expect_layout:
+        raise ForecasterError(
+            f"{source} was trained for {config.layout.input_frames} -> "
+            f"{config.layout.output_frames} frames, {config.layout.num_joints} joints at "
+            f"{config.layout.fps} fps ({config.layout}); expected {expect_layout}")
+    net = GCNForecasterNet(config)
+    try:
+        net.load_state_dict(ckpt["state_dict"])
+    except (KeyError, RuntimeError) as exc:
+        raise ForecasterError(f"{source} weights do not fit a {config.arch} model: {exc}") from exc
+    return net.eval()
+
+
+def load_net(path: str | Path, expect_layout: PoseLayout | None = CHICO_LAYOUT
+             ) -> GCNForecasterNet:
+    """Read a checkpoint file and rebuild its network (eval mode)."""
+    return net_from_dict(read(path), expect_layout, source=repr(str(path)))

@@ -1,0 +1,292 @@
+"""The fast inference path: a trained graph forecaster folded into a few dense arrays, run by
+ONNX Runtime (or numpy).
+
+Folding, done once at load time (eval mode, so Dropout is the identity):
+- masks are multiplied into each layer's ``T (V, T, T)`` and ``A (T, V, V)``, stored transposed so
+  that the temporal mixing is one batched matmul over joints and the spatial mixing one over frames
+  (6x fewer operations than the equivalent single ``(T V, T V)`` matrix, see ``graph_matrix``);
+- depthwise 1x1 conv + BatchNorm become a per-channel scale and shift, a 1x1 conv + BatchNorm one
+  matrix and bias, each decoder conv + BatchNorm one conv;
+- features are laid out ``(T, V, B, C)``: both graph mixings act on the leading axes and the
+  channel mixing is a plain matmul on the last.
+
+The body-frame normalisation (``forecaster.layout``) stays in numpy around the session.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from forecaster.errors import ForecasterError, choices
+from forecaster.layout import PoseLayout, body_frame, check_past, to_body, to_world
+from forecaster.models import GCNForecasterNet, count_nonzero, count_parameters
+
+BACKENDS = ("onnx", "numpy")
+
+
+@dataclass(frozen=True)
+class FoldedBlock:
+    """One encoder layer as dense float32 arrays (channels-last)."""
+
+    temporal: np.ndarray
+    """``(V, T, T)``: ``temporal[v] = T[v]^T``, so ``y[v] = temporal[v] @ x[v]`` on ``(V, T, ...)``."""
+    spatial: np.ndarray
+    """``(T, V, V)``: ``spatial[q] = A[q]^T``, so ``z[q] = spatial[q] @ y[q]`` on ``(T, V, ...)``."""
+    scale: np.ndarray | None
+    """``(C_in,)`` depthwise conv x BatchNorm scale (separable blocks), else None."""
+    shift: np.ndarray | None
+    """``(C_in,)`` matching shift."""
+    mix: np.ndarray
+    """``(C_in, C_out)`` channel mixing (pointwise conv, or conv x BatchNorm for STS)."""
+    mix_bias: np.ndarray
+    """``(C_out,)``."""
+    residual: np.ndarray | None
+    """``(C_in, C_out)`` residual 1x1 conv x BatchNorm, None for the identity."""
+    residual_bias: np.ndarray | None
+    prelu: float
+    """PReLU slope (one shared parameter)."""
+
+
+@dataclass(frozen=True)
+class FoldedGCN:
+    """A whole graph forecaster folded for inference."""
+
+    layout: PoseLayout
+    blocks: tuple[FoldedBlock, ...]
+    decoder: tuple[tuple[np.ndarray, np.ndarray, float], ...]
+    """Per decoder layer: conv weight ``(C_out, C_in, k, k)`` with BatchNorm folded, bias, PReLU
+    slope."""
+    predict_offsets: bool
+    unit_scale: float
+    """The network's input multiplier (its output is divided by it)."""
+    parameters: int
+    nonzero: int
+
+
+def _bn_affine(bn: nn.BatchNorm2d) -> tuple[np.ndarray, np.ndarray]:
+    """BatchNorm (eval) as ``k * x + c`` per channel."""
+    k = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+    return k.numpy().astype(np.float64), (bn.bias - bn.running_mean * k).numpy().astype(np.float64)
+
+
+def _conv1x1(conv: nn.Conv2d) -> tuple[np.ndarray, np.ndarray]:
+    return conv.weight[:, :, 0, 0].numpy().astype(np.float64), conv.bias.numpy().astype(np.float64)
+
+
+def graph_matrix(temporal: np.ndarray, spatial: np.ndarray) -> np.ndarray:
+    """``(P, P)`` matrix of the separable graph mixing, rows ``(t, v)``, columns ``(q, w)``:
+    ``M[(t, v), (q, w)] = T[v, t, q] A[q, v, w]`` (a reference for tests; slower than two steps)."""
+    v, t, _ = temporal.shape
+    m = temporal.transpose(1, 0, 2)[:, :, :, None] * spatial.transpose(1, 0, 2)[None]
+    return m.reshape(t * v, t * v)
+
+
+@torch.no_grad()
+def fold(net: GCNForecasterNet) -> FoldedGCN:
+    """Fold a (trained) network's BatchNorms, masks and graph matrices into dense arrays."""
+    net = net.eval()
+    blocks = []
+    for block in net.blocks:
+        t, a = (x.numpy() for x in block.graph.effective())
+        if net.config.separable:
+            dw, pbn, _drop, _relu6, pw = block.mix
+            k, c = _bn_affine(pbn)
+            w_dw, b_dw = dw.weight[:, 0, 0, 0].numpy(), dw.bias.numpy()
+            scale, shift = w_dw * k, b_dw * k + c
+            mix, mix_bias = _conv1x1(pw)
+        else:
+            conv, pbn, _drop = block.mix
+            k, c = _bn_affine(pbn)
+            w, b = _conv1x1(conv)
+            scale = shift = None
+            mix, mix_bias = w * k[:, None], b * k + c
+        if isinstance(block.residual, nn.Identity):
+            res = res_b = None
+        else:
+            conv, rbn = block.residual
+            k, c = _bn_affine(rbn)
+            w, b = _conv1x1(conv)
+            res, res_b = (w * k[:, None]).T, b * k + c
+        slope = block.act.weight.numpy()
+        if slope.size != 1:
+            raise ForecasterError("fold expects single-parameter PReLU activations")
+        blocks.append(FoldedBlock(
+            np.ascontiguousarray(t.transpose(0, 2, 1), dtype=np.float32),
+            np.ascontiguousarray(a.transpose(0, 2, 1), dtype=np.float32),
+            None if scale is None else scale.astype(np.float32),
+            None if shift is None else shift.astype(np.float32),
+            mix.T.astype(np.float32), mix_bias.astype(np.float32),
+            None if res is None else res.astype(np.float32),
+            None if res_b is None else res_b.astype(np.float32), float(slope[0])))
+    decoder = []
+    for seq, act in zip(net.decoder.convs, net.decoder.acts):
+        conv, bn = seq
+        k, c = _bn_affine(bn)
+        w = conv.weight.numpy() * k[:, None, None, None]
+        decoder.append((w.astype(np.float32), (conv.bias.numpy() * k + c).astype(np.float32),
+                        float(act.weight.numpy()[0])))
+    return FoldedGCN(net.config.layout, tuple(blocks), tuple(decoder), net.config.predict_offsets,
+                     float(net.config.unit_scale), count_parameters(net), count_nonzero(net))
+
+
+# -- numpy backend -------------------------------------------------------------------------
+
+def _prelu(x: np.ndarray, slope: float) -> np.ndarray:
+    return np.where(x >= 0, x, slope * x)
+
+
+def _conv3x3(x: np.ndarray, w: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """'same' 2-D convolution of ``x (B, C, H, W)`` as one matmul over im2col patches."""
+    n, c, h, wd = x.shape
+    k = w.shape[-1]
+    pad = k // 2
+    xp = np.pad(x, ((0, 0), (0, 0), (pad, pad), (pad, pad)))
+    patches = np.stack([xp[:, :, i:i + h, j:j + wd] for i in range(k) for j in range(k)], axis=2)
+    out = w.reshape(w.shape[0], -1) @ patches.reshape(n, c * k * k, h * wd)
+    return (out + b[:, None]).reshape(n, w.shape[0], h, wd)
+
+
+def run_numpy(folded: FoldedGCN, past_body: np.ndarray) -> np.ndarray:
+    """Body-frame ``(B, T_in, V, 3)`` float32 -> body-frame ``(B, T_out, V, 3)`` with numpy."""
+    lay = folded.layout
+    t, v, n = lay.input_frames, lay.num_joints, past_body.shape[0]
+    x = (past_body * np.float32(folded.unit_scale)).transpose(1, 2, 0, 3)  # (T, V, B, C)
+    for blk in folded.blocks:
+        c = x.shape[-1]
+        y = blk.temporal @ x.transpose(1, 0, 2, 3).reshape(v, t, n * c)  # (V, T, B C)
+        y = (blk.spatial @ y.transpose(1, 0, 2)).reshape(t, v, n, c)  # (T, V, B, C)
+        if blk.scale is not None:
+            y = np.clip(y * blk.scale + blk.shift, 0.0, 6.0)
+        y = y @ blk.mix + blk.mix_bias
+        y += x if blk.residual is None else x @ blk.residual + blk.residual_bias
+        x = _prelu(y, blk.prelu)
+    x = x.transpose(2, 0, 3, 1)  # (B, T, 3, V): frames as conv channels
+    for i, (w, b, slope) in enumerate(folded.decoder):
+        y = _prelu(_conv3x3(x, w, b), slope)
+        x = y if i == 0 else y + x
+    out = x.transpose(0, 1, 3, 2) * np.float32(1.0 / folded.unit_scale)
+    if folded.predict_offsets:
+        out = out + past_body[:, -1:]
+    return np.ascontiguousarray(out, dtype=np.float32)
+
+
+# -- ONNX backend --------------------------------------------------------------------------
+
+def to_onnx(folded: FoldedGCN):
+    """An ONNX model (opset 17) of ``run_numpy``: input ``past`` ``(B, T_in, V, 3)`` body frame,
+    output ``future`` ``(B, T_out, V, 3)``; batch size dynamic."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    lay = folded.layout
+    nodes, inits = [], []
+    counter = iter(range(1_000_000))
+
+    def const(arr, name=None) -> str:
+        name = name or f"c{next(counter)}"
+        inits.append(numpy_helper.from_array(np.asarray(arr), name))
+        return name
+
+    def node(op, inputs, **attrs) -> str:
+        out = f"t{next(counter)}"
+        nodes.append(helper.make_node(op, inputs, [out], **attrs))
+        return out
+
+    t, v = lay.input_frames, lay.num_joints
+    if any(blk.scale is not None for blk in folded.blocks):  # ReLU6 bounds
+        six, zero = const(np.float32(6.0)), const(np.float32(0.0))
+    x = node("Mul", ["past", const(np.float32(folded.unit_scale))])
+    x = node("Transpose", [x], perm=[1, 2, 0, 3])  # (T, V, B, C)
+    for blk in folded.blocks:
+        c = blk.mix.shape[0]
+        y = node("Reshape", [node("Transpose", [x], perm=[1, 0, 2, 3]),
+                             const(np.array([v, t, -1], np.int64))])
+        y = node("Transpose", [node("MatMul", [const(blk.temporal), y])], perm=[1, 0, 2])
+        y = node("Reshape", [node("MatMul", [const(blk.spatial), y]),
+                             const(np.array([t, v, -1, c], np.int64))])
+        if blk.scale is not None:
+            y = node("Add", [node("Mul", [y, const(blk.scale)]), const(blk.shift)])
+            y = node("Clip", [y, zero, six])
+        y = node("Add", [node("MatMul", [y, const(blk.mix)]), const(blk.mix_bias)])
+        res = x if blk.residual is None else node(
+            "Add", [node("MatMul", [x, const(blk.residual)]), const(blk.residual_bias)])
+        x = node("PRelu", [node("Add", [y, res]), const(np.array([blk.prelu], np.float32))])
+    x = node("Transpose", [x], perm=[2, 0, 3, 1])  # (B, T, 3, V)
+    for i, (w, b, slope) in enumerate(folded.decoder):
+        pad = w.shape[-1] // 2
+        y = node("Conv", [x, const(w), const(b)], pads=[pad] * 4)
+        y = node("PRelu", [y, const(np.array([slope], np.float32))])
+        x = y if i == 0 else node("Add", [y, x])
+    out = node("Mul", [node("Transpose", [x], perm=[0, 1, 3, 2]),
+                       const(np.float32(1.0 / folded.unit_scale))])
+    if folded.predict_offsets:
+        last = node("Slice", ["past", const(np.array([lay.input_frames - 1], np.int64)),
+                              const(np.array([lay.input_frames], np.int64)),
+                              const(np.array([1], np.int64))])
+        out = node("Add", [out, last])
+    nodes.append(helper.make_node("Identity", [out], ["future"]))
+    graph = helper.make_graph(
+        nodes, "sesgcn_folded",
+        [helper.make_tensor_value_info("past", TensorProto.FLOAT,
+                                       ["batch", lay.input_frames, lay.num_joints, 3])],
+        [helper.make_tensor_value_info("future", TensorProto.FLOAT,
+                                       ["batch", lay.output_frames, lay.num_joints, 3])],
+        inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)],
+                              producer_name="chico-hrc")
+    model.ir_version = 8
+    onnx.checker.check_model(model)
+    return model
+
+
+def onnx_session(folded: FoldedGCN, threads: int = 1):
+    """An ONNX Runtime CPU session of the folded model (``threads`` intra-op threads)."""
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    return ort.InferenceSession(to_onnx(folded).SerializeToString(), opts,
+                                providers=["CPUExecutionProvider"])
+
+
+class FastForecaster:
+    """World-frame ``predict`` on the folded model (ONNX Runtime by default, or numpy)."""
+
+    def __init__(self, folded: FoldedGCN, backend: str = "onnx", name: str = "sesgcn",
+                 threads: int = 1) -> None:
+        if backend not in BACKENDS:
+            raise ForecasterError(f"unknown backend {backend!r}; valid: {choices(BACKENDS)}")
+        self.folded = folded
+        self.layout = folded.layout
+        self.backend = backend
+        self.name = name
+        self.parameters = folded.parameters
+        self.nonzero = folded.nonzero
+        self._session = onnx_session(folded, threads) if backend == "onnx" else None
+
+    @property
+    def input_frames(self) -> int:
+        return self.layout.input_frames
+
+    @property
+    def output_frames(self) -> int:
+        return self.layout.output_frames
+
+    def predict_body(self, past_body: np.ndarray) -> np.ndarray:
+        """Body-frame float32 ``(B, T_in, V, 3)`` -> body-frame forecast."""
+        if self._session is None:
+            return run_numpy(self.folded, past_body)
+        return self._session.run(None, {"past": past_body})[0]
+
+    def predict(self, past) -> np.ndarray:
+        """``(B, T_in, V, 3)`` observed world poses (m) -> ``(B, T_out, V, 3)`` forecast (m)."""
+        past = check_past(past, self.layout)
+        origin, rot = body_frame(past, self.layout)
+        body = to_body(past, origin, rot).astype(np.float32)
+        return to_world(self.predict_body(body).astype(np.float64), origin, rot)

@@ -1,0 +1,101 @@
+"""The pose layout a forecaster is built for, its input check and its body-centred frame.
+
+Learnt models see poses in a *body frame*: origin at the last observed pelvis, x axis along the
+operator's heading (horizontal, about z), z up. A forecast therefore does not depend on where the
+operator stands or which way they face; ``to_body`` / ``to_world`` move poses between frames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from forecaster.errors import ForecasterError
+
+
+@dataclass(frozen=True)
+class PoseLayout:
+    """Window sizes and joint roles of a forecaster (defaults: CHICO, 25 fps, 15 joints)."""
+
+    input_frames: int = 10
+    """Observed frames (10 = 400 ms at 25 fps)."""
+    output_frames: int = 25
+    """Forecast frames (25 = 1 s at 25 fps)."""
+    num_joints: int = 15
+    """Joints per pose (CHICO order, see ``hrc_env.skeleton.JOINT_NAMES``)."""
+    fps: float = 25.0
+    """Frame rate the model was trained at (frames per second)."""
+    pelvis: int = 0
+    """Joint whose last observed position is the body-frame origin."""
+    left_right_pairs: tuple[tuple[int, int], ...] = ((4, 1), (12, 9))
+    """(left, right) joint pairs whose summed horizontal difference points to the operator's
+    left; heading = left rotated -90 deg about z. CHICO: hips (4, 1) and shoulders (12, 9)."""
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["left_right_pairs"] = [list(p) for p in self.left_right_pairs]
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PoseLayout":
+        d = dict(d)
+        d["left_right_pairs"] = tuple(tuple(int(i) for i in p) for p in d["left_right_pairs"])
+        return cls(**d)
+
+
+CHICO_LAYOUT = PoseLayout()
+
+
+def check_past(past, layout: PoseLayout) -> np.ndarray:
+    """Validate a batch of observed poses and return it as float64 ``(B, T_in, V, 3)``."""
+    try:
+        arr = np.asarray(past, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ForecasterError(f"past poses must be a numeric array, got {type(past).__name__}") from exc
+    want = (layout.input_frames, layout.num_joints, 3)
+    if arr.ndim != 4 or arr.shape[1:] != want or arr.shape[0] < 1:
+        raise ForecasterError(
+            f"past poses must have shape (B, {want[0]}, {want[1]}, {want[2]}) in metres "
+            f"(B >= 1 windows of {want[0]} frames x {want[1]} joints x xyz), got {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)):
+        b, t, v, _ = np.argwhere(~np.isfinite(arr))[0]
+        raise ForecasterError(
+            f"past poses contain a non-finite value (window {b}, frame {t}, joint {v}); "
+            "fill gaps before forecasting"
+        )
+    return arr
+
+
+def body_frame(past: np.ndarray, layout: PoseLayout) -> tuple[np.ndarray, np.ndarray]:
+    """Origin ``(B, 3)`` and rotation ``(B, 3, 3)`` (body -> world) of each window's body frame."""
+    last = past[:, -1]
+    origin = last[:, layout.pelvis]
+    pairs = np.asarray(layout.left_right_pairs, dtype=np.intp)
+    left = (last[:, pairs[:, 0]] - last[:, pairs[:, 1]]).sum(axis=1)
+    left_xy = left[:, :2]
+    norm = np.linalg.norm(left_xy, axis=1, keepdims=True)
+    # A degenerate pose (left/right joints on top of each other) keeps the world axes.
+    left_xy = np.where(norm > 1e-9, left_xy / np.maximum(norm, 1e-9), np.array([0.0, 1.0]))
+    # heading (body x) = left rotated by -90 deg about z; body y = left; body z = world z.
+    cos, sin = left_xy[:, 1], -left_xy[:, 0]
+    rot = np.zeros((past.shape[0], 3, 3))
+    rot[:, 0, 0], rot[:, 0, 1] = cos, -sin
+    rot[:, 1, 0], rot[:, 1, 1] = sin, cos
+    rot[:, 2, 2] = 1.0
+    return origin, rot
+
+
+def to_body(poses: np.ndarray, origin: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """World ``(B, ..., 3)`` -> body frame: ``R^T (p - o)``, vectorised over the batch."""
+    b = poses.shape[0]
+    flat = poses.reshape(b, -1, 3) - origin[:, None, :]
+    return (flat @ rot).reshape(poses.shape)
+
+
+def to_world(poses: np.ndarray, origin: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """Body frame ``(B, ..., 3)`` -> world: ``R p + o``."""
+    b = poses.shape[0]
+    flat = poses.reshape(b, -1, 3) @ np.swapaxes(rot, 1, 2) + origin[:, None, :]
+    return flat.reshape(poses.shape)

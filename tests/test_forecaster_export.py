@@ -1,0 +1,58 @@
+"""The folded fast path (ONNX Runtime and numpy) reproduces the eager model."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from forecaster.export import FastForecaster, fold, graph_matrix
+from forecaster.models import GCNConfig, GCNForecasterNet, GraphForecaster, teacher_masks
+
+torch.set_num_threads(1)
+
+
+def _net(arch: str, offsets: bool = True) -> GCNForecasterNet:
+    torch.manual_seed(3)
+    net = GCNForecasterNet(GCNConfig.for_arch(arch, predict_offsets=offsets))
+    g = torch.Generator().manual_seed(0)
+    with torch.no_grad():  # statistics and slopes as after training
+        for m in net.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.copy_(torch.rand(m.num_features, generator=g) * 200 - 100)
+                m.running_var.copy_(torch.rand(m.num_features, generator=g) * 1e3 + 10)
+                m.weight.uniform_(0.5, 1.5)
+                m.bias.uniform_(-0.2, 0.2)
+            if isinstance(m, torch.nn.PReLU):
+                m.weight.uniform_(0.05, 0.4)
+    net.set_masks(teacher_masks(net, threshold=0.12))
+    assert net.sparse
+    return net.eval()
+
+
+def _past(b: int) -> np.ndarray:
+    rng = np.random.default_rng(b)
+    pose = rng.normal(scale=0.3, size=(b, 1, 15, 3)) + np.array([0.5, -0.4, 1.0])
+    return pose + np.cumsum(rng.normal(scale=0.01, size=(b, 10, 15, 3)), axis=1)
+
+
+@pytest.mark.parametrize("backend", ["onnx", "numpy"])
+@pytest.mark.parametrize("arch, offsets", [("sesgcn", True), ("sesgcn", False), ("sts", True)])
+def test_fast_path_matches_eager_to_1e5(arch, offsets, backend):
+    net = _net(arch, offsets)
+    eager = GraphForecaster(net)
+    fast = FastForecaster(fold(net), backend=backend)
+    for b in (1, 64):
+        past = _past(b)
+        np.testing.assert_allclose(fast.predict(past), eager.predict(past), atol=1e-5, rtol=0)
+
+
+def test_graph_matrix_is_the_two_einsums():
+    net = _net("sesgcn")
+    graph = net.blocks[1].graph
+    x = torch.randn(2, 4, 10, 15)
+    t, a = graph.effective()
+    m = torch.from_numpy(graph_matrix(t.detach().numpy(), a.detach().numpy()))
+    expect = graph(x)
+    got = (x.reshape(2, 4, 150) @ m).reshape(2, 4, 10, 15)
+    torch.testing.assert_close(got, expect, atol=1e-4, rtol=1e-5)
