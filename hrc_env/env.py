@@ -18,11 +18,15 @@ from hrc_env.config import EnvConfig
 from hrc_env.errors import MotionError
 from hrc_env.geometry import min_capsule_distance
 from hrc_env.profiling import StageClock
-from hrc_env.robot import Iiwa14
+from hrc_env.robot import JOINT_RANGE, MAX_VELOCITY, Iiwa14
 from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, NUM_JOINTS, limb_segments
 
-#: Upper bound of the "no collision within the horizon" time-to-collision observation.
+#: Time-to-collision observation when no collision is forecast within the horizon.
 _TTC_NONE = -1.0
+#: Bound on operator coordinates in the robot base frame (m); forecasts are clipped to it.
+_POSITION_BOUND = 10.0
+#: Forecast-separation observation before the first forecast (m): "far".
+_SEPARATION_NONE = 5.0
 
 
 class ChicoHRCEnv(gym.Env):
@@ -49,7 +53,7 @@ class ChicoHRCEnv(gym.Env):
     ``info["invalid_action"]``.
 
     ## Observation Space
-    ``Box(-inf, inf, (n,), float32)``: n = 468 for ``safety="none"``/``"ssm"`` and 1596 for
+    ``Box(low, high, (n,), float32)`` with physical bounds: n = 469 for ``safety="none"``/``"ssm"`` and 1596 for
     ``"forecast"``. ``env.unwrapped.observation_structure`` maps names to slices.
 
     | slice | name | meaning | unit |
@@ -148,20 +152,36 @@ class ChicoHRCEnv(gym.Env):
     # ------------------------------------------------------------------ spaces
     def _build_spaces(self) -> None:
         cfg = self.config
+        reach = _POSITION_BOUND
+        horizon_s = cfg.horizon * cfg.frame_dt
+        # (name, size, low, high): generous physical bounds, so that every reachable value is in
+        # the space and learners get a scale hint.
         layout = [
-            ("robot_q", 7), ("robot_qd", 7), ("task_phase", 2), ("speed_scale", 1),
-            ("protective_stop", 1), ("operator_history", cfg.history * NUM_JOINTS * 3),
-            ("min_separation", 1),
+            ("robot_q", 7, 1.05 * JOINT_RANGE[:, 0], 1.05 * JOINT_RANGE[:, 1]),
+            ("robot_qd", 7, -2.0 * MAX_VELOCITY, 2.0 * MAX_VELOCITY),
+            ("task_phase", 2, -1.0, 1.0),
+            ("speed_scale", 1, 0.0, 1.0),
+            ("protective_stop", 1, 0.0, np.inf),
+            ("operator_history", cfg.history * NUM_JOINTS * 3, -reach, reach),
+            ("min_separation", 1, -1.0, np.inf),
         ]
         if cfg.safety == "forecast":
-            layout += [("forecast", cfg.horizon * NUM_JOINTS * 3), ("time_to_collision", 1),
-                       ("forecast_min_separation", 1)]
+            layout += [
+                ("forecast", cfg.horizon * NUM_JOINTS * 3, -reach, reach),
+                ("time_to_collision", 1, _TTC_NONE, horizon_s),
+                ("forecast_min_separation", 1, -np.inf, np.inf),
+            ]
         self.observation_structure: dict[str, slice] = {}
-        start = 0
-        for name, size in layout:
+        lows, highs, start = [], [], 0
+        for name, size, low, high in layout:
             self.observation_structure[name] = slice(start, start + size)
+            lows.append(np.broadcast_to(low, (size,)))
+            highs.append(np.broadcast_to(high, (size,)))
             start += size
-        self.observation_space = spaces.Box(-np.inf, np.inf, (start,), np.float32)
+        self.observation_space = spaces.Box(
+            np.concatenate(lows).astype(np.float32), np.concatenate(highs).astype(np.float32),
+            dtype=np.float32,
+        )
         self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
 
     # ------------------------------------------------------------------ reset / step
@@ -195,9 +215,7 @@ class ChicoHRCEnv(gym.Env):
         clock.lap("safety")
         reference = self.program.advance(self._speed, cfg.substeps)
         clock.lap("planner")
-        for k in range(cfg.substeps):
-            self.scene.set_robot_reference(reference.q[k], reference.qd[k])
-            self.scene.step()
+        self.scene.follow(reference.q, reference.qd)  # one servo target per 2 ms substep
         clock.lap("physics")
         self._t += 1
         self._separation = self._measure_separation()
@@ -241,6 +259,14 @@ class ChicoHRCEnv(gym.Env):
         t, h = self._t, self.config.history
         return self.motion.positions[t - h + 1 : t + 1]
 
+    def operator_now(self) -> np.ndarray:
+        """``(15, 3)`` the operator's current frame (world frame, m)."""
+        return self.motion.positions[self._t]
+
+    def robot_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Measured joint positions (rad) and velocities (rad/s) of the simulated robot."""
+        return self.scene.robot_q, self.scene.robot_qd
+
     def operator_future(self) -> np.ndarray:
         """``(horizon, 15, 3)`` true future frames (the oracle), repeating the last frame."""
         idx = np.minimum(self._t + np.arange(1, self.config.horizon + 1), self.motion.num_frames - 1)
@@ -281,14 +307,18 @@ class ChicoHRCEnv(gym.Env):
         parts = [
             self.scene.robot_q, self.scene.robot_qd, [np.sin(phase), np.cos(phase)],
             [self._speed], [self.program.protective_stop_remaining],
-            to_base(self.operator_past()).ravel(), [self._separation.distance],
+            np.clip(to_base(self.operator_past()), -_POSITION_BOUND, _POSITION_BOUND).ravel(),
+            [self._separation.distance],
         ]
         if cfg.safety == "forecast":
             det = self.safety.last_detection
             forecast = self.safety.last_forecast
-            ttc = det.time_to_collision_s if det is not None and det.alarm else _TTC_NONE
-            parts += [to_base(forecast).ravel(), [ttc],
-                      [det.min_separation_m if det is not None else 10.0]]
+            if forecast is None:  # before the first step, or after a rejected forecast
+                forecast = self.operator_past()[-1:].repeat(cfg.horizon, axis=0)
+            ttc = det.time_to_collision if det is not None and det.alarm else _TTC_NONE
+            forecast = np.clip(to_base(forecast), -_POSITION_BOUND, _POSITION_BOUND)
+            parts += [forecast.ravel(), [ttc],
+                      [det.min_separation if det is not None else _SEPARATION_NONE]]
         return np.concatenate([np.asarray(p, dtype=np.float64).ravel() for p in parts]).astype(np.float32)
 
     def _info(self, reward_terms, speed_command: float) -> dict[str, Any]:

@@ -58,7 +58,7 @@ def test_spaces_match_docstring_table():
     assert none_keys == list(env.observation_structure)
     for name, sl in env.observation_structure.items():
         assert table[name] == sl, name
-    assert env.observation_space.shape == (468,)
+    assert env.observation_space.shape == (469,)
     fenv = ChicoHRCEnv(motion=FAST, safety="forecast", forecaster="const_velocity")
     assert fenv.observation_space.shape == (1596,)
     for name, sl in fenv.observation_structure.items():

@@ -1,0 +1,160 @@
+"""The env's safety layer for each ``safety=`` mode, behind one small interface.
+
+Each layer has ``reset()``, ``speed_cap(env) -> float`` (called once per step before the robot
+moves; the env executes ``min(agent speed, cap)``), ``info() -> dict`` and the last forecast and
+detection (None when not forecasting). ``env`` is read through its named queries only:
+``operator_past()``, ``operator_future()``, ``operator_now()``, ``plan_preview()``,
+``robot_state()``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from hrc_env.errors import ConfigError, choices
+from hrc_env.safety.detector import DetectorConfig, ForecastCollisionDetector
+from hrc_env.safety.shield import ForecastShield, Shield, ShieldConfig
+from hrc_env.safety.ssm import SSMConfig, SSMMonitor
+
+LEARNT_FORECASTERS = ("sesgcn", "sts")
+BASELINE_FORECASTERS = ("zero_velocity", "const_velocity")
+
+
+class NoSafety:
+    """``safety="none"``: the agent's speed command is executed as is."""
+
+    last_forecast = None
+    last_detection = None
+
+    def reset(self) -> None:
+        pass
+
+    def speed_cap(self, env) -> float:
+        return 1.0
+
+    def info(self) -> dict[str, Any]:
+        return {"safety_mode": "nominal", "safety_interventions": 0, "forecast_alarm": False,
+                "time_to_collision_s": math.inf}
+
+
+class SSMSafety(NoSafety):
+    """``safety="ssm"``: ISO/TS 15066 speed and separation monitoring on the measured pose."""
+
+    def __init__(self, monitor: SSMMonitor, shield: Shield, frame_dt: float) -> None:
+        self.monitor, self.shield, self.dt = monitor, shield, frame_dt
+        self.last_verdict = None
+
+    def reset(self) -> None:
+        self.shield.reset()
+        self.last_verdict = None
+
+    def speed_cap(self, env) -> float:
+        q, qd = env.robot_state()
+        self.last_verdict = self.monitor.assess(env.operator_now(), q, qd)
+        return self.shield.from_ssm(self.last_verdict, self.dt).speed_cap
+
+    def info(self) -> dict[str, Any]:
+        info = super().info()
+        info.update(safety_mode=self.shield.mode,
+                    safety_interventions=self.shield.stats.interventions)
+        if self.last_verdict is not None:
+            info["ssm_protective_distance_m"] = float(self.last_verdict.protective_distance)
+        return info
+
+
+class OracleForecaster:
+    """The true future as a "forecast": the upper bound of what forecasting can do.
+
+    The layer hands it the true future before each step (:meth:`set_future`); before that it
+    repeats the last observed frame (as zero velocity would).
+    """
+
+    def __init__(self) -> None:
+        self._future: np.ndarray | None = None
+        self.horizon = 25
+
+    def set_future(self, future: np.ndarray) -> None:
+        self._future = np.asarray(future, dtype=np.float64)
+
+    def predict(self, past: np.ndarray) -> np.ndarray:
+        past = np.asarray(past, dtype=np.float64)
+        if self._future is None:
+            return np.repeat(past[:, -1:], self.horizon, axis=1)
+        return np.broadcast_to(self._future, (past.shape[0],) + self._future.shape).copy()
+
+
+class ForecastSafety(NoSafety):
+    """``safety="forecast"``: forecast -> detector against the robot's plan -> shield."""
+
+    def __init__(self, forecaster, detector: ForecastCollisionDetector, shield: Shield,
+                 frame_dt: float) -> None:
+        self.oracle = forecaster if isinstance(forecaster, OracleForecaster) else None
+        self.pipeline = ForecastShield(forecaster, detector, shield)
+        self.dt = frame_dt
+
+    def reset(self) -> None:
+        self.pipeline.reset()
+
+    @property
+    def last_forecast(self):
+        return self.pipeline.last_forecast
+
+    @property
+    def last_detection(self):
+        return self.pipeline.last_detection
+
+    def speed_cap(self, env) -> float:
+        if self.oracle is not None:
+            self.oracle.set_future(env.operator_future())
+        command = self.pipeline.step(env.operator_past(), plan_q=env.plan_preview(), dt=self.dt)
+        return command.speed_cap
+
+    def info(self) -> dict[str, Any]:
+        det = self.pipeline.last_detection
+        shield = self.pipeline.shield
+        return {
+            "safety_mode": shield.mode,
+            "safety_interventions": shield.stats.interventions,
+            "forecast_alarm": bool(det is not None and det.alarm),
+            "time_to_collision_s": float(det.time_to_collision) if det is not None else math.inf,
+            "forecast_min_separation_m": float(det.min_separation) if det is not None else math.inf,
+        }
+
+
+def make_forecaster(name_or_model, horizon: int = 25):
+    """The forecaster for ``forecaster=``: a name (see FORECASTERS) or an object with predict."""
+    if not isinstance(name_or_model, str):
+        return name_or_model
+    if name_or_model == "oracle":
+        oracle = OracleForecaster()
+        oracle.horizon = horizon
+        return oracle
+    import forecaster
+
+    if name_or_model == "sesgcn":
+        return forecaster.load_pretrained()
+    if name_or_model in LEARNT_FORECASTERS + BASELINE_FORECASTERS:
+        return forecaster.make(name_or_model)
+    valid = LEARNT_FORECASTERS + BASELINE_FORECASTERS + ("oracle",)
+    raise ConfigError(f"unknown forecaster {name_or_model!r}; valid: {choices(valid)}")
+
+
+def make_safety_layer(cfg, robot):
+    """Build the layer for an :class:`~hrc_env.config.EnvConfig`."""
+    shield = Shield(cfg.shield if cfg.shield is not None else ShieldConfig(step_time=cfg.frame_dt))
+    if cfg.safety == "none":
+        return NoSafety()
+    if cfg.safety == "ssm":
+        monitor = SSMMonitor(cfg.ssm if cfg.ssm is not None else SSMConfig(), robot=robot,
+                             planner_config=cfg.planner)
+        return SSMSafety(monitor, shield, cfg.frame_dt)
+    det_cfg = cfg.detector if cfg.detector is not None else DetectorConfig(
+        horizon=cfg.horizon, dt=cfg.frame_dt)
+    # The "chico" geometry preset (8 cm capsules, the paper's model) builds its own robot.
+    detector = ForecastCollisionDetector(
+        det_cfg, robot=robot if det_cfg.geometry == "robot" else None, workcell=cfg.workcell)
+    return ForecastSafety(make_forecaster(cfg.forecaster, cfg.horizon), detector, shield,
+                          cfg.frame_dt)
