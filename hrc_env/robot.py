@@ -118,6 +118,46 @@ def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
     )
 
 
+# cos(q - phase) for phase 0 and pi/2 gives (cos q, sin q) of every joint in one call.
+_COS_SIN_JOINT = np.r_[np.arange(NUM_JOINTS), np.arange(NUM_JOINTS)]
+_COS_SIN_PHASE = np.r_[np.zeros(NUM_JOINTS), np.full(NUM_JOINTS, np.pi / 2)]
+
+
+def _local_transform_map(base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Linear map ``(cos q, sin q) (14,) -> 7 flattened link transforms (112,)``, plus constant.
+
+    Link ``i`` turns by ``fixed_i @ Rz(q_i)``: its first column is ``c x + s y`` and its second
+    ``c y - s x`` (x, y the fixed part's first two columns); the base transform is folded into
+    link 1.
+    """
+    fixed = np.tile(np.eye(4), (NUM_JOINTS, 1, 1))
+    fixed[:, :3, :3] = [_quat_to_matrix(q) for q in _LINK_QUAT]
+    fixed[:, :3, 3] = _LINK_POS
+    fixed[0] = base @ fixed[0]
+    const = fixed.copy()
+    const[:, :, :2] = 0.0
+    cos_part = np.zeros_like(fixed)
+    cos_part[:, :, :2] = fixed[:, :, :2]
+    sin_part = np.zeros_like(fixed)
+    sin_part[:, :, 0], sin_part[:, :, 1] = fixed[:, :, 1], -fixed[:, :, 0]
+    linear = np.zeros((2 * NUM_JOINTS, NUM_JOINTS, 16))
+    linear[np.arange(NUM_JOINTS), np.arange(NUM_JOINTS)] = cos_part.reshape(NUM_JOINTS, 16)
+    linear[NUM_JOINTS + np.arange(NUM_JOINTS), np.arange(NUM_JOINTS)] = sin_part.reshape(
+        NUM_JOINTS, 16
+    )
+    return linear.reshape(2 * NUM_JOINTS, -1), const.reshape(-1)
+
+
+def _capsule_map(capsules) -> np.ndarray:
+    """Linear map from the 8 flattened frames ``(128,)`` to capsule end points ``(K * 6,)``."""
+    linear = np.zeros((NUM_JOINTS + 1, 4, 4, len(capsules), 2, 3))
+    for k, cap in enumerate(capsules):  # built once per robot
+        for end, point in enumerate((cap.a, cap.b)):
+            for row in range(3):  # world[row] = frame[row, :3] @ point + frame[row, 3]
+                linear[cap.frame, row, :, k, end, row] = (*point, 1.0)
+    return linear.reshape((NUM_JOINTS + 1) * 16, -1)
+
+
 def _wrist_distance_range() -> tuple[float, float]:
     """Shoulder-to-wrist-centre distances the elbow (joint 4 within its range) can make, m."""
     upper = _LINK_POS[2, 1] + _LINK_POS[3, 2]  # joint 2 axis -> joint 4 axis
@@ -212,23 +252,14 @@ class Iiwa14:
         self.tool_length = float(tool_length)
         self.ik_config = ik or IKConfig()
 
-        # Fixed part of each link transform (parent -> link before the joint turns it).
-        fixed = np.tile(np.eye(4), (NUM_JOINTS, 1, 1))
-        fixed[:, :3, :3] = [_quat_to_matrix(q) for q in _LINK_QUAT]
-        fixed[:, :3, 3] = _LINK_POS
-        self._fixed = fixed
         self._tool_point = np.array([0.0, 0.0, FLANGE_OFFSET + self.tool_length])
+        self._local_map, self._local_const = _local_transform_map(base)
 
         self.capsules: tuple[CapsuleSpec, ...] = self._capsule_specs()
         self.capsule_names: tuple[str, ...] = tuple(c.name for c in self.capsules)
         self.capsule_radii: np.ndarray = np.array([c.radius for c in self.capsules])
         self.capsule_radii.setflags(write=False)
-        # Homogeneous local end points (K, 4, 2) and their frames, for one batched product.
-        self._cap_frame = np.array([c.frame for c in self.capsules], dtype=np.intp)
-        local = np.ones((len(self.capsules), 4, 2))
-        local[:, :3, 0] = [c.a for c in self.capsules]
-        local[:, :3, 1] = [c.b for c in self.capsules]
-        self._cap_local = local
+        self._capsule_map = _capsule_map(self.capsules)
 
     # ------------------------------------------------------------------ geometry tables
     def _capsule_specs(self) -> tuple[CapsuleSpec, ...]:
@@ -276,17 +307,15 @@ class Iiwa14:
         q = self._as_q(q)
         batch = q.shape[:-1]
         flat = q.reshape(-1, NUM_JOINTS)
-        c = np.cos(flat)[..., None]
-        s = np.sin(flat)[..., None]
-        fx, fy = self._fixed[:, :, 0], self._fixed[:, :, 1]
-        # local_i = fixed_i @ Rz(q_i): only the first two columns depend on q.
-        local = np.empty((flat.shape[0], NUM_JOINTS, 4, 4))
-        local[..., 0] = fx * c + fy * s
-        local[..., 1] = fy * c - fx * s
-        local[..., 2:] = self._fixed[:, :, 2:]
-        frames = np.empty((flat.shape[0], NUM_JOINTS + 1, 4, 4))
+        n = flat.shape[0]
+        # Every link transform base @ fixed_i @ Rz(q_i) (base folded into link 1) is linear in
+        # (cos q, sin q): one small matrix product gives all of them.
+        cos_sin = np.cos(flat[:, _COS_SIN_JOINT] - _COS_SIN_PHASE)
+        local = (cos_sin @ self._local_map + self._local_const).reshape(n, NUM_JOINTS, 4, 4)
+        frames = np.empty((n, NUM_JOINTS + 1, 4, 4))
         frames[:, 0] = self.base_transform
-        for i in range(NUM_JOINTS):  # the chain is sequential by nature: 7 batched products
+        frames[:, 1] = local[:, 0]
+        for i in range(1, NUM_JOINTS):  # the chain is sequential by nature: 6 batched products
             np.matmul(frames[:, i], local[:, i], out=frames[:, i + 1])
         return frames.reshape(*batch, NUM_JOINTS + 1, 4, 4)
 
@@ -303,8 +332,10 @@ class Iiwa14:
         """
         if frames is None:
             frames = self.forward_kinematics(q)
-        points = frames[..., self._cap_frame, :3, :] @ self._cap_local  # (..., K, 3, 2)
-        return np.swapaxes(points, -1, -2)
+        batch = frames.shape[:-3]
+        # World end points are linear in the frames' entries: one matrix product for all.
+        flat = frames.reshape(-1, (NUM_JOINTS + 1) * 16) @ self._capsule_map
+        return flat.reshape(*batch, self.num_capsules, 2, 3)
 
     def flange_pose(self, q: np.ndarray) -> np.ndarray:
         """``(..., 4, 4)`` world pose of the tool point (link 7's axes, at the tool tip).
