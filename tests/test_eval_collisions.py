@@ -157,3 +157,10 @@ def test_cli_writes_the_json_schema(tmp_path, shared_motion, capsys):
             assert r["f1"] == 1.0
     assert sum(r["windows"] for r in rows if r["forecaster"] == "oracle"
                and r["source"] != "all") == 18
+
+
+def test_bench_detector_prints_json_lines(capsys):
+    assert main(["bench", "detector", "--geometry", "chico", "--repeats", "2", "--blocks", "1"]) == 0
+    row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert row["bench"] == "detector" and row["links"] == 8 and row["pairs"] == 25 * 17 * 8
+    assert row["detect_us"] > 0 and row["detect_capsules_us"] > 0

@@ -43,6 +43,19 @@ def register(groups) -> None:
                         help="capsules of the scripted robot (default: chico, the paper's 8 cm)")
     parser.set_defaults(func=collisions_command)
 
+    bench = groups["bench"].add_parser(
+        "detector",
+        help="per-call time of the forecast collision detector (JSON lines, microseconds)",
+        description="Times ForecastCollisionDetector.detect (forward kinematics of 25 planned "
+                    "configurations included) and detect_capsules on the window of a procedural "
+                    "clip that comes closest to the scripted robot. Run it on an idle core.",
+    )
+    bench.add_argument("--geometry", nargs="+", choices=("robot", "chico"),
+                       default=["robot", "chico"], help="robot capsule presets to time")
+    bench.add_argument("--repeats", type=int, default=2000, help="calls per timing block")
+    bench.add_argument("--blocks", type=int, default=5, help="timing blocks (median reported)")
+    bench.set_defaults(func=bench_detector_command)
+
 
 def parse_checkpoints(items: list[str]) -> dict[str, str]:
     """``["PATH", "sts=PATH2"]`` -> ``{"sesgcn": "PATH", "sts": "PATH2"}``."""
@@ -77,4 +90,18 @@ def collisions_command(args: argparse.Namespace) -> int:
     print(format_table(scores))
     if args.json:
         print(f"wrote {write_json(scores, args.json)}")
+    return 0
+
+
+def bench_detector_command(args: argparse.Namespace) -> int:
+    import json
+
+    from hrc_env.safety.evaluate import detector_timings
+
+    if args.repeats < 1 or args.blocks < 1:
+        raise ConfigError(f"--repeats and --blocks must be >= 1, got {args.repeats}, "
+                          f"{args.blocks}")
+    for geometry in args.geometry:
+        print(json.dumps({"bench": "detector", **detector_timings(geometry, args.repeats,
+                                                                   args.blocks)}))
     return 0

@@ -402,7 +402,45 @@ def write_json(scores: Sequence[DetectionScore], path: str | Path) -> Path:
     return path
 
 
+
+
+def detector_timings(geometry: str = "robot", repeats: int = 2000, blocks: int = 5,
+                     motion: str = "procedural:polish:0") -> dict:
+    """Per-call wall time of the detector on a real window (operator at the bay, scripted
+    robot): ``detect`` from 25 planned configurations (forward kinematics included) and
+    ``detect_capsules`` from capsules; the median of ``blocks`` blocks of ``repeats`` calls, us."""
+    import timeit
+
+    from hrc_env.safety.detector import DetectorConfig, ForecastCollisionDetector
+
+    det = ForecastCollisionDetector(DetectorConfig(geometry=geometry))
+    op = load(motion)
+    scripted = ScriptedRobot(geometry)
+    scripted.capsules(op.num_frames)
+    q = np.asarray(scripted._q)
+    horizon = det.config.horizon
+    # The window whose true future comes closest to the robot: the busiest case for the checks.
+    starts = np.arange(0, op.num_frames - horizon, 10)
+    caps_all = det.robot.link_capsules(q)
+    seps = [window_separation(op.positions[None, s:s + horizon], caps_all[None, s:s + horizon],
+                              det.link_radii, np.ones((1, NUM_LIMBS), bool))[0] for s in starts]
+    s = int(starts[int(np.argmin(seps))])
+    forecast, plan_q = op.positions[s:s + horizon], q[s:s + horizon]
+    caps = caps_all[s:s + horizon]
+
+    def per_call(fn) -> float:
+        runs = timeit.repeat(fn, number=repeats, repeat=blocks)
+        return 1e6 * statistics.median(runs) / repeats
+
+    return {"geometry": geometry, "links": len(det.link_names),
+            "pairs": horizon * NUM_LIMBS * len(det.link_names),
+            "min_separation_m": round(float(min(seps)), 4),
+            "detect_us": round(per_call(lambda: det.detect(forecast, plan_q)), 1),
+            "detect_capsules_us": round(per_call(lambda: det.detect_capsules(forecast, caps)), 1),
+            "fk_us": round(per_call(lambda: det.robot.link_capsules(plan_q)), 1)}
+
+
 __all__ = ["ALL_SOURCES", "CollisionEvalConfig", "DEFAULT_DATA", "DetectionScore", "FORECASTERS",
-           "ScriptedRobot", "Windows", "evaluate_collisions", "format_table", "load_windows",
-           "make_windows", "resolve_forecaster", "score_forecaster", "window_separation",
-           "write_json"]
+           "ScriptedRobot", "Windows", "detector_timings", "evaluate_collisions", "format_table",
+           "load_windows", "make_windows", "resolve_forecaster", "score_forecaster",
+           "window_separation", "write_json"]
