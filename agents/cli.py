@@ -1,7 +1,150 @@
-"""Commands this package adds to ``chico-hrc`` (see ``hrc_env/cli.py``)."""
+"""Commands this package adds to ``chico-hrc`` (see ``hrc_env/cli.py``).
+
+``train ppo``, ``eval curves`` and the top-level ``demo``: thin wrappers over
+:func:`agents.ppo.train`, :func:`agents.curves.run_curves` and :func:`agents.demo.run_demo`.
+"""
 
 from __future__ import annotations
 
+import argparse
+import json
+
+
+def _csv_list(text: str) -> tuple[str, ...]:
+    return tuple(s.strip() for s in text.split(",") if s.strip())
+
+
+def _train_ppo(args: argparse.Namespace) -> int:
+    from agents.lagrange import LagrangeConfig
+    from agents.ppo import TrainConfig, train
+
+    cfg = TrainConfig(
+        out=args.out, timesteps=args.timesteps, n_envs=args.n_envs, cost_weight=args.cost_weight,
+        seed=args.seed, config=args.config, resume=args.resume, lagrangian=args.lagrangian,
+        lagrange=LagrangeConfig(cost_limit=args.cost_limit, init=args.lagrange_init,
+                                lr=args.lambda_lr),
+        checkpoint_freq=args.checkpoint_freq, eval_freq=args.eval_freq,
+        eval_episodes=args.eval_episodes, episode_steps=args.episode_steps,
+        motion=tuple(args.motion) if args.motion else None, forecaster=args.forecaster,
+        vec_env=args.vec_env, progress_bar=not args.no_progress, verbose=args.verbose,
+    )
+    try:
+        result = train(cfg)
+    except KeyboardInterrupt:
+        print(f"interrupted: checkpoint saved in {args.out}/checkpoints; continue with --resume")
+        return 130
+    print(json.dumps({"out": str(result.out), "timesteps": result.timesteps,
+                      "resumed_from": result.resumed_from, "wall_s": round(result.wall_s, 1),
+                      "env_steps_per_s": round(result.steps_per_s, 1),
+                      "collect_steps_per_s": round(result.collect_steps_per_s, 1),
+                      "cost_weight": result.cost_weight}))
+    return 0
+
+
+def _eval_curves(args: argparse.Namespace) -> int:
+    from agents.curves import CurveConfig, plot_curves, run_curves, summarise
+
+    if args.replot:
+        summarise(args.out)
+        print(plot_curves(args.out))
+        return 0
+    cfg = CurveConfig(
+        out=args.out, episodes=args.episodes, motions=tuple(args.motion or ()),
+        controllers=_csv_list(args.controllers) if args.controllers else CurveConfig.controllers,
+        policies=tuple(args.policy or ()), seconds=args.seconds, workers=args.workers,
+        seed=args.seed, progress=not args.no_progress,
+    )
+    out = run_curves(cfg)
+    print(json.dumps({"episodes": str(out / "episodes.csv"), "curves": str(out / "curves.csv"),
+                      "plot": str(out / "curves.png")}))
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from agents.demo import DemoConfig, run_demo
+
+    controllers = _csv_list(args.compare) if args.compare else (args.controller,)
+    result = run_demo(DemoConfig(out=args.out, controllers=controllers, motion=args.motion,
+                                 seconds=args.seconds, seed=args.seed,
+                                 progress=not args.no_progress))
+    for run in result["runs"]:
+        print(json.dumps(run))
+    print(result["video"])
+    return 0
+
 
 def register(groups) -> None:
-    """Add this package's commands to the ``chico-hrc`` parser groups."""
+    """Add ``train ppo``, ``eval curves`` and ``demo``."""
+    from agents.lagrange import LagrangeConfig
+    from agents.ppo import TrainConfig
+
+    p = groups["train"].add_parser(
+        "ppo", help="train a PPO speed policy with Stable-Baselines3",
+        description="PPO on CHICO-HRC-v0 (forecast observations) with VecNormalize, checkpoints, "
+                    "validation and episode safety metrics. Hyperparameters: "
+                    "agents/hyperparams/ppo.yml (rl-baselines3-zoo format).")
+    p.add_argument("--out", required=True, help="run folder (the final policy is written here)")
+    p.add_argument("--timesteps", type=int, help="total env steps (default: YAML n_timesteps)")
+    p.add_argument("--n-envs", type=int, help="parallel envs (default: YAML n_envs)")
+    p.add_argument("--cost-weight", type=float,
+                   help="reward weight of info['cost'] (default: YAML CostPenalty weight)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--config", help="zoo-format hyperparameter YAML (default: the shipped one)")
+    p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
+    p.add_argument("--lagrangian", action="store_true",
+                   help="learn the cost weight (PPO-Lagrangian) instead of fixing it")
+    p.add_argument("--cost-limit", type=float, default=LagrangeConfig.cost_limit,
+                   help="Lagrangian target episode cost (default %(default)s)")
+    p.add_argument("--lagrange-init", type=float, default=LagrangeConfig.init,
+                   help="initial multiplier (default %(default)s)")
+    p.add_argument("--lambda-lr", type=float, default=LagrangeConfig.lr,
+                   help="multiplier learning rate (default %(default)s)")
+    p.add_argument("--checkpoint-freq", type=int, default=TrainConfig.checkpoint_freq,
+                   help="env steps between checkpoints (default %(default)s)")
+    p.add_argument("--eval-freq", type=int, default=TrainConfig.eval_freq,
+                   help="env steps between validation runs, 0 = none (default %(default)s)")
+    p.add_argument("--eval-episodes", type=int, default=TrainConfig.eval_episodes)
+    p.add_argument("--episode-steps", type=int, help="episode length in steps (default 1500)")
+    p.add_argument("--motion", nargs="+", help="train on these motion specs instead of "
+                   "procedural train-split operators")
+    p.add_argument("--forecaster", help="env forecaster (default: YAML, sesgcn)")
+    p.add_argument("--vec-env", default="auto", choices=["auto", "subproc", "dummy"])
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--verbose", type=int, default=0)
+    p.set_defaults(func=_train_ppo)
+
+    p = groups["eval"].add_parser(
+        "curves", help="safety-vs-throughput curves of the controllers",
+        description="Sweep each controller's safety knob over seeded held-out episodes; write "
+                    "DIR/episodes.csv, DIR/curves.csv (mean, bootstrap 95%% CI, Pareto front) "
+                    "and DIR/curves.png.")
+    p.add_argument("--out", required=True)
+    p.add_argument("--episodes", type=int, default=5,
+                   help="procedural test-split operators per point (default %(default)s)")
+    p.add_argument("--motion", nargs="+", help="recorded clips (specs, files, folders, globs), "
+                   "one episode each per point")
+    p.add_argument("--policy", nargs="+", help="PPO policy folders (one point each)")
+    p.add_argument("--controllers", help="comma-separated controller names (default sweep) or "
+                   "specs such as fixed_speed:0.5 (default: full_speed,fixed_speed,ssm,"
+                   "forecast_yield)")
+    p.add_argument("--seconds", type=float, default=60.0, help="episode length (default 60 s)")
+    p.add_argument("--workers", type=int, default=1, help="episode processes (default 1)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--replot", action="store_true",
+                   help="only redo curves.csv and curves.png from DIR/episodes.csv")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_eval_curves)
+
+    p = groups[""].add_parser(
+        "demo", help="record one episode (or a side-by-side comparison) as a video",
+        description="Run one episode and write DIR/episode.mp4 and DIR/summary.json; with "
+                    "--compare, the controllers run on the same operator, tiled side by side.")
+    p.add_argument("--out", required=True)
+    p.add_argument("--motion", help="operator motion spec (default: a held-out procedural one)")
+    p.add_argument("--seconds", type=float, default=20.0)
+    p.add_argument("--controller", default="forecast_yield",
+                   help="controller spec, e.g. full_speed, fixed_speed:0.5, ppo:DIR")
+    p.add_argument("--compare", help="comma-separated controller specs to show side by side")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_demo)

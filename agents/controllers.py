@@ -1,0 +1,259 @@
+"""Controllers for CHICO-HRC-v0: one interface, one safety-vs-throughput knob each.
+
+Every controller has ``act(obs, info) -> action`` (the env's speed command in [-1, 1]) and
+``env_kwargs()``, the ``gym.make`` keyword arguments of the env it is meant to drive (its safety
+layer and that layer's settings), so a runner can build the right env for it. Controllers are
+frozen dataclasses whose fields are their parameters, hence picklable and rebuilt from a spec
+string in worker processes::
+
+    make_controller("forecast_yield", threshold=0.13, slowdown=0.3)
+    from_spec("fixed_speed:0.5")             # positional, in the order of the fields
+    from_spec("ssm:margin=0.1")              # or by name
+    from_spec("ppo:runs/ppo_w1")             # a policy folder written by `chico-hrc train ppo`
+
+Each class's ``SWEEP`` lists the parameter values a curve sweeps by default.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar
+
+import numpy as np
+
+from hrc_env.errors import ConfigError, choices
+
+#: Action that commands the cycle's full nominal speed (speed scale 1).
+FULL_SPEED_ACTION = np.array([1.0], dtype=np.float32)
+
+
+def speed_to_action(speed: float) -> np.ndarray:
+    """The action for a speed scale in [0, 1] (the env maps action ``a`` to ``(a + 1) / 2``)."""
+    return np.array([2.0 * speed - 1.0], dtype=np.float32)
+
+
+def _check_range(name: str, value: float, low: float, high: float) -> None:
+    if not (np.isfinite(value) and low <= value <= high):
+        raise ConfigError(f"{name} must be a number in [{low}, {high}], got {value!r}")
+
+
+@dataclass(frozen=True)
+class Controller:
+    """Base: a controller's fields are its parameters; subclasses set ``name`` and ``SWEEP``."""
+
+    name: ClassVar[str] = ""
+    SWEEP: ClassVar[tuple[dict[str, Any], ...]] = ({},)
+
+    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        raise NotImplementedError
+
+    def env_kwargs(self) -> dict[str, Any]:
+        """``gym.make`` kwargs of the env this controller drives (picklable)."""
+        return {"safety": "none"}
+
+    def check_env(self, env) -> None:
+        """Raise a :class:`ConfigError` if ``env`` is not one this controller can drive."""
+
+    def params(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.init}
+
+    @property
+    def spec(self) -> str:
+        """Spec string that :func:`from_spec` turns back into this controller."""
+        values = ",".join(f"{k}={v}" for k, v in self.params().items())
+        return self.name + (f":{values}" if values else "")
+
+
+@dataclass(frozen=True)
+class FullSpeed(Controller):
+    """Runs the cycle at full nominal speed with no safety layer: the throughput bound."""
+
+    name: ClassVar[str] = "full_speed"
+
+    def act(self, obs, info):
+        return FULL_SPEED_ACTION.copy()
+
+
+@dataclass(frozen=True)
+class FixedSpeed(Controller):
+    """A constant reduced speed, no safety layer: slower means fewer and milder contacts."""
+
+    speed: float = 0.5
+    """Speed scale in [0, 1] of the nominal velocity limits."""
+    name: ClassVar[str] = "fixed_speed"
+    SWEEP: ClassVar = tuple({"speed": s} for s in (0.2, 0.4, 0.6, 0.8))
+
+    def __post_init__(self) -> None:
+        _check_range("fixed_speed speed", self.speed, 0.0, 1.0)
+
+    def act(self, obs, info):
+        return speed_to_action(self.speed)
+
+
+@dataclass(frozen=True)
+class SSM(Controller):
+    """Full speed command under the env's ISO/TS 15066 speed and separation monitoring."""
+
+    margin: float = 0.2
+    """Slow-down margin (m): the robot slows within this distance beyond the protective
+    separation distance S_p (``SSMConfig.slow_margin``; it stops below S_p at any margin)."""
+    name: ClassVar[str] = "ssm"
+    SWEEP: ClassVar = tuple({"margin": m} for m in (0.0, 0.1, 0.2, 0.4))
+
+    def __post_init__(self) -> None:
+        _check_range("ssm margin", self.margin, 0.0, 5.0)
+
+    def act(self, obs, info):
+        return FULL_SPEED_ACTION.copy()
+
+    def env_kwargs(self):
+        from hrc_env.safety.ssm import SSMConfig
+
+        return {"safety": "ssm", "ssm": SSMConfig(slow_margin=self.margin)}
+
+
+@dataclass(frozen=True)
+class ForecastYield(Controller):
+    """The paper's pipeline: full speed command, forecast detector + shield yield on alarms."""
+
+    threshold: float = 0.13
+    """Detector threshold (m): forecast separation below which an alarm is raised (paper 13 cm)."""
+    slowdown: float = 0.3
+    """Speed-scale cap in [0, 1] while the shield slows for a forecast collision
+    (``ShieldConfig.slow_cap``; a collision closer than ``stop_ttc`` still stops)."""
+    forecaster: str = "sesgcn"
+    """Forecaster the env runs (one of ``hrc_env.config.FORECASTERS``)."""
+    name: ClassVar[str] = "forecast_yield"
+    SWEEP: ClassVar = tuple({"threshold": t, "slowdown": 0.3} for t in (0.05, 0.13, 0.25, 0.4))
+
+    def __post_init__(self) -> None:
+        from hrc_env.config import FORECASTERS
+
+        _check_range("forecast_yield threshold", self.threshold, 1e-3, 5.0)
+        _check_range("forecast_yield slowdown", self.slowdown, 0.0, 1.0)
+        if self.forecaster not in FORECASTERS:
+            raise ConfigError(f"unknown forecaster {self.forecaster!r}; valid: "
+                              f"{choices(FORECASTERS)}")
+
+    def act(self, obs, info):
+        return FULL_SPEED_ACTION.copy()
+
+    def env_kwargs(self):
+        from hrc_env.safety.detector import DetectorConfig
+        from hrc_env.safety.shield import ShieldConfig
+
+        return {"safety": "forecast", "forecaster": self.forecaster,
+                "detector": DetectorConfig(threshold=self.threshold),
+                "shield": ShieldConfig(slow_cap=self.slowdown)}
+
+
+@dataclass(frozen=True)
+class PPOController(Controller):
+    """A trained PPO policy (folder from ``chico-hrc train ppo``), loaded on first use."""
+
+    path: str = ""
+    """Policy folder holding model.zip, vecnormalize.pkl and policy.json."""
+    name: ClassVar[str] = "ppo"
+    _policy: list = field(default_factory=list, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not self.path:
+            raise ConfigError("the ppo controller needs a policy folder: 'ppo:DIR'")
+
+    @property
+    def policy(self):
+        if not self._policy:
+            from agents.policy import load_policy
+
+            self._policy.append(load_policy(self.path))
+        return self._policy[0]
+
+    def act(self, obs, info):
+        return self.policy.act(obs, info)
+
+    def env_kwargs(self):
+        return self.policy.env_kwargs()
+
+    def check_env(self, env) -> None:
+        self.policy.check_env(env)
+
+
+#: Controller name -> class.
+CONTROLLERS: dict[str, type[Controller]] = {
+    c.name: c for c in (FullSpeed, FixedSpeed, SSM, ForecastYield, PPOController)
+}
+#: The controllers whose parameter sweep needs no trained model.
+SCRIPTED = ("full_speed", "fixed_speed", "ssm", "forecast_yield")
+
+
+def controller_class(name: str) -> type[Controller]:
+    if name not in CONTROLLERS:
+        raise ConfigError(f"unknown controller {name!r}; valid: {choices(CONTROLLERS)}")
+    return CONTROLLERS[name]
+
+
+def _param_fields(cls: type[Controller]):
+    return [f for f in fields(cls) if f.init]
+
+
+def make_controller(name: str, **params: Any) -> Controller:
+    """Build a controller by name; unknown names or parameters are a :class:`ConfigError`."""
+    cls = controller_class(name)
+    valid = {f.name: f for f in _param_fields(cls)}
+    unknown = set(params) - set(valid)
+    if unknown:
+        raise ConfigError(f"controller {name!r} has no parameter(s) {choices(unknown)}; valid: "
+                          f"{choices(valid) if valid else 'none'}")
+    typed = {k: _coerce(name, valid[k], v) for k, v in params.items()}
+    return cls(**typed)
+
+
+def _coerce(controller: str, f, value: Any) -> Any:
+    kind = type(f.default)
+    if kind is str or isinstance(value, kind):
+        return value if kind is not float else float(value)
+    try:
+        return kind(value)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"controller {controller!r} parameter {f.name!r} must be a "
+                          f"{kind.__name__}, got {value!r}") from exc
+
+
+def parse_spec(spec: str) -> tuple[str, dict[str, str]]:
+    """Split ``"name:v1,v2"`` or ``"name:key=v,key=v"`` into the name and its parameters.
+
+    ``ppo:DIR`` takes everything after the colon as the folder, so paths may hold commas.
+    """
+    if not isinstance(spec, str) or not spec:
+        raise ConfigError(f"a controller spec must be a non-empty string, got {spec!r}")
+    name, _, rest = spec.partition(":")
+    cls = controller_class(name)
+    if not rest:
+        return name, {}
+    if cls is PPOController:
+        return name, {"path": rest[5:] if rest.startswith("path=") else rest}
+    names = [f.name for f in _param_fields(cls)]
+    params: dict[str, str] = {}
+    for i, item in enumerate(rest.split(",")):
+        key, eq, value = item.partition("=")
+        if not eq:
+            if i >= len(names):
+                raise ConfigError(f"too many values in controller spec {spec!r}; {name!r} takes "
+                                  f"{choices(names) if names else 'none'}")
+            key, value = names[i], item
+        params[key.strip()] = value.strip()
+    return name, params
+
+
+def from_spec(spec: str) -> Controller:
+    """Controller from a spec string (see the module docstring)."""
+    name, params = parse_spec(spec)
+    return make_controller(name, **params)
+
+
+def sweep(name: str) -> list[Controller]:
+    """The default parameter sweep of controller ``name`` (one controller per point)."""
+    cls = controller_class(name)
+    if cls is PPOController:
+        raise ConfigError("the ppo controller has no default sweep: give policy folders")
+    return [make_controller(name, **point) for point in cls.SWEEP]

@@ -1,0 +1,312 @@
+"""Safety-vs-throughput curves: sweep each controller's knob over held-out operator episodes.
+
+For every controller point (e.g. ``fixed_speed:speed=0.4``) the runner plays the same seeded
+episodes: procedural operators from the ``test`` seed split (never used in training, see
+:data:`agents.wrappers.SEED_SPLITS`) plus any recorded clips given as motion specs. Each episode
+gives a row of ``episodes.csv``; :func:`summarise` turns those into ``curves.csv`` (mean and
+percentile-bootstrap 95% CI per point, Pareto front marked) and :func:`plot_curves` draws
+``curves.png`` from that file alone, so a figure can always be redrawn from saved results.
+
+Throughput is completed pick-and-place cycles per minute of episode time; collisions per hour
+count contact onsets (each one triggers the robot's 1 s protective stop).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from collections import OrderedDict
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.controllers import PPOController, SCRIPTED, controller_class, from_spec, sweep
+from agents.stats import bootstrap_ci, pareto_front
+from agents.wrappers import split_motion
+from hrc_env.errors import ConfigError
+
+EPISODES_FILE = "episodes.csv"
+CURVES_FILE = "curves.csv"
+PLOT_FILE = "curves.png"
+#: Per-episode metrics summarised per point (mean, CI low, CI high).
+METRICS = ("throughput_cpm", "collisions_per_hour", "min_separation_m", "time_stopped_s",
+           "safety_interventions", "episode_cost")
+#: Envs a worker keeps built (tasks arrive grouped by point, so two avoid most rebuilds).
+_ENV_CACHE_SIZE = 2
+
+
+@dataclass(frozen=True)
+class CurveConfig:
+    """What to sweep and on which operators."""
+
+    out: str
+    """Output folder for episodes.csv, curves.csv and curves.png."""
+    episodes: int = 5
+    """Procedural test-split operators per point (seeded; the same for every point)."""
+    motions: tuple[str, ...] = ()
+    """Extra operator motion specs (recorded clips), one episode each per point."""
+    controllers: tuple[str, ...] = SCRIPTED
+    """Controller names (their default sweep) or specs with values (one point each)."""
+    policies: tuple[str, ...] = ()
+    """PPO policy folders, one point each on the ``ppo`` curve."""
+    seconds: float = 60.0
+    """Episode length, s of operator time (clips shorter than this end with the clip)."""
+    workers: int = 1
+    """Episode processes (spawn); 1 runs in this process."""
+    seed: int = 0
+    """Index of the first test-split operator and first reset seed."""
+    progress: bool = True
+    """Show a tqdm progress bar."""
+
+    def __post_init__(self) -> None:
+        if self.episodes < 0 or (self.episodes == 0 and not self.motions):
+            raise ConfigError("episodes must be >= 1, or 0 with recorded --motion clips")
+        if not (math.isfinite(self.seconds) and self.seconds > 0):
+            raise ConfigError(f"seconds must be > 0, got {self.seconds!r}")
+        if self.workers < 1:
+            raise ConfigError(f"workers must be >= 1, got {self.workers!r}")
+
+
+@dataclass(frozen=True)
+class EpisodeTask:
+    """One episode to run (picklable: workers rebuild the controller from its spec)."""
+
+    curve: str
+    point: str
+    motion: str
+    seed: int
+    seconds: float
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """One row of ``episodes.csv``."""
+
+    curve: str
+    point: str
+    motion: str
+    seed: int
+    duration_s: float
+    steps: int
+    cycles: int
+    throughput_cpm: float
+    collisions: int
+    collisions_per_hour: float
+    min_separation_m: float
+    time_stopped_s: float
+    safety_interventions: int
+    episode_cost: float
+    sim_steps_per_s: float
+
+
+def points(cfg: CurveConfig) -> list[tuple[str, str]]:
+    """``(curve, point spec)`` of every point to evaluate."""
+    out = []
+    for item in cfg.controllers:
+        name = item.partition(":")[0]
+        controller_class(name)  # unknown names fail here, before any episode runs
+        if ":" in item:
+            out.append((name, from_spec(item).spec))
+        elif name == "ppo":
+            raise ConfigError("give PPO policies as --policy DIR (or a controller 'ppo:DIR')")
+        else:
+            out += [(name, c.spec) for c in sweep(name)]
+    out += [("ppo", PPOController(path=p).spec) for p in cfg.policies]
+    return out
+
+
+def tasks(cfg: CurveConfig) -> list[EpisodeTask]:
+    """Every episode of the sweep, grouped by point."""
+    from hrc_env.motion import expand
+
+    motions = [split_motion("test", cfg.seed + i) for i in range(cfg.episodes)]
+    motions += [spec for m in cfg.motions for spec in expand(m)]
+    return [EpisodeTask(curve, point, motion, cfg.seed + i, cfg.seconds)
+            for curve, point in points(cfg) for i, motion in enumerate(motions)]
+
+
+def episode_steps(seconds: float, env_kwargs: dict[str, Any]) -> int:
+    """Env steps in ``seconds`` of operator time for an env made with ``env_kwargs``."""
+    from hrc_env.config import EnvConfig
+
+    return max(int(round(seconds / env_kwargs.get("frame_dt", EnvConfig.frame_dt))), 1)
+
+
+_WORKER_ENVS: OrderedDict = OrderedDict()
+
+
+def _worker_init() -> None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def _env_for(point: str, seconds: float):
+    """The (controller, env) for a point, built once per worker and kept in a small cache."""
+    import gymnasium as gym
+
+    from hrc_env import ENV_ID
+
+    key = (point, seconds)
+    if key not in _WORKER_ENVS:
+        controller = from_spec(point)
+        kwargs = controller.env_kwargs()
+        env = gym.make(ENV_ID, max_episode_steps=episode_steps(seconds, kwargs), **kwargs)
+        controller.check_env(env)
+        _WORKER_ENVS[key] = (controller, env)
+        while len(_WORKER_ENVS) > _ENV_CACHE_SIZE:
+            _WORKER_ENVS.popitem(last=False)[1][1].close()
+    _WORKER_ENVS.move_to_end(key)
+    return _WORKER_ENVS[key]
+
+
+def run_episode(task: EpisodeTask) -> EpisodeResult:
+    """Play one episode and measure it (called in worker processes)."""
+    controller, env = _env_for(task.point, task.seconds)
+    obs, info = env.reset(seed=task.seed, options={"motion": task.motion})
+    min_sep, cost, steps, step_time = info["min_separation_m"], 0.0, 0, 0.0
+    done = False
+    while not done:
+        action = controller.act(obs, info)
+        t0 = time.perf_counter()
+        obs, _, terminated, truncated, info = env.step(action)
+        step_time += time.perf_counter() - t0
+        steps += 1
+        min_sep = min(min_sep, info["min_separation_m"])
+        cost += info["cost"]
+        done = terminated or truncated
+    duration = steps * env.unwrapped.config.frame_dt
+    return EpisodeResult(
+        curve=task.curve, point=task.point, motion=task.motion, seed=task.seed,
+        duration_s=duration, steps=steps, cycles=int(info["cycles_completed"]),
+        throughput_cpm=info["cycles_completed"] / (duration / 60.0),
+        collisions=int(info["collisions"]),
+        collisions_per_hour=info["collisions"] / (duration / 3600.0),
+        min_separation_m=float(min_sep), time_stopped_s=float(info["time_stopped_s"]),
+        safety_interventions=int(info.get("safety_interventions", 0)), episode_cost=cost,
+        sim_steps_per_s=steps / step_time if step_time > 0 else 0.0,
+    )
+
+
+def run_curves(cfg: CurveConfig) -> Path:
+    """Run every episode of the sweep, write episodes.csv, curves.csv and curves.png."""
+    import multiprocessing as mp
+
+    from tqdm import tqdm
+
+    todo = tasks(cfg)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "curves_config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
+    bar = tqdm(total=len(todo), desc="episodes", unit="ep", disable=not cfg.progress)
+    results = []
+    if cfg.workers == 1:
+        for task in todo:
+            results.append(run_episode(task))
+            bar.update()
+    else:
+        with mp.get_context("spawn").Pool(cfg.workers, initializer=_worker_init) as pool:
+            for result in pool.imap_unordered(run_episode, todo):
+                results.append(result)
+                bar.update()
+    bar.close()
+    order = {(t.point, t.motion, t.seed): i for i, t in enumerate(todo)}
+    results.sort(key=lambda r: order[(r.point, r.motion, r.seed)])
+    write_episodes(out / EPISODES_FILE, results)
+    summarise(out)
+    plot_curves(out)
+    return out
+
+
+def write_episodes(path: Path, results: list[EpisodeResult]) -> None:
+    names = [f.name for f in fields(EpisodeResult)]
+    with open(path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=names)
+        writer.writeheader()
+        for r in results:
+            writer.writerow(asdict(r))
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    if not path.is_file():
+        raise ConfigError(f"{path} does not exist; run 'chico-hrc eval curves' first")
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def summarise(out: str | Path) -> list[dict[str, Any]]:
+    """Per-point means and bootstrap CIs from ``out/episodes.csv``, written to ``curves.csv``."""
+    out = Path(out)
+    rows = read_csv(out / EPISODES_FILE)
+    if not rows:
+        raise ConfigError(f"{out / EPISODES_FILE} holds no episodes")
+    groups: OrderedDict[tuple[str, str], list[dict[str, str]]] = OrderedDict()
+    for row in rows:
+        groups.setdefault((row["curve"], row["point"]), []).append(row)
+    summary = []
+    for (curve, point), members in groups.items():
+        entry: dict[str, Any] = {"curve": curve, "point": point, "episodes": len(members),
+                                 "hours": sum(float(m["duration_s"]) for m in members) / 3600.0}
+        for metric in METRICS:
+            est = bootstrap_ci([float(m[metric]) for m in members])
+            entry[metric], entry[f"{metric}_low"], entry[f"{metric}_high"] = \
+                est.mean, est.low, est.high
+        summary.append(entry)
+    front = pareto_front([s["throughput_cpm"] for s in summary],
+                         [s["collisions_per_hour"] for s in summary])
+    for entry, on_front in zip(summary, front):
+        entry["pareto"] = bool(on_front)
+    with open(out / CURVES_FILE, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(summary[0]))
+        writer.writeheader()
+        writer.writerows(summary)
+    return summary
+
+
+def plot_curves(out: str | Path) -> Path:
+    """Draw ``out/curves.png`` from ``out/curves.csv``: collisions per hour vs throughput."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out)
+    rows = read_csv(out / CURVES_FILE)
+    if not rows:
+        raise ConfigError(f"{out / CURVES_FILE} holds no points")
+    val = {k: np.array([float(r[k]) for r in rows])
+           for k in ("throughput_cpm", "throughput_cpm_low", "throughput_cpm_high",
+                     "collisions_per_hour", "collisions_per_hour_low", "collisions_per_hour_high")}
+    curves = np.array([r["curve"] for r in rows])
+    pareto = np.array([r["pareto"] == "True" for r in rows])
+    fig, ax = plt.subplots(figsize=(7, 5), dpi=120)
+    for curve in dict.fromkeys(curves):
+        idx = np.flatnonzero(curves == curve)
+        idx = idx[np.argsort(val["throughput_cpm"][idx])]
+        x, y = val["throughput_cpm"][idx], val["collisions_per_hour"][idx]
+        xerr = np.stack([x - val["throughput_cpm_low"][idx], val["throughput_cpm_high"][idx] - x])
+        yerr = np.stack([y - val["collisions_per_hour_low"][idx],
+                         val["collisions_per_hour_high"][idx] - y])
+        ax.errorbar(x, y, xerr=xerr, yerr=yerr, marker="o", capsize=3, label=curve)
+    front = np.flatnonzero(pareto)
+    front = front[np.argsort(val["throughput_cpm"][front])]
+    ax.plot(val["throughput_cpm"][front], val["collisions_per_hour"][front], "k--", lw=1,
+            zorder=0, label="Pareto front")
+    ax.scatter(val["throughput_cpm"][front], val["collisions_per_hour"][front], s=160,
+               facecolors="none", edgecolors="k", zorder=3)
+    ax.set_xlabel("throughput (cycles per minute)")
+    ax.set_ylabel("collisions per hour")
+    ax.set_title("CHICO-HRC-v0: safety vs throughput (mean, 95% bootstrap CI)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    path = out / PLOT_FILE
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -1,0 +1,147 @@
+"""Controllers, their registry and spec strings, and the agents' env wrappers, on the real env."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import hrc_env  # noqa: F401  registers CHICO-HRC-v0
+from agents.controllers import (CONTROLLERS, SCRIPTED, FixedSpeed, ForecastYield,
+                                from_spec, make_controller, parse_spec, sweep)
+from agents.wrappers import SEED_SPLITS, CostPenalty, ProceduralSplit, split_motion
+from hrc_env.config import RewardConfig
+from hrc_env.errors import ConfigError
+
+MOTION = "procedural:place-hp:3"
+
+
+def test_unknown_controller_lists_valid_names():
+    with pytest.raises(ConfigError) as err:
+        make_controller("warp_speed")
+    for name in CONTROLLERS:
+        assert repr(name) in str(err.value)
+
+
+def test_unknown_parameter_lists_valid_ones():
+    with pytest.raises(ConfigError, match="'slowdown', 'threshold'"):
+        make_controller("forecast_yield", treshold=0.1)
+
+
+@pytest.mark.parametrize("spec, expected", [
+    ("fixed_speed:0.5", FixedSpeed(0.5)),
+    ("fixed_speed:speed=0.25", FixedSpeed(0.25)),
+    ("forecast_yield:0.2,0.4", ForecastYield(0.2, 0.4)),
+    ("forecast_yield:slowdown=0.1,threshold=0.3", ForecastYield(0.3, 0.1)),
+    ("forecast_yield:threshold=0.3,forecaster=oracle", ForecastYield(0.3, 0.3, "oracle")),
+])
+def test_spec_strings(spec, expected):
+    controller = from_spec(spec)
+    assert controller == expected
+    assert from_spec(controller.spec) == controller  # spec round trip
+
+
+def test_ppo_spec_keeps_the_whole_path():
+    assert parse_spec("ppo:runs/a,b=c") == ("ppo", {"path": "runs/a,b=c"})
+
+
+@pytest.mark.parametrize("spec", ["fixed_speed:1.5", "fixed_speed:abc", "fixed_speed:nan",
+                                  "ssm:-0.1", "forecast_yield:0.1,2", "full_speed:1",
+                                  "forecast_yield:0.1,0.2,sesgcn,4", "ppo", ""])
+def test_bad_specs_are_config_errors(spec):
+    with pytest.raises(ConfigError):
+        from_spec(spec)
+
+
+def test_every_scripted_controller_sweeps_valid_points():
+    for name in SCRIPTED:
+        points = sweep(name)
+        assert points and all(p.name == name for p in points)
+        for p in points:
+            p.env_kwargs()  # builds the safety configs, which validate themselves
+    assert len({p.threshold for p in sweep("forecast_yield")}) > 1
+
+
+def _run(controller, steps=25, **extra):
+    env = gym.make("CHICO-HRC-v0", motion=MOTION, **controller.env_kwargs(), **extra)
+    controller.check_env(env)
+    obs, info = env.reset(seed=0)
+    infos = []
+    for _ in range(steps):
+        obs, _, _, _, info = env.step(controller.act(obs, info))
+        infos.append(info)
+    env.close()
+    return infos
+
+
+def test_fixed_speed_executes_its_speed_without_safety():
+    infos = _run(make_controller("fixed_speed", speed=0.4))
+    assert all(i["speed_command"] == pytest.approx(0.4) for i in infos)
+    assert infos[-1]["safety_mode"] == "nominal"
+
+
+def test_full_speed_commands_one():
+    infos = _run(make_controller("full_speed"))
+    assert all(i["speed_command"] == 1.0 for i in infos)
+
+
+def test_ssm_controller_drives_an_ssm_env():
+    controller = make_controller("ssm", margin=0.3)
+    assert controller.env_kwargs()["ssm"].slow_margin == 0.3
+    infos = _run(controller)
+    assert infos[-1]["safety_mode"] in ("nominal", "slow", "stop")
+    assert "forecast_alarm" not in infos[-1] or not infos[-1]["forecast_alarm"]
+
+
+def test_forecast_yield_configures_detector_and_shield():
+    controller = make_controller("forecast_yield", threshold=0.2, slowdown=0.25,
+                                 forecaster="const_velocity")
+    kwargs = controller.env_kwargs()
+    assert kwargs["safety"] == "forecast" and kwargs["detector"].threshold == 0.2
+    assert kwargs["shield"].slow_cap == 0.25
+    infos = _run(controller)
+    assert "forecast_alarm" in infos[-1]
+    # the shield only lowers the speed: executed <= commanded, and 'slow' means <= the cap
+    for i in infos:
+        assert i["speed_scale"] <= i["speed_command"] + 1e-12
+        if i["safety_mode"] == "slow":
+            assert i["speed_scale"] <= 0.25 + 1e-12
+
+
+def test_cost_penalty_equals_reward_config_cost_weight():
+    """CostPenalty(w) on cost_weight 0 gives exactly the reward of RewardConfig(cost_weight=w)."""
+    w = 2.5
+    near = "procedural:hammer:1"  # the operator's forearm comes within 10 cm of the tool
+    a = CostPenalty(gym.make("CHICO-HRC-v0", motion=near), cost_weight=w)
+    b = gym.make("CHICO-HRC-v0", motion=near, reward=RewardConfig(cost_weight=w))
+    a.reset(seed=1)
+    b.reset(seed=1)
+    costs, total = [], 0.0
+    for _ in range(150):
+        _, ra, _, _, ia = a.step(np.ones(1, np.float32))
+        _, rb, _, _, _ = b.step(np.ones(1, np.float32))
+        assert ra == pytest.approx(rb, abs=1e-12)
+        costs.append(ia["cost"])
+        total += ia["cost"]
+    assert sum(costs) > 0, "the test motion must come near the robot to test anything"
+    assert ia["episode_cost"] == pytest.approx(total)
+    assert ia["episode_min_separation_m"] <= ia["min_separation_m"]
+    with pytest.raises(ConfigError):
+        a.set_cost_weight(-1.0)
+
+
+def test_procedural_split_keeps_seeds_in_range():
+    env = ProceduralSplit(gym.make("CHICO-HRC-v0"), split="train")
+    low, high = SEED_SPLITS["train"]
+    seen = []
+    for seed in range(3):
+        _, info = env.reset(seed=seed)
+        source, action, s = info["motion"].split(":")
+        assert source == "procedural" and low <= int(s) < high
+        seen.append(info["motion"])
+    assert len(set(seen)) == 3
+    assert env.reset(seed=0)[1]["motion"] == seen[0]  # seeded: repeatable
+    test_low, _ = SEED_SPLITS["test"]
+    assert int(split_motion("test", 0).rsplit(":", 1)[1]) >= test_low
+    with pytest.raises(ConfigError, match="'test', 'train', 'validation'"):
+        ProceduralSplit(gym.make("CHICO-HRC-v0"), split="holdout")

@@ -1,0 +1,202 @@
+"""PPO training smoke runs: train a few hundred steps, save, reload with VecNormalize, evaluate;
+bad policy folders; interrupt and resume; the Lagrangian multiplier; the zoo YAML."""
+
+from __future__ import annotations
+
+import pickle
+import shutil
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+import yaml
+
+import hrc_env  # noqa: F401
+from agents.controllers import from_spec
+from agents.lagrange import LagrangeConfig
+from agents.policy import PolicyError, load_policy
+from agents.ppo import (TrainConfig, default_hyperparams_path, latest_checkpoint,
+                        load_hyperparams, train)
+from agents.wrappers import CostPenalty, ProceduralSplit
+from hrc_env.errors import ConfigError
+
+torch.set_num_threads(1)
+FAST = "const_velocity"  # real forecaster without weights to load: keeps the tests fast
+
+
+@pytest.fixture(scope="module")
+def tiny_yaml(tmp_path_factory):
+    """The shipped hyperparameters with rollouts and updates shrunk to test size."""
+    data = yaml.safe_load(default_hyperparams_path().read_text())
+    data["CHICO-HRC-v0"].update(n_steps=64, batch_size=64, n_epochs=1,
+                                policy_kwargs={"net_arch": [32, 32]})
+    path = tmp_path_factory.mktemp("hp") / "ppo.yml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _cfg(out, tiny_yaml, **kw):
+    base = dict(out=str(out), timesteps=256, n_envs=1, config=str(tiny_yaml), episode_steps=48,
+                forecaster=FAST, eval_freq=128, eval_episodes=1, checkpoint_freq=128,
+                progress_bar=False)
+    return TrainConfig(**{**base, **kw})
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, tiny_yaml):
+    out = tmp_path_factory.mktemp("ppo") / "run"
+    return train(_cfg(out, tiny_yaml))
+
+
+def test_shipped_hyperparams_are_zoo_format():
+    hp = load_hyperparams()
+    assert hp.policy == "MlpPolicy" and hp.normalize == {"norm_obs": True, "norm_reward": True}
+    assert hp.env_kwargs["safety"] == "forecast"
+    names = [n for n, _ in hp.env_wrapper]
+    assert names == ["agents.wrappers.ProceduralSplit", "agents.wrappers.CostPenalty"]
+    assert {"n_steps", "batch_size", "gamma"} <= set(hp.ppo_kwargs)
+
+
+def test_bad_hyperparams(tmp_path):
+    path = tmp_path / "bad.yml"
+    path.write_text("CHICO-HRC-v0:\n  n_stepz: 5\n")
+    with pytest.raises(ConfigError, match="n_stepz"):
+        load_hyperparams(path)
+    path.write_text("Other-v0:\n  n_steps: 5\n")
+    with pytest.raises(ConfigError, match="Other-v0"):
+        load_hyperparams(path)
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_hyperparams(tmp_path / "missing.yml")
+
+
+def test_train_writes_a_complete_run(trained):
+    out = trained.out
+    assert trained.timesteps >= 256 and trained.steps_per_s > 0
+    for f in ("model.zip", "vecnormalize.pkl", "policy.json", "train_summary.json",
+              "eval/evaluations.npz", "logs/progress.csv"):
+        assert (out / f).is_file(), f
+    assert list((out / "logs").glob("events.out.tfevents.*"))
+    header = (out / "monitor" / "env0.monitor.csv").read_text().splitlines()[1]
+    for key in ("episode_cost", "collisions", "cycles_completed", "episode_min_separation_m"):
+        assert key in header
+    progress = (out / "logs" / "progress.csv").read_text().splitlines()[0]
+    assert "safety/episode_cost" in progress and "time/collect_steps_per_s" in progress
+    assert latest_checkpoint(out)[0] >= 128
+
+
+def test_policy_reloads_with_its_normalisation_and_acts(trained):
+    env = gym.make("CHICO-HRC-v0", motion="procedural:lift:5", max_episode_steps=20,
+                   **from_spec(f"ppo:{trained.out}").env_kwargs())
+    policy = load_policy(trained.out, env)
+    with open(trained.out / "vecnormalize.pkl", "rb") as fh:
+        saved = pickle.load(fh)
+    np.testing.assert_array_equal(policy.normalizer.obs_rms.mean, saved.obs_rms.mean)
+    assert saved.obs_rms.count > 256  # statistics were really collected
+    obs, info = env.reset(seed=0)
+    raw = policy.model.predict(saved.normalize_obs(obs), deterministic=True)[0]
+    np.testing.assert_array_equal(policy.act(obs, info), raw)
+    controller = from_spec(f"ppo:{trained.out}")
+    controller.check_env(env)
+    done = False
+    while not done:
+        obs, _, term, trunc, info = env.step(controller.act(obs, info))
+        assert -1.0 <= info["speed_command"] * 2 - 1 <= 1.0
+        done = term or trunc
+    assert info["frame"] > 0
+
+
+def _copy(trained, tmp_path):
+    dst = tmp_path / "policy"
+    shutil.copytree(trained.out, dst, ignore=shutil.ignore_patterns("checkpoints", "monitor",
+                                                                    "logs", "eval"))
+    return dst
+
+
+def test_missing_vecnormalize_is_a_clear_error(trained, tmp_path):
+    dst = _copy(trained, tmp_path)
+    (dst / "vecnormalize.pkl").unlink()
+    with pytest.raises(PolicyError, match="vecnormalize.pkl is missing"):
+        load_policy(dst)
+
+
+def test_mismatched_vecnormalize_is_a_clear_error(trained, tmp_path):
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    dst = _copy(trained, tmp_path)
+    # statistics of another run: an env without forecast observations
+    other = VecNormalize(DummyVecEnv([lambda: gym.make("CHICO-HRC-v0", safety="none")]))
+    n = other.observation_space.shape[0]
+    other.save(str(dst / "vecnormalize.pkl"))
+    other.close()
+    with pytest.raises(PolicyError, match=rf"shape \({n},\).*expects \(1596,\)"):
+        load_policy(dst)
+    (dst / "vecnormalize.pkl").write_bytes(b"not a pickle")
+    with pytest.raises(PolicyError, match="cannot read VecNormalize"):
+        load_policy(dst)
+
+
+def test_observation_space_mismatch_is_a_clear_error(trained):
+    env = gym.make("CHICO-HRC-v0", safety="none")
+    with pytest.raises(PolicyError, match="observation-space mismatch"):
+        load_policy(trained.out, env)
+    with pytest.raises(ConfigError):  # PolicyError is a ConfigError
+        from_spec(f"ppo:{trained.out}").check_env(env)
+
+
+def test_missing_folder_or_model(tmp_path):
+    with pytest.raises(PolicyError, match="does not exist"):
+        load_policy(tmp_path / "nope")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(PolicyError, match="model.zip, policy.json"):
+        load_policy(tmp_path / "empty")
+
+
+class _Interrupt:
+    """An SB3 callback that presses Ctrl-C once training passes ``at`` steps."""
+
+    def __new__(cls, at):
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        class Interrupt(BaseCallback):
+            def _on_step(self):
+                if self.num_timesteps >= at:
+                    raise KeyboardInterrupt
+                return True
+
+        return Interrupt()
+
+
+def test_interrupted_run_keeps_checkpoint_and_resumes(tmp_path, tiny_yaml):
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        train(_cfg(out, tiny_yaml, eval_freq=0, checkpoint_freq=10_000), callbacks=(_Interrupt(100),))
+    steps, model, stats = latest_checkpoint(out)
+    assert steps == 100 and model.is_file() and stats.is_file()
+    result = train(_cfg(out, tiny_yaml, eval_freq=0, resume=True, timesteps=192))
+    assert result.resumed_from == 100 and result.timesteps >= 192
+    assert load_policy(out).metadata.train["timesteps"] == result.timesteps
+    with pytest.raises(ConfigError, match="nothing to resume"):
+        train(_cfg(tmp_path / "fresh", tiny_yaml, resume=True))
+
+
+def test_lagrangian_multiplier_learns_from_episode_costs(tmp_path, tiny_yaml):
+    out = tmp_path / "lag"
+    # cost limit 0 and an operator that touches the robot at rest: the multiplier must rise
+    result = train(_cfg(out, tiny_yaml, lagrangian=True, eval_freq=0, episode_steps=32,
+                        lagrange=LagrangeConfig(cost_limit=0.0, init=0.001, lr=0.05),
+                        motion=("procedural:polish:1",)))  # in contact from frame 0
+    assert (out / "lagrange.json").is_file()
+    assert result.cost_weight > 0.001
+    assert load_policy(out).metadata.train["cost_weight"] == pytest.approx(result.cost_weight)
+
+
+def test_cost_weight_override_reaches_the_env(tmp_path, tiny_yaml):
+    from agents.ppo import _env_setup
+
+    hp = load_hyperparams(tiny_yaml)
+    _, wrappers = _env_setup(_cfg(tmp_path, tiny_yaml, cost_weight=3.0), hp)
+    assert dict(wrappers)["agents.wrappers.CostPenalty"] == {"cost_weight": 3.0}
+    _, wrappers = _env_setup(_cfg(tmp_path, tiny_yaml, motion=("procedural:lift:1",)), hp)
+    assert "agents.wrappers.ProceduralSplit" not in dict(wrappers)
+    assert CostPenalty and ProceduralSplit  # the names the YAML refers to exist
