@@ -248,9 +248,11 @@ class ChicoHRCEnv(gym.Env):
         spec = candidates[int(self.np_random.integers(len(candidates)))]
         if isinstance(spec, motion_sources.Motion):
             return spec
-        if spec.startswith("procedural:") and spec.count(":") == 1:
-            spec = f"{spec}:{int(self.np_random.integers(2**31 - 1))}"
-        if spec not in self._motion_cache:
+        if spec.startswith("procedural:"):  # generated in ~10 ms: not cached
+            if spec.count(":") == 1:
+                spec = f"{spec}:{int(self.np_random.integers(2**31 - 1))}"
+            return motion_sources.load(spec)
+        if spec not in self._motion_cache:  # recorded files are read once per env
             self._motion_cache[spec] = motion_sources.load(spec)
         return self._motion_cache[spec]
 

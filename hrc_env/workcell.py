@@ -26,8 +26,9 @@ class Workcell:
     """Robot base on the bench top, 7 cm in from its +x end."""
     robot_yaw: float = np.pi
     """Robot base rotation about z: pi points its x axis along -x, over the bench."""
-    operator_position: tuple[float, float] = (-0.05, -0.62)
-    """Floor point under the operator's pelvis in the default placement."""
+    operator_position: tuple[float, float] = (-0.05, -0.52)
+    """Floor point under the operator's pelvis in the default placement: 22 cm behind the bench
+    edge, where a person stands to work on a bench without leaning far."""
     operator_yaw: float = np.pi / 2
     """Direction the operator faces (angle of the facing vector from +x): +y, over the bench."""
     shelf_height: float = 1.70

@@ -223,7 +223,7 @@ def gripping(m) -> float:
 def test_polishing_bends_over_the_tile(clips):
     for s in SEEDS:
         lean = trunk_lean(clips[("polish", s)])
-        assert np.median(lean) > np.deg2rad(30)
+        assert np.median(lean) > np.deg2rad(25)  # operator 22 cm behind the bench edge
         assert np.median(lean) > np.median(trunk_lean(clips[("lift", s)]))
 
 
