@@ -52,7 +52,7 @@ def _eval_curves(args: argparse.Namespace) -> int:
         out=args.out, episodes=args.episodes, motions=tuple(args.motion or ()),
         controllers=_csv_list(args.controllers) if args.controllers else CurveConfig.controllers,
         policies=tuple(args.policy or ()), seconds=args.seconds, workers=args.workers,
-        seed=args.seed, progress=not args.no_progress,
+        seed=args.seed, forecaster=args.forecaster, progress=not args.no_progress,
     )
     out = run_curves(cfg)
     print(json.dumps({"episodes": str(out / "episodes.csv"), "curves": str(out / "curves.csv"),
@@ -130,6 +130,8 @@ def register(groups) -> None:
     p.add_argument("--seconds", type=float, default=60.0, help="episode length (default 60 s)")
     p.add_argument("--workers", type=int, default=1, help="episode processes (default 1)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--forecaster", help="forecaster of the default forecast_yield sweep "
+                   "(default sesgcn)")
     p.add_argument("--replot", action="store_true",
                    help="only redo curves.csv and curves.png from DIR/episodes.csv")
     p.add_argument("--no-progress", action="store_true")

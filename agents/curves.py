@@ -60,6 +60,8 @@ class CurveConfig:
     """Episode processes (spawn); 1 runs in this process."""
     seed: int = 0
     """Index of the first test-split operator and first reset seed."""
+    forecaster: str | None = None
+    """Forecaster of the default ``forecast_yield`` sweep; None: the controller's (sesgcn)."""
     progress: bool = True
     """Show a tqdm progress bar."""
 
@@ -114,6 +116,9 @@ def points(cfg: CurveConfig) -> list[tuple[str, str]]:
             out.append((name, from_spec(item).spec))
         elif name == "ppo":
             raise ConfigError("give PPO policies as --policy DIR (or a controller 'ppo:DIR')")
+        elif name == "forecast_yield" and cfg.forecaster is not None:
+            out += [(name, from_spec(f"{c.spec},forecaster={cfg.forecaster}").spec)
+                    for c in sweep(name)]
         else:
             out += [(name, c.spec) for c in sweep(name)]
     out += [("ppo", PPOController(path=p).spec) for p in cfg.policies]

@@ -1,0 +1,111 @@
+"""Safety-vs-throughput curves: a small real sweep, CSV contents, re-plotting, CLI errors."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+import torch
+
+from agents.curves import CurveConfig, plot_curves, points, run_curves, summarise, tasks
+from agents.wrappers import SEED_SPLITS
+from hrc_env.cli import main
+from hrc_env.errors import ConfigError
+
+torch.set_num_threads(1)
+
+
+def _rows(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.fixture(scope="module")
+def sweep_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("curves")
+    cfg = CurveConfig(out=str(out), episodes=2, seconds=2.0, progress=False,
+                      controllers=("full_speed", "fixed_speed:0.3",
+                                   "forecast_yield:0.13,0.3,forecaster=const_velocity"))
+    run_curves(cfg)
+    return out
+
+
+def test_sweep_writes_episodes_curves_and_plot(sweep_dir):
+    episodes = _rows(sweep_dir / "episodes.csv")
+    assert len(episodes) == 3 * 2
+    for row in episodes:
+        low, high = SEED_SPLITS["test"]
+        assert low <= int(row["motion"].rsplit(":", 1)[1]) < high  # held-out operators
+        assert float(row["duration_s"]) == pytest.approx(2.0)
+        assert float(row["collisions_per_hour"]) == pytest.approx(
+            int(row["collisions"]) / (2.0 / 3600))
+    # every point sees the same operators in the same order
+    by_point = {}
+    for row in episodes:
+        by_point.setdefault(row["point"], []).append(row["motion"])
+    assert len({tuple(v) for v in by_point.values()}) == 1
+    curves = _rows(sweep_dir / "curves.csv")
+    assert [c["curve"] for c in curves] == ["full_speed", "fixed_speed", "forecast_yield"]
+    for c in curves:
+        assert float(c["throughput_cpm_low"]) <= float(c["throughput_cpm"]) \
+            <= float(c["throughput_cpm_high"])
+    assert any(c["pareto"] == "True" for c in curves)
+    assert (sweep_dir / "curves.png").stat().st_size > 10_000
+
+
+def test_summary_recomputed_from_episodes_and_replot(sweep_dir):
+    before = (sweep_dir / "curves.csv").read_text()
+    (sweep_dir / "curves.png").unlink()
+    summary = summarise(sweep_dir)
+    assert (sweep_dir / "curves.csv").read_text() == before  # a pure function of episodes.csv
+    ep = _rows(sweep_dir / "episodes.csv")
+    full = [float(r["throughput_cpm"]) for r in ep if r["point"] == "full_speed"]
+    assert summary[0]["throughput_cpm"] == pytest.approx(np.mean(full))
+    assert plot_curves(sweep_dir).is_file()
+
+
+def test_points_and_tasks():
+    cfg = CurveConfig(out="x", episodes=3, controllers=("fixed_speed", "ssm:0.3"),
+                      policies=("runs/a",), motions=("procedural:lift:7",))
+    pts = points(cfg)
+    assert [c for c, _ in pts] == ["fixed_speed"] * 4 + ["ssm", "ppo"]
+    assert pts[-1] == ("ppo", "ppo:path=runs/a")
+    todo = tasks(cfg)
+    assert len(todo) == len(pts) * 4 and todo[3].motion == "procedural:lift:7"
+    fc = CurveConfig(out="x", controllers=("forecast_yield",), forecaster="oracle")
+    assert all(p.endswith("forecaster=oracle") for _, p in points(fc))
+
+
+def test_bad_curve_configs():
+    with pytest.raises(ConfigError, match="unknown controller 'nope'"):
+        points(CurveConfig(out="x", controllers=("nope",)))
+    with pytest.raises(ConfigError):
+        CurveConfig(out="x", episodes=0)
+    with pytest.raises(ConfigError):
+        CurveConfig(out="x", seconds=float("nan"))
+    with pytest.raises(ConfigError, match="does not exist"):
+        summarise("/nonexistent/dir")
+
+
+def test_parallel_workers_match_serial(tmp_path, sweep_dir):
+    cfg = CurveConfig(out=str(tmp_path), episodes=2, seconds=2.0, workers=2, progress=False,
+                      controllers=("full_speed",))
+    run_curves(cfg)
+    serial = [r for r in _rows(sweep_dir / "episodes.csv") if r["point"] == "full_speed"]
+    parallel = _rows(tmp_path / "episodes.csv")
+    for a, b in zip(serial, parallel):
+        assert (a["motion"], a["collisions"], a["min_separation_m"]) == \
+            (b["motion"], b["collisions"], b["min_separation_m"])
+
+
+def test_cli_unknown_controller_exits_with_a_clear_error(tmp_path, capsys):
+    code = main(["eval", "curves", "--out", str(tmp_path), "--controllers", "full_speed,bogus"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "unknown controller 'bogus'" in err and "'forecast_yield'" in err
+
+
+def test_cli_replot(sweep_dir, capsys):
+    assert main(["eval", "curves", "--out", str(sweep_dir), "--replot"]) == 0
+    assert capsys.readouterr().out.strip().endswith("curves.png")
