@@ -164,3 +164,15 @@ def test_bench_detector_prints_json_lines(capsys):
     row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert row["bench"] == "detector" and row["links"] == 8 and row["pairs"] == 25 * 17 * 8
     assert row["detect_us"] > 0 and row["detect_capsules_us"] > 0
+
+
+def test_split_keeps_held_out_clips_only(shared_motion):
+    held_out = str(shared_motion / "human-robot-animations" / "CollaborativeHammering" / "4.csv")
+    trained = str(shared_motion / "human-robot-animations" / "CollaborativeHammering" / "2.csv")
+    cfg = CollisionEvalConfig(split="val", limit=2)
+    (w,) = load_windows([held_out, trained], cfg)
+    assert w.spec.endswith("CollaborativeHammering/4.csv")
+    with pytest.raises(MotionError, match="'val' split"):
+        load_windows([trained], cfg)
+    with pytest.raises(ConfigError, match="'test', 'train', 'val'"):
+        CollisionEvalConfig(split="holdout")

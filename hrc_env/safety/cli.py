@@ -41,6 +41,9 @@ def register(groups) -> None:
                         help=f"frames between windows (default {defaults.stride})")
     parser.add_argument("--geometry", choices=("chico", "robot"), default=defaults.geometry,
                         help="capsules of the scripted robot (default: chico, the paper's 8 cm)")
+    parser.add_argument("--split", choices=("train", "val", "test"), default=None,
+                        help="keep only clips of this role in the forecaster's split (CHICO "
+                             "subjects, held-out recorded clips); default: every clip")
     parser.set_defaults(func=collisions_command)
 
     bench = groups["bench"].add_parser(
@@ -82,7 +85,7 @@ def collisions_command(args: argparse.Namespace) -> int:
     )
 
     config = CollisionEvalConfig(threshold=args.threshold, stride=args.stride,
-                                 geometry=args.geometry, limit=args.limit)
+                                 geometry=args.geometry, limit=args.limit, split=args.split)
     scores = evaluate_collisions(
         args.data, args.forecasters, config, parse_checkpoints(args.checkpoint),
         log=lambda message: print(message, file=sys.stderr),

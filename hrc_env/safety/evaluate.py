@@ -47,6 +47,8 @@ DEFAULT_DATA: tuple[str, ...] = tuple(
 )
 #: Row name of the pooled result over every source.
 ALL_SOURCES = "all"
+#: Roles of the forecaster's default data split (``forecaster.data.split_role``).
+SPLITS = ("train", "val", "test")
 
 
 @dataclass(frozen=True)
@@ -70,6 +72,11 @@ class CollisionEvalConfig:
     """Windows per forecaster call and per distance batch (bounds memory)."""
     timing_repeats: int = 20
     """Batch-1 forecasts timed per forecaster and source for ``inference_ms`` (median)."""
+    split: str | None = None
+    """Keep only clips of this role in the forecaster's default split (``forecaster.data``:
+    CHICO's official subjects, the held-out recorded clips): ``"train"``, ``"val"`` or
+    ``"test"``; None keeps every clip. Learnt models are judged fairly only on clips they were
+    not trained on."""
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.threshold) and self.threshold > 0):
@@ -85,6 +92,8 @@ class CollisionEvalConfig:
         if self.geometry not in GEOMETRIES:
             raise ConfigError(f"unknown robot geometry {self.geometry!r}; valid: "
                               f"{choices(GEOMETRIES)}")
+        if self.split is not None and self.split not in SPLITS:
+            raise ConfigError(f"unknown split {self.split!r}; valid: {choices(SPLITS)} or None")
 
     @property
     def window(self) -> int:
@@ -248,8 +257,13 @@ def load_windows(specs: Sequence[str], config: CollisionEvalConfig) -> list[Wind
             found = [s for s in found if source_of(s) != "chico"
                      or Path(s.partition(":")[2].partition("?")[0]).stem.endswith("_CRASH")]
         expanded.extend(s for s in found if s not in expanded)
+    if config.split is not None:
+        from forecaster.data import split_role
+
+        expanded = [s for s in expanded if split_role(s) == config.split]
     if not expanded:
-        raise MotionError(f"no motions to evaluate in {list(specs)!r}")
+        where = f" in the {config.split!r} split" if config.split else ""
+        raise MotionError(f"no motions to evaluate{where} in {list(specs)!r}")
     scripted: ScriptedRobot | None = None
     out = []
     chain_radii = np.full(CHICO_CHAIN_POINTS - 1, CHICO_LINK_RADIUS)
