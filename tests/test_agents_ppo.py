@@ -200,3 +200,22 @@ def test_cost_weight_override_reaches_the_env(tmp_path, tiny_yaml):
     _, wrappers = _env_setup(_cfg(tmp_path, tiny_yaml, motion=("procedural:lift:1",)), hp)
     assert "agents.wrappers.ProceduralSplit" not in dict(wrappers)
     assert CostPenalty and ProceduralSplit  # the names the YAML refers to exist
+
+
+def test_rl_zoo_trains_from_the_shipped_yaml(tmp_path):
+    """The documented zoo command runs (a few steps, fast forecaster)."""
+    import subprocess
+    import sys
+
+    pytest.importorskip("rl_zoo3")
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", "CHICO-HRC-v0",
+           "--gym-packages", "hrc_env", "--conf-file", str(default_hyperparams_path()),
+           "-n", "128", "--eval-freq", "-1", "-f", str(tmp_path), "--env-kwargs",
+           f"forecaster:'{FAST}'", "--hyperparams", "n_envs:1", "n_steps:64", "batch_size:64",
+           "n_epochs:1"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    run = tmp_path / "ppo" / "CHICO-HRC-v0_1"
+    assert (run / "CHICO-HRC-v0.zip").is_file()
+    assert (run / "CHICO-HRC-v0" / "vecnormalize.pkl").is_file()
+    assert "collisions" in (run / "0.monitor.csv").read_text().splitlines()[1]

@@ -24,8 +24,8 @@ CHICO-HRC-v0:
         cost_weight: 1.0
   # The zoo puts its Monitor inside env_wrapper, so it logs the env's own cumulative keys
   # (chico-hrc train ppo logs these plus the episode cost and minimum separation).
-  monitor_kwargs:
-    info_keywords: [collisions, cycles_completed, time_stopped_s, safety_interventions]
+  # (A string because SB3's Monitor needs a tuple, which YAML cannot write; the zoo evaluates it.)
+  monitor_kwargs: "dict(info_keywords=('collisions', 'cycles_completed', 'time_stopped_s', 'safety_interventions'))"
   n_steps: 512
   batch_size: 256
   n_epochs: 5
