@@ -135,8 +135,8 @@ class ChicoHRCEnv(gym.Env):
             )
         self.config = cfg = EnvConfig.from_kwargs(**kwargs)
         self.render_mode = render_mode
-        self.robot = Iiwa14(cfg.workcell.robot_base_transform())
-        self.scene = Scene(cfg.workcell, cfg.scene) if cfg.scene is not None else Scene(cfg.workcell)
+        self.scene = Scene(cfg.workcell, cfg.scene)
+        self.robot: Iiwa14 = self.scene.robot  # one kinematic model for scene, plan and detector
         self.program = RobotProgram(
             robot=self.robot, task_config=cfg.task, planner_config=cfg.planner, workcell=cfg.workcell
         )
@@ -281,7 +281,7 @@ class ChicoHRCEnv(gym.Env):
     def _measure_separation(self):
         """Exact minimum over all limb x robot-link capsule pairs, from the simulated joints."""
         limbs = limb_segments(self.motion.positions[self._t])
-        links = self.robot.link_capsules(self.scene.robot_q)
+        links = self.scene.robot_capsules()
         return min_capsule_distance(limbs, LIMB_RADII, links, self.robot.capsule_radii)
 
     def _reward_terms(self, contact: bool) -> dict[str, float]:

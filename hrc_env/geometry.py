@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 _EPS = 1e-12
+_TINY = 1e-300  # floor for squared lengths of degenerate (point) segments
 
 
 def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
@@ -70,16 +71,41 @@ def capsule_distances(
 
     Args:
         a: ``(..., La, 2, 3)`` segment end points of set A; ``radius_a`` ``(La,)``.
-        b: ``(..., Lb, 2, 3)`` segment end points of set B; ``radius_b`` ``(Lb,)``.
+        b: ``(..., Lb, 2, 3)`` segment end points of set B (same leading shape); ``radius_b``
+            ``(Lb,)``.
 
     Returns:
         ``(..., La, Lb)`` distances in metres, negative where capsules overlap.
+
+    The same clamped closest-point solution as :func:`segment_distance`, but every dot product
+    comes from one matrix product of ``[p0; d1]`` with ``[q0; d2]``, and the squared distance is
+    expanded in them: about 2x faster for the env's 17 x 9 pairs and 25 frames. Expansion costs
+    precision only where axes touch (``sqrt(rounding)``, about 1e-8 m).
     """
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
-    pa0, pa1 = a[..., :, None, 0, :], a[..., :, None, 1, :]
-    pb0, pb1 = b[..., None, :, 0, :], b[..., None, :, 1, :]
-    axis = segment_distance(pa0, pa1, pb0, pb1)
+    p0, d1 = a[..., 0, :], a[..., 1, :] - a[..., 0, :]
+    q0, d2 = b[..., 0, :], b[..., 1, :] - b[..., 0, :]
+    na, nb = p0.shape[-2], q0.shape[-2]
+    left = np.concatenate((p0, d1), axis=-2)  # (..., 2La, 3)
+    right = np.concatenate((q0, d2), axis=-2)  # (..., 2Lb, 3)
+    gram = left @ np.swapaxes(right, -1, -2)  # (..., 2La, 2Lb): every cross dot product
+    sq_left = np.einsum("...ij,...ij->...i", left, left)  # |p0|^2, |d1|^2
+    sq_right = np.einsum("...ij,...ij->...i", right, right)  # |q0|^2, |d2|^2
+    # Floors keep point-like capsules (the head sphere) finite without changing any result.
+    aa = np.maximum(sq_left[..., na:], _TINY)[..., :, None]  # |d1|^2
+    ee = np.maximum(sq_right[..., nb:], _TINY)[..., None, :]  # |d2|^2
+    bb = gram[..., na:, nb:]  # d1 . d2
+    c = np.einsum("...ij,...ij->...i", d1, p0)[..., :, None] - gram[..., na:, :nb]  # d1.(p0-q0)
+    f = gram[..., :na, nb:] - np.einsum("...ij,...ij->...i", d2, q0)[..., None, :]  # d2.(p0-q0)
+    r2 = sq_left[..., :na, None] + sq_right[..., None, :nb] - 2.0 * gram[..., :na, :nb]
+    # s on A's axis from the infinite lines (arbitrary when parallel), t for that s, then s
+    # re-projected for the clamped t: the exact constrained minimum of a convex quadratic.
+    s = np.clip((bb * f - c * ee) / np.maximum(aa * ee - bb * bb, _TINY), 0.0, 1.0)
+    t = np.clip((bb * s + f) / ee, 0.0, 1.0)
+    s = np.clip((bb * t - c) / aa, 0.0, 1.0)
+    squared = r2 + s * (s * aa + 2.0 * c - 2.0 * t * bb) + t * (t * ee - 2.0 * f)
+    axis = np.sqrt(np.maximum(squared, 0.0))
     return axis - np.asarray(radius_a)[:, None] - np.asarray(radius_b)[None, :]
 
 

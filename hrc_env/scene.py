@@ -499,6 +499,16 @@ class Scene:
             reached[k] = self.data.qpos[self._qpos_adr]
         return reached
 
+    def robot_capsules(self) -> np.ndarray:
+        """``(K, 2, 3)`` world end points of the robot's capsules at the current joint positions,
+        read from MuJoCo's geom poses (same order and geometry as ``robot.link_capsules``)."""
+        mujoco.mj_kinematics(self.model, self.data)  # poses of the current qpos (mj_step lags)
+        ids = self.robot_geom_ids
+        centre = self.data.geom_xpos[ids]
+        axis = self.data.geom_xmat[ids][:, 2::3]  # z column of each rotation: the capsule axis
+        half = self.model.geom_size[ids, 1][:, None] * axis
+        return np.stack((centre - half, centre + half), axis=1)
+
     def set_operator(self, positions: np.ndarray) -> None:
         """Place the operator's limb capsules from ``(15, 3)`` world joint positions, m."""
         positions = np.asarray(positions, dtype=np.float64)

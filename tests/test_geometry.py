@@ -52,3 +52,17 @@ def test_limb_segments_shapes_and_head_sphere():
     assert len(LIMB_RADII) == NUM_LIMBS
     assert np.allclose(seg[:, -1, 0], seg[:, -1, 1])
     assert bone_lengths(pos).shape == (5, len(EDGES))
+
+
+def test_capsule_distances_matches_exact_segment_distance_incl_degenerate_and_parallel():
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(6, 5, 2, 3))
+    b = rng.normal(size=(6, 4, 2, 3))
+    a[:, 0, 1] = a[:, 0, 0]  # a point (sphere)
+    b[:, 1, 1] = b[:, 1, 0] + 2.0 * (a[:, 2, 1] - a[:, 2, 0])  # parallel to a[2]
+    ra, rb = rng.uniform(0.01, 0.1, 5), rng.uniform(0.01, 0.1, 4)
+    fast = capsule_distances(a, ra, b, rb)
+    exact = segment_distance(a[:, :, None, 0], a[:, :, None, 1], b[:, None, :, 0],
+                             b[:, None, :, 1]) - ra[:, None] - rb[None, :]
+    assert fast.shape == (6, 5, 4)
+    np.testing.assert_allclose(fast, exact, atol=1e-7)

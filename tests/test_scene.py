@@ -250,3 +250,17 @@ def test_render_menagerie_meshes(monkeypatch, menagerie_root, no_network):
     assert auto.uses_meshes  # MENAGERIE_ROOT resolves offline
     primitives = _render_checks(Scene(config=SceneConfig(meshes="primitives", **size)))
     assert np.abs(primitives.astype(int) - with_meshes).mean() > 1.0
+
+
+def test_robot_capsules_from_mujoco_match_numpy_kinematics():
+    import numpy as np
+
+    from hrc_env.robot import JOINT_RANGE
+    from hrc_env.scene import Scene
+
+    scene = Scene()
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        q = rng.uniform(JOINT_RANGE[:, 0], JOINT_RANGE[:, 1])
+        scene.reset(q)
+        np.testing.assert_allclose(scene.robot_capsules(), scene.robot.link_capsules(q), atol=1e-9)
