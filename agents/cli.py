@@ -42,11 +42,12 @@ def _train_ppo(args: argparse.Namespace) -> int:
 
 
 def _eval_curves(args: argparse.Namespace) -> int:
-    from agents.curves import CurveConfig, plot_curves, run_curves, summarise
+    from agents.curves import Y_METRICS, CurveConfig, plot_curves, run_curves, summarise
 
     if args.replot:
         summarise(args.out)
-        print(plot_curves(args.out))
+        for y in Y_METRICS:
+            print(plot_curves(args.out, y))
         return 0
     cfg = CurveConfig(
         out=args.out, episodes=args.episodes, motions=tuple(args.motion or ()),

@@ -8,7 +8,9 @@ percentile-bootstrap 95% CI per point, Pareto front marked) and :func:`plot_curv
 ``curves.png`` from that file alone, so a figure can always be redrawn from saved results.
 
 Throughput is completed pick-and-place cycles per minute of episode time; collisions per hour
-count contact onsets (each one triggers the robot's 1 s protective stop).
+count contact onsets (each one triggers the robot's 1 s protective stop). "Moving" collisions
+are the onsets at which the robot was moving: an operator walking into a parked robot counts as
+a collision but no controller can avoid it (ISO/TS 15066 permits contact with a stopped robot).
 """
 
 from __future__ import annotations
@@ -34,8 +36,12 @@ EPISODES_FILE = "episodes.csv"
 CURVES_FILE = "curves.csv"
 PLOT_FILE = "curves.png"
 #: Per-episode metrics summarised per point (mean, CI low, CI high).
-METRICS = ("throughput_cpm", "collisions_per_hour", "min_separation_m", "time_stopped_s",
-           "safety_interventions", "episode_cost")
+METRICS = ("throughput_cpm", "collisions_per_hour", "moving_collisions_per_hour",
+           "min_separation_m", "time_stopped_s", "safety_interventions", "episode_cost")
+#: Collision rates a curve can be plotted (and its Pareto front computed) against.
+Y_METRICS = ("collisions_per_hour", "moving_collisions_per_hour")
+#: Joint speed (rad/s) above which the robot counts as moving at a contact onset.
+MOVING_JOINT_SPEED = 0.01
 #: Envs a worker keeps built (tasks arrive grouped by point, so two avoid most rebuilds).
 _ENV_CACHE_SIZE = 2
 
@@ -99,6 +105,8 @@ class EpisodeResult:
     throughput_cpm: float
     collisions: int
     collisions_per_hour: float
+    moving_collisions: int
+    moving_collisions_per_hour: float
     min_separation_m: float
     time_stopped_s: float
     safety_interventions: int
@@ -175,7 +183,9 @@ def run_episode(task: EpisodeTask) -> EpisodeResult:
     """Play one episode and measure it (called in worker processes)."""
     controller, env = _env_for(task.point, task.seconds)
     obs, info = env.reset(seed=task.seed, options={"motion": task.motion})
+    qd = env.unwrapped.observation_structure["robot_qd"]
     min_sep, cost, steps, step_time = info["min_separation_m"], 0.0, 0, 0.0
+    onsets, moving = info["collisions"], 0
     done = False
     while not done:
         action = controller.act(obs, info)
@@ -185,6 +195,9 @@ def run_episode(task: EpisodeTask) -> EpisodeResult:
         steps += 1
         min_sep = min(min_sep, info["min_separation_m"])
         cost += info["cost"]
+        if info["collisions"] > onsets and np.abs(obs[qd]).max() > MOVING_JOINT_SPEED:
+            moving += 1
+        onsets = info["collisions"]
         done = terminated or truncated
     duration = steps * env.unwrapped.config.frame_dt
     return EpisodeResult(
@@ -193,6 +206,7 @@ def run_episode(task: EpisodeTask) -> EpisodeResult:
         throughput_cpm=info["cycles_completed"] / (duration / 60.0),
         collisions=int(info["collisions"]),
         collisions_per_hour=info["collisions"] / (duration / 3600.0),
+        moving_collisions=moving, moving_collisions_per_hour=moving / (duration / 3600.0),
         min_separation_m=float(min_sep), time_stopped_s=float(info["time_stopped_s"]),
         safety_interventions=int(info.get("safety_interventions", 0)), episode_cost=cost,
         sim_steps_per_s=steps / step_time if step_time > 0 else 0.0,
@@ -225,7 +239,8 @@ def run_curves(cfg: CurveConfig) -> Path:
     results.sort(key=lambda r: order[(r.point, r.motion, r.seed)])
     write_episodes(out / EPISODES_FILE, results)
     summarise(out)
-    plot_curves(out)
+    for y in Y_METRICS:
+        plot_curves(out, y)
     return out
 
 
@@ -263,10 +278,10 @@ def summarise(out: str | Path) -> list[dict[str, Any]]:
             entry[metric], entry[f"{metric}_low"], entry[f"{metric}_high"] = \
                 est.mean, est.low, est.high
         summary.append(entry)
-    front = pareto_front([s["throughput_cpm"] for s in summary],
-                         [s["collisions_per_hour"] for s in summary])
-    for entry, on_front in zip(summary, front):
-        entry["pareto"] = bool(on_front)
+    for y in Y_METRICS:
+        front = pareto_front([s["throughput_cpm"] for s in summary], [s[y] for s in summary])
+        for entry, on_front in zip(summary, front):
+            entry[_pareto_key(y)] = bool(on_front)
     with open(out / CURVES_FILE, "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(summary[0]))
         writer.writeheader()
@@ -274,8 +289,17 @@ def summarise(out: str | Path) -> list[dict[str, Any]]:
     return summary
 
 
-def plot_curves(out: str | Path) -> Path:
-    """Draw ``out/curves.png`` from ``out/curves.csv``: collisions per hour vs throughput."""
+def _pareto_key(y: str) -> str:
+    return "pareto" if y == "collisions_per_hour" else f"pareto_{y.removesuffix('_per_hour')}"
+
+
+def plot_curves(out: str | Path, y: str = "collisions_per_hour") -> Path:
+    """Draw ``out/curves.png`` from ``out/curves.csv``: collision rate ``y`` vs throughput.
+
+    ``y`` is one of :data:`Y_METRICS`; other than the default, the file is ``curves_<y>.png``.
+    """
+    if y not in Y_METRICS:
+        raise ConfigError(f"unknown y metric {y!r}; valid: {', '.join(map(repr, Y_METRICS))}")
     import matplotlib
 
     matplotlib.use("Agg")
@@ -287,31 +311,31 @@ def plot_curves(out: str | Path) -> Path:
         raise ConfigError(f"{out / CURVES_FILE} holds no points")
     val = {k: np.array([float(r[k]) for r in rows])
            for k in ("throughput_cpm", "throughput_cpm_low", "throughput_cpm_high",
-                     "collisions_per_hour", "collisions_per_hour_low", "collisions_per_hour_high")}
+                     y, f"{y}_low", f"{y}_high")}
     curves = np.array([r["curve"] for r in rows])
-    pareto = np.array([r["pareto"] == "True" for r in rows])
+    pareto = np.array([r[_pareto_key(y)] == "True" for r in rows])
     fig, ax = plt.subplots(figsize=(7, 5), dpi=120)
     for curve in dict.fromkeys(curves):
         idx = np.flatnonzero(curves == curve)
         idx = idx[np.argsort(val["throughput_cpm"][idx])]
-        x, y = val["throughput_cpm"][idx], val["collisions_per_hour"][idx]
-        xerr = np.stack([x - val["throughput_cpm_low"][idx], val["throughput_cpm_high"][idx] - x])
-        yerr = np.stack([y - val["collisions_per_hour_low"][idx],
-                         val["collisions_per_hour_high"][idx] - y])
-        ax.errorbar(x, y, xerr=xerr, yerr=yerr, marker="o", capsize=3, label=curve)
+        px, py = val["throughput_cpm"][idx], val[y][idx]
+        xerr = np.stack([px - val["throughput_cpm_low"][idx],
+                         val["throughput_cpm_high"][idx] - px])
+        yerr = np.stack([py - val[f"{y}_low"][idx], val[f"{y}_high"][idx] - py])
+        ax.errorbar(px, py, xerr=xerr, yerr=yerr, marker="o", capsize=3, label=curve)
     front = np.flatnonzero(pareto)
     front = front[np.argsort(val["throughput_cpm"][front])]
-    ax.plot(val["throughput_cpm"][front], val["collisions_per_hour"][front], "k--", lw=1,
-            zorder=0, label="Pareto front")
-    ax.scatter(val["throughput_cpm"][front], val["collisions_per_hour"][front], s=160,
-               facecolors="none", edgecolors="k", zorder=3)
+    ax.plot(val["throughput_cpm"][front], val[y][front], "k--", lw=1, zorder=0,
+            label="Pareto front")
+    ax.scatter(val["throughput_cpm"][front], val[y][front], s=160, facecolors="none",
+               edgecolors="k", zorder=3)
     ax.set_xlabel("throughput (cycles per minute)")
-    ax.set_ylabel("collisions per hour")
+    ax.set_ylabel(y.replace("_", " ").replace("per hour", "per hour (contact onsets)"))
     ax.set_title("CHICO-HRC-v0: safety vs throughput (mean, 95% bootstrap CI)")
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    path = out / PLOT_FILE
+    path = out / (PLOT_FILE if y == "collisions_per_hour" else f"curves_{y}.png")
     fig.savefig(path)
     plt.close(fig)
     return path

@@ -52,6 +52,9 @@ def test_sweep_writes_episodes_curves_and_plot(sweep_dir):
             <= float(c["throughput_cpm_high"])
     assert any(c["pareto"] == "True" for c in curves)
     assert (sweep_dir / "curves.png").stat().st_size > 10_000
+    assert (sweep_dir / "curves_moving_collisions_per_hour.png").is_file()
+    for row in episodes:
+        assert int(row["moving_collisions"]) <= int(row["collisions"])
 
 
 def test_summary_recomputed_from_episodes_and_replot(sweep_dir):
@@ -108,4 +111,17 @@ def test_cli_unknown_controller_exits_with_a_clear_error(tmp_path, capsys):
 
 def test_cli_replot(sweep_dir, capsys):
     assert main(["eval", "curves", "--out", str(sweep_dir), "--replot"]) == 0
-    assert capsys.readouterr().out.strip().endswith("curves.png")
+    printed = capsys.readouterr().out.split()
+    assert printed[0].endswith("curves.png")
+    assert printed[1].endswith("curves_moving_collisions_per_hour.png")
+
+
+def test_parked_robot_collisions_are_not_moving_collisions():
+    """An operator who walks into a parked robot collides, but the robot did not move."""
+    from agents.curves import EpisodeTask, run_episode
+
+    task = EpisodeTask("fixed_speed", "fixed_speed:speed=0.0", "procedural:polish:1", 0, 2.0)
+    parked = run_episode(task)
+    assert parked.collisions >= 1 and parked.moving_collisions == 0
+    moving = run_episode(EpisodeTask("full_speed", "full_speed", "procedural:polish:1", 0, 2.0))
+    assert moving.moving_collisions >= 1  # in contact from frame 0 while the robot starts off
