@@ -422,7 +422,8 @@ def detector_timings(geometry: str = "robot", repeats: int = 2000, blocks: int =
                      motion: str = "procedural:polish:0") -> dict:
     """Per-call wall time of the detector on a real window (operator at the bay, scripted
     robot): ``detect`` from 25 planned configurations (forward kinematics included) and
-    ``detect_capsules`` from capsules; the median of ``blocks`` blocks of ``repeats`` calls, us."""
+    ``detect_capsules`` from capsules, per call in us: the fastest of ``blocks`` blocks of
+    ``repeats`` calls (the least disturbed by other processes) and their median."""
     import timeit
 
     from hrc_env.safety.detector import DetectorConfig, ForecastCollisionDetector
@@ -442,16 +443,19 @@ def detector_timings(geometry: str = "robot", repeats: int = 2000, blocks: int =
     forecast, plan_q = op.positions[s:s + horizon], q[s:s + horizon]
     caps = caps_all[s:s + horizon]
 
-    def per_call(fn) -> float:
-        runs = timeit.repeat(fn, number=repeats, repeat=blocks)
-        return 1e6 * statistics.median(runs) / repeats
-
-    return {"geometry": geometry, "links": len(det.link_names),
-            "pairs": horizon * NUM_LIMBS * len(det.link_names),
-            "min_separation_m": round(float(min(seps)), 4),
-            "detect_us": round(per_call(lambda: det.detect(forecast, plan_q)), 1),
-            "detect_capsules_us": round(per_call(lambda: det.detect_capsules(forecast, caps)), 1),
-            "fk_us": round(per_call(lambda: det.robot.link_capsules(plan_q)), 1)}
+    timed = {
+        "detect": lambda: det.detect(forecast, plan_q),
+        "detect_capsules": lambda: det.detect_capsules(forecast, caps),
+        "fk": lambda: det.robot.link_capsules(plan_q),
+    }
+    out = {"geometry": geometry, "links": len(det.link_names),
+           "pairs": horizon * NUM_LIMBS * len(det.link_names),
+           "min_separation_m": round(float(min(seps)), 4)}
+    for name, fn in timed.items():
+        runs = np.array(timeit.repeat(fn, number=repeats, repeat=blocks)) * 1e6 / repeats
+        out[f"{name}_us"] = round(float(runs.min()), 1)          # least disturbed block
+        out[f"{name}_median_us"] = round(float(np.median(runs)), 1)
+    return out
 
 
 __all__ = ["ALL_SOURCES", "CollisionEvalConfig", "DEFAULT_DATA", "DetectionScore", "FORECASTERS",
