@@ -10,7 +10,8 @@ setup. The run folder::
     OUT/model.zip, vecnormalize.pkl, policy.json   the final policy (agents.policy)
     OUT/checkpoints/ppo_N_steps.zip (+ ppo_vecnormalize_N_steps.pkl)   for --resume
     OUT/monitor/*.monitor.csv    one row per episode: reward, length, cost, collisions, ...
-    OUT/logs/progress.csv, OUT/logs/events.*   SB3 logger (CSV and TensorBoard)
+    OUT/logs/progress.csv, OUT/logs/events.*   SB3 logger (CSV and TensorBoard; a resume
+                                 from step N logs into OUT/logs_resume_N)
     OUT/eval/evaluations.npz     EvalCallback results on validation operators
     OUT/train_config.json, OUT/train_summary.json   settings and measured speed
 """
@@ -205,7 +206,7 @@ def _import_wrapper(name: str):
 
 # ---------------------------------------------------------------------- envs
 def make_env(env_kwargs: dict[str, Any], wrappers: tuple, monitor_file: str | None,
-             episode_steps: int | None = None, torch_threads: int = 1):
+             episode_steps: int | None = None, torch_threads: int = 1, append: bool = False):
     """Build one wrapped training env (module-level so SubprocVecEnv can pickle the factory)."""
     import gymnasium as gym
     import torch
@@ -218,7 +219,8 @@ def make_env(env_kwargs: dict[str, Any], wrappers: tuple, monitor_file: str | No
     env = gym.make(ENV_ID, **env_kwargs, **extra)
     for name, kwargs in wrappers:
         env = _import_wrapper(name)(env, **kwargs)
-    return Monitor(env, filename=monitor_file, info_keywords=MONITOR_KEYWORDS)
+    return Monitor(env, filename=monitor_file, info_keywords=MONITOR_KEYWORDS,
+                   override_existing=not append)
 
 
 def _env_setup(cfg: TrainConfig, hp: Hyperparams) -> tuple[dict[str, Any], list]:
@@ -254,9 +256,9 @@ def _vec_env(cfg: TrainConfig, n_envs: int, factory):
     return SubprocVecEnv(thunks) if kind == "subproc" else DummyVecEnv(thunks)
 
 
-def _indexed(i: int, env_kwargs, wrappers, monitor_dir, episode_steps, torch_threads):
+def _indexed(i: int, env_kwargs, wrappers, monitor_dir, episode_steps, torch_threads, append):
     monitor_file = None if monitor_dir is None else str(Path(monitor_dir) / f"env{i}")
-    return make_env(env_kwargs, wrappers, monitor_file, episode_steps, torch_threads)
+    return make_env(env_kwargs, wrappers, monitor_file, episode_steps, torch_threads, append)
 
 
 def latest_checkpoint(out: str | Path) -> tuple[int, Path, Path] | None:
@@ -321,7 +323,8 @@ def train(cfg: TrainConfig, callbacks: tuple = ()) -> TrainResult:
     })
     factory = functools.partial(_indexed, env_kwargs=env_kwargs, wrappers=tuple(wrappers),
                                 monitor_dir=str(out / "monitor"),
-                                episode_steps=cfg.episode_steps, torch_threads=cfg.torch_threads)
+                                episode_steps=cfg.episode_steps, torch_threads=cfg.torch_threads,
+                                append=checkpoint is not None)
     venv = _vec_env(cfg, n_envs, factory)
     if checkpoint is not None:
         venv = VecNormalize.load(str(checkpoint[2]), venv) if hp.normalize is not None else venv
@@ -333,7 +336,8 @@ def train(cfg: TrainConfig, callbacks: tuple = ()) -> TrainResult:
         model = PPO(hp.policy, venv, seed=cfg.seed, device="cpu", verbose=cfg.verbose,
                     **hp.ppo_kwargs)
     formats = ["csv", "tensorboard"] + (["stdout"] if cfg.verbose else [])
-    model.set_logger(configure(str(out / "logs"), formats))
+    logs = out / "logs" if checkpoint is None else out / f"logs_resume_{checkpoint[0]}"
+    model.set_logger(configure(str(logs), formats))  # a resume keeps the earlier progress.csv
 
     frame_dt = float(venv.get_attr("config", indices=0)[0].frame_dt)
     metrics = EpisodeMetricsCallback(MONITOR_KEYWORDS, frame_dt)

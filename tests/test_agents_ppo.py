@@ -175,6 +175,10 @@ def test_interrupted_run_keeps_checkpoint_and_resumes(tmp_path, tiny_yaml):
     assert steps == 100 and model.is_file() and stats.is_file()
     result = train(_cfg(out, tiny_yaml, eval_freq=0, resume=True, timesteps=192))
     assert result.resumed_from == 100 and result.timesteps >= 192
+    assert (out / "logs" / "progress.csv").is_file()  # the first part's log is kept
+    assert (out / "logs_resume_100" / "progress.csv").is_file()
+    rows = (out / "monitor" / "env0.monitor.csv").read_text().splitlines()[2:]
+    assert len(rows) >= 3  # 2 episodes before the interrupt, more after: appended, not replaced
     assert load_policy(out).metadata.train["timesteps"] == result.timesteps
     with pytest.raises(ConfigError, match="nothing to resume"):
         train(_cfg(tmp_path / "fresh", tiny_yaml, resume=True))
