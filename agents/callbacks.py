@@ -51,7 +51,8 @@ class EpisodeMetricsCallback(BaseCallback):
                     self.logger.record_mean(f"safety/{key}", float(episode[key]))
             minutes = episode["l"] * self.frame_dt / 60.0
             if "cycles_completed" in episode and minutes > 0:
-                self.logger.record_mean("safety/cycles_per_min", episode["cycles_completed"] / minutes)
+                self.logger.record_mean("safety/cycles_per_min",
+                                        episode["cycles_completed"] / minutes)
         return True
 
 

@@ -107,7 +107,7 @@ class Policy:
         return dict(self.metadata.env_kwargs)
 
     def check_env(self, env) -> None:
-        """Raise :class:`PolicyError` unless ``env`` produces the observations the policy expects."""
+        """Raise :class:`PolicyError` unless ``env`` gives the observations the policy expects."""
         shape = tuple(env.observation_space.shape)
         if shape != self.metadata.observation_shape:
             raise PolicyError(
@@ -146,7 +146,8 @@ def _load_normalizer(file: Path, metadata: PolicyMetadata):
     except Exception as exc:  # noqa: BLE001 - any unpickling failure means a broken file
         raise PolicyError(f"{file}: cannot read VecNormalize statistics ({exc!r})") from exc
     if not isinstance(normalizer, VecNormalize):
-        raise PolicyError(f"{file} holds a {type(normalizer).__name__}, not VecNormalize statistics")
+        raise PolicyError(f"{file} holds a {type(normalizer).__name__}, not VecNormalize "
+                          f"statistics")
     mean_shape = tuple(np.shape(normalizer.obs_rms.mean))
     if mean_shape != metadata.observation_shape:
         raise PolicyError(f"{file}: VecNormalize statistics are for observations of shape "

@@ -27,7 +27,7 @@ MONITOR_KEYWORDS = EPISODE_KEYS + (
 
 
 class CostPenalty(gym.Wrapper):
-    """Reward minus ``cost_weight * info["cost"]``, plus the episode's cost and minimum separation."""
+    """Reward minus ``cost_weight * info["cost"]``; adds the episode's cost and min separation."""
 
     def __init__(self, env: gym.Env, cost_weight: float = 0.0) -> None:
         super().__init__(env)

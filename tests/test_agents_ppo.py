@@ -18,7 +18,6 @@ from agents.lagrange import LagrangeConfig
 from agents.policy import PolicyError, load_policy
 from agents.ppo import (TrainConfig, default_hyperparams_path, latest_checkpoint,
                         load_hyperparams, train)
-from agents.wrappers import CostPenalty, ProceduralSplit
 from hrc_env.errors import ConfigError
 
 torch.set_num_threads(1)
@@ -170,7 +169,8 @@ class _Interrupt:
 def test_interrupted_run_keeps_checkpoint_and_resumes(tmp_path, tiny_yaml):
     out = tmp_path / "run"
     with pytest.raises(KeyboardInterrupt):
-        train(_cfg(out, tiny_yaml, eval_freq=0, checkpoint_freq=10_000), callbacks=(_Interrupt(100),))
+        train(_cfg(out, tiny_yaml, eval_freq=0, checkpoint_freq=10_000),
+              callbacks=(_Interrupt(100),))
     steps, model, stats = latest_checkpoint(out)
     assert steps == 100 and model.is_file() and stats.is_file()
     result = train(_cfg(out, tiny_yaml, eval_freq=0, resume=True, timesteps=192))
@@ -203,7 +203,6 @@ def test_cost_weight_override_reaches_the_env(tmp_path, tiny_yaml):
     assert dict(wrappers)["agents.wrappers.CostPenalty"] == {"cost_weight": 3.0}
     _, wrappers = _env_setup(_cfg(tmp_path, tiny_yaml, motion=("procedural:lift:1",)), hp)
     assert "agents.wrappers.ProceduralSplit" not in dict(wrappers)
-    assert CostPenalty and ProceduralSplit  # the names the YAML refers to exist
 
 
 def test_rl_zoo_trains_from_the_shipped_yaml(tmp_path):
