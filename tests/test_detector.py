@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hrc_env.errors import ConfigError, ForecastError
-from hrc_env.geometry import capsule_distances
+from hrc_env.geometry import capsule_distances, segment_distance
 from hrc_env.robot import Iiwa14
 from hrc_env.safety.detector import (
     CHICO_CHAIN_LINKS,
@@ -50,7 +50,7 @@ class SphereOnALine:
         return np.repeat(centre[..., None, None, :], 2, axis=-2)
 
 
-def test_limb_link_distances_match_geometry_kernel():
+def test_limb_link_distances_match_exact_segment_distance():
     rng = np.random.default_rng(3)
     pos = rng.normal(scale=0.3, size=(3, H, 15, 3))
     caps = rng.normal(scale=0.3, size=(3, H, 6, 2, 3)) + 0.2
@@ -58,7 +58,10 @@ def test_limb_link_distances_match_geometry_kernel():
     caps[..., 2, 1, :] = caps[..., 2, 0, :] + 2.0 * (pos[..., 10, :] - pos[..., 9, :])  # parallel
     caps[..., 3, :, :] = limb_segments(pos)[..., 12, :, :]      # coincident with a limb axis
     radii = rng.uniform(0.03, 0.1, size=6)
-    expected = capsule_distances(limb_segments(pos), LIMB_RADII, caps, radii)
+    limbs = limb_segments(pos)
+    expected = segment_distance(limbs[..., :, None, 0, :], limbs[..., :, None, 1, :],
+                                caps[..., None, :, 0, :], caps[..., None, :, 1, :])
+    expected -= LIMB_RADII[:, None] + radii[None, :]
     got = limb_link_distances(pos, caps, radii)
     assert got.shape == (3, H, len(LIMB_NAMES), 6)
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-7)

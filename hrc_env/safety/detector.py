@@ -135,12 +135,14 @@ def limb_link_distances(positions: np.ndarray, capsules: np.ndarray,
     Returns:
         ``(..., L, K)`` distances, m, negative where capsules overlap; equal to
         ``geometry.capsule_distances(limb_segments(positions), LIMB_RADII, capsules, radii)``
-        within 1e-7 m (the squared distance is expanded in dot products, so axes that touch
-        come out at sqrt(rounding) ~ 2e-8 m instead of 0).
+        and to :func:`hrc_env.geometry.segment_distance` minus the radii within 1e-7 m (the
+        squared distance is expanded in dot products, so axes that touch come out at
+        sqrt(rounding) ~ 2e-8 m instead of 0).
 
-    Same clamped closest-point solution as :func:`hrc_env.geometry.segment_distance`, rewritten
-    around one batched matrix product of all the dot products it needs, which makes it several
-    times faster for the detector's 25 x 17 x K pairs.
+    The Gram-matrix form of ``geometry.capsule_distances`` tuned for the hot path: the limb
+    segments come from one linear map of the joints, per-limb and per-link terms are spread to
+    contiguous arrays once and the arithmetic runs in place, which makes it about 1.4x faster
+    than the general kernel on the detector's 25 x 17 x K pairs.
     """
     pos = np.asarray(positions, dtype=np.float64)
     caps = np.asarray(capsules, dtype=np.float64)
