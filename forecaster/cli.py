@@ -31,17 +31,27 @@ def _train(args) -> int:
     from forecaster.train import TrainConfig, phase_config, train_from_specs
 
     base = TrainConfig()
+    milestones = None if args.milestones is None else tuple(sorted(args.milestones))
     config = TrainConfig(
         arch=args.arch, predict_offsets=not args.absolute,
+        displacement_input=not args.pose_input, mirror=not args.no_mirror,
         teacher=phase_config(base.teacher, epochs=args.teacher_epochs, batch_size=args.batch,
-                             lr=args.teacher_lr if args.teacher_lr is not None else args.lr),
+                             lr=args.teacher_lr if args.teacher_lr is not None else args.lr,
+                             milestones=milestones),
         student=phase_config(base.student, epochs=args.student_epochs, batch_size=args.batch,
-                             lr=args.student_lr if args.student_lr is not None else args.lr),
+                             lr=args.student_lr if args.student_lr is not None else args.lr,
+                             milestones=milestones),
         seed=args.seed, device=args.device, threads=args.threads,
         time_budget_s=args.time_budget, progress=not args.no_progress,
     )
+    stride = {"default": args.stride}
+    for item in args.source_stride or []:
+        source, sep, value = item.partition("=")
+        if not sep or not value.isdigit() or int(value) < 1:
+            raise ForecasterError(f"--source-stride wants SOURCE=N with N >= 1, got {item!r}")
+        stride[source] = int(value)
     result = train_from_specs(args.data, args.out, val=args.val, config=config,
-                              stride=args.stride, resume=not args.no_resume)
+                              stride=stride, resume=not args.no_resume)
     print(json.dumps({"teacher": str(result.teacher_path), "student": str(result.student_path),
                       "log": str(result.log_path), "teacher_val_mm": result.teacher_val,
                       "student_val_mm": result.student_val,
@@ -115,12 +125,21 @@ def register(groups) -> None:
     p.add_argument("--student-lr", type=float, default=None)
     p.add_argument("--absolute", action="store_true",
                    help="forecast absolute body-frame poses (official) instead of displacements")
+    p.add_argument("--pose-input", action="store_true",
+                   help="feed plain body-frame poses (official) instead of displacements")
+    p.add_argument("--no-mirror", action="store_true", help="no left-right mirroring")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     p.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
                    help="wall-clock budget for both phases (half each by default)")
-    p.add_argument("--stride", type=int, default=1, help="frames between window starts")
+    p.add_argument("--stride", type=int, default=1,
+                   help="frames between training window starts (validation uses 1)")
+    p.add_argument("--source-stride", nargs="+", metavar="SOURCE=N",
+                   help="per-source training stride, e.g. procedural=6")
+    p.add_argument("--milestones", type=float, nargs="+", default=None, metavar="FRACTION",
+                   help="progress fractions of each phase where lr is multiplied by 0.1 "
+                        "(default: the official 10/60 25/60 30/60 40/60)")
     p.add_argument("--no-resume", action="store_true", help="ignore an existing last.pt")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_guard(_train))

@@ -11,7 +11,7 @@ Motion comes from ``hrc_env.motion`` (imported lazily: the model code does not n
 from __future__ import annotations
 
 import re
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -121,11 +121,18 @@ def clip_windows(positions: np.ndarray, valid: np.ndarray, layout: PoseLayout = 
     return seq[:, :t_in], seq[:, t_in:], seq_valid[:, t_in:]
 
 
-def make_windows(motions: Sequence, layout: PoseLayout = CHICO_LAYOUT, stride: int = 1
-                 ) -> Windows:
-    """Windows of every motion (objects with ``positions``, ``valid``, ``source``, ``action``)."""
+def make_windows(motions: Sequence, layout: PoseLayout = CHICO_LAYOUT,
+                 stride: int | Mapping[str, int] = 1) -> Windows:
+    """Windows of every motion (objects with ``positions``, ``valid``, ``source``, ``action``).
+
+    ``stride`` is one stride for all, or a mapping from source kind (spec prefix, e.g.
+    ``"procedural"``) to stride with ``"default"`` for the rest (1 if absent).
+    """
     pasts, futures, masks, clips, index = [], [], [], [], []
     for i, m in enumerate(motions):
+        spec = str(m.source)
+        source = spec.partition(":")[0] if ":" in spec else "unknown"
+        step = stride if isinstance(stride, int) else stride.get(source, stride.get("default", 1))
         positions = np.asarray(m.positions, dtype=np.float64)
         if positions.shape[1:] != (layout.num_joints, 3):
             raise ForecasterError(f"motion {m.source!r} has poses of shape {positions.shape[1:]},"
@@ -134,14 +141,12 @@ def make_windows(motions: Sequence, layout: PoseLayout = CHICO_LAYOUT, stride: i
         if abs(fps - layout.fps) > 1e-6:
             raise ForecasterError(f"motion {m.source!r} is at {fps} fps; the forecaster "
                                   f"expects {layout.fps} fps")
-        p, f, k = clip_windows(positions, np.asarray(m.valid, dtype=bool), layout, stride)
+        p, f, k = clip_windows(positions, np.asarray(m.valid, dtype=bool), layout, step)
         pasts.append(p)
         futures.append(f)
         masks.append(k)
         index.append(np.full(len(p), i, dtype=np.int64))
-        spec = str(m.source)
-        clips.append(ClipInfo(spec, spec.partition(":")[0] if ":" in spec else "unknown",
-                              str(getattr(m, "action", "") or "")))
+        clips.append(ClipInfo(spec, source, str(getattr(m, "action", "") or "")))
     if not motions:
         raise ForecasterError("no motion clips given")
     return Windows(np.concatenate(pasts), np.concatenate(futures), np.concatenate(masks),

@@ -26,6 +26,8 @@ from forecaster.layout import PoseLayout, body_frame, check_past, to_body, to_wo
 from forecaster.models import GCNForecasterNet, count_nonzero, count_parameters
 
 BACKENDS = ("onnx", "numpy")
+#: Layers with at most this many input channels use the single (T V, T V) graph matrix in ONNX.
+DENSE_GRAPH_MAX_CHANNELS = 8
 
 
 @dataclass(frozen=True)
@@ -63,6 +65,8 @@ class FoldedGCN:
     predict_offsets: bool
     unit_scale: float
     """The network's input multiplier (its output is divided by it)."""
+    displacement_input: bool
+    """Earlier frames enter as displacements from the last one (see ``GCNConfig``)."""
     parameters: int
     nonzero: int
 
@@ -130,7 +134,7 @@ def fold(net: GCNForecasterNet) -> FoldedGCN:
         decoder.append((w.astype(np.float32), (conv.bias.numpy() * k + c).astype(np.float32),
                         float(act.weight.numpy()[0])))
     return FoldedGCN(net.config.layout, tuple(blocks), tuple(decoder), net.config.predict_offsets,
-                     float(net.config.unit_scale), count_parameters(net), count_nonzero(net))
+                     float(net.config.unit_scale), net.config.displacement_input, count_parameters(net), count_nonzero(net))
 
 
 # -- numpy backend -------------------------------------------------------------------------
@@ -154,7 +158,10 @@ def run_numpy(folded: FoldedGCN, past_body: np.ndarray) -> np.ndarray:
     """Body-frame ``(B, T_in, V, 3)`` float32 -> body-frame ``(B, T_out, V, 3)`` with numpy."""
     lay = folded.layout
     t, v, n = lay.input_frames, lay.num_joints, past_body.shape[0]
-    x = (past_body * np.float32(folded.unit_scale)).transpose(1, 2, 0, 3)  # (T, V, B, C)
+    x = past_body
+    if folded.displacement_input:
+        x = np.concatenate([x[:, :-1] - x[:, -1:], x[:, -1:]], axis=1)
+    x = (x * np.float32(folded.unit_scale)).transpose(1, 2, 0, 3)  # (T, V, B, C)
     for blk in folded.blocks:
         c = x.shape[-1]
         y = blk.temporal @ x.transpose(1, 0, 2, 3).reshape(v, t, n * c)  # (V, T, B C)
@@ -199,34 +206,55 @@ def to_onnx(folded: FoldedGCN):
     t, v = lay.input_frames, lay.num_joints
     if any(blk.scale is not None for blk in folded.blocks):  # ReLU6 bounds
         six, zero = const(np.float32(6.0)), const(np.float32(0.0))
-    x = node("Mul", ["past", const(np.float32(folded.unit_scale))])
-    x = node("Transpose", [x], perm=[1, 2, 0, 3])  # (T, V, B, C)
+    # Features live as the 2-D view (T V B, C) (rows frame, joint, window): ONNX Runtime runs the
+    # channel mixing as Gemm with the bias fused, and BatchNormalization (mean 0, var 1) does the
+    # per-channel scale and shift in one node; the graph mixing views it as (T, V, B C).
+    last = node("Slice", ["past", const(np.array([t - 1], np.int64)),
+                          const(np.array([t], np.int64)), const(np.array([1], np.int64))])
+    x = "past"
+    if folded.displacement_input:  # frames before the last minus the last
+        earlier = np.ones((t, 1, 1), np.float32)
+        earlier[-1] = 0.0
+        x = node("Sub", [x, node("Mul", [last, const(earlier)])])
+    x = node("Reshape", [node("Transpose", [x], perm=[1, 2, 0, 3]),
+                         const(np.array([-1, 3], np.int64))])
+    scale_in = folded.unit_scale  # multiplied into the first layer's linear parts
     for blk in folded.blocks:
-        c = blk.mix.shape[0]
-        y = node("Reshape", [node("Transpose", [x], perm=[1, 0, 2, 3]),
-                             const(np.array([v, t, -1], np.int64))])
-        y = node("Transpose", [node("MatMul", [const(blk.temporal), y])], perm=[1, 0, 2])
-        y = node("Reshape", [node("MatMul", [const(blk.spatial), y]),
-                             const(np.array([t, v, -1, c], np.int64))])
+        c_in, c_out = blk.mix.shape
+        if c_in <= DENSE_GRAPH_MAX_CHANNELS:  # thin input: one (P, P) matmul is cheapest
+            m = graph_matrix(blk.temporal.transpose(0, 2, 1), blk.spatial.transpose(0, 2, 1))
+            y = node("MatMul", [const((m.T * scale_in).astype(np.float32)),
+                                node("Reshape", [x, const(np.array([t * v, -1], np.int64))])])
+        else:
+            y = node("Reshape", [x, const(np.array([t, v, -1], np.int64))])
+            y = node("MatMul", [const(blk.temporal * np.float32(scale_in)),
+                                node("Transpose", [y], perm=[1, 0, 2])])
+            y = node("MatMul", [const(blk.spatial), node("Transpose", [y], perm=[1, 0, 2])])
+        y = node("Reshape", [y, const(np.array([-1, c_in], np.int64))])
         if blk.scale is not None:
-            y = node("Add", [node("Mul", [y, const(blk.scale)]), const(blk.shift)])
+            y = node("BatchNormalization", [y, const(blk.scale), const(blk.shift),
+                                            const(np.zeros(c_in, np.float32)),
+                                            const(np.ones(c_in, np.float32))], epsilon=0.0)
             y = node("Clip", [y, zero, six])
-        y = node("Add", [node("MatMul", [y, const(blk.mix)]), const(blk.mix_bias)])
-        res = x if blk.residual is None else node(
-            "Add", [node("MatMul", [x, const(blk.residual)]), const(blk.residual_bias)])
-        x = node("PRelu", [node("Add", [y, res]), const(np.array([blk.prelu], np.float32))])
-    x = node("Transpose", [x], perm=[2, 0, 3, 1])  # (B, T, 3, V)
+        if blk.residual is None:
+            if scale_in != 1.0:
+                raise ForecasterError("cannot fold the unit scale into an identity residual")
+            y = node("Add", [node("Gemm", [y, const(blk.mix), const(blk.mix_bias)]), x])
+        else:
+            y = node("Gemm", [y, const(blk.mix), const(blk.mix_bias + blk.residual_bias)])
+            y = node("Gemm", [x, const((blk.residual * scale_in).astype(np.float32)), y])
+        x = node("LeakyRelu", [y], alpha=blk.prelu)  # PReLU with one learnt slope
+        scale_in = 1.0
+    x = node("Reshape", [x, const(np.array([t, v, -1, 3], np.int64))])
+    x = node("Transpose", [x], perm=[2, 0, 3, 1])  # (B, T, 3, V): frames as conv channels
     for i, (w, b, slope) in enumerate(folded.decoder):
         pad = w.shape[-1] // 2
         y = node("Conv", [x, const(w), const(b)], pads=[pad] * 4)
-        y = node("PRelu", [y, const(np.array([slope], np.float32))])
+        y = node("LeakyRelu", [y], alpha=slope)  # PReLU with one learnt slope
         x = y if i == 0 else node("Add", [y, x])
     out = node("Mul", [node("Transpose", [x], perm=[0, 1, 3, 2]),
                        const(np.float32(1.0 / folded.unit_scale))])
     if folded.predict_offsets:
-        last = node("Slice", ["past", const(np.array([lay.input_frames - 1], np.int64)),
-                              const(np.array([lay.input_frames], np.int64)),
-                              const(np.array([1], np.int64))])
         out = node("Add", [out, last])
     nodes.append(helper.make_node("Identity", [out], ["future"]))
     graph = helper.make_graph(

@@ -49,6 +49,9 @@ class GCNConfig:
     predict_offsets: bool = True
     """Add the decoder output to the last observed pose, so the network learns displacements
     (False gives the official absolute output; the parameter count is the same)."""
+    displacement_input: bool = True
+    """Feed earlier frames as displacements from the last observed pose (the last frame stays
+    the body-frame pose): an invertible re-coding that makes velocities explicit."""
     unit_scale: float = 1000.0
     """The network sees body-frame coordinates times this (1000: millimetres, the units the
     official code and its learning rates were made for)."""
@@ -160,7 +163,10 @@ class GCNForecasterNet(nn.Module):
                                        config.decoder_layers, config.decoder_kernel)
 
     def forward(self, past: torch.Tensor) -> torch.Tensor:
-        x = (past * self.config.unit_scale).permute(0, 3, 1, 2)  # (N, 3, T, V)
+        x = past
+        if self.config.displacement_input:
+            x = torch.cat([past[:, :-1] - past[:, -1:], past[:, -1:]], dim=1)
+        x = (x * self.config.unit_scale).permute(0, 3, 1, 2)  # (N, 3, T, V)
         for block in self.blocks:
             x = block(x)
         y = self.decoder(x.permute(0, 2, 1, 3))  # (N, T_out, 3, V)

@@ -63,6 +63,8 @@ class TrainConfig:
     """Architecture (see ``forecaster.models.ARCHITECTURES``)."""
     predict_offsets: bool = True
     """Forecast displacements from the last observed pose (see ``GCNConfig``)."""
+    displacement_input: bool = True
+    """Feed earlier frames as displacements from the last one (see ``GCNConfig``)."""
     teacher: PhaseConfig = field(default_factory=PhaseConfig)
     """Dense teacher phase."""
     student: PhaseConfig = field(default_factory=lambda: PhaseConfig(epochs=20))
@@ -257,7 +259,8 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
     wall_start = time.perf_counter()
     train_data = _tensors(train_windows, config.device)
     val_data = _tensors(val_windows, config.device)
-    net_config = GCNConfig.for_arch(config.arch, predict_offsets=config.predict_offsets)
+    net_config = GCNConfig.for_arch(config.arch, predict_offsets=config.predict_offsets,
+                                    displacement_input=config.displacement_input)
 
     state = checkpoint.read(run.last_path) if resume and run.last_path.exists() else None
     if state is not None and state.get("train_config", {}).get("arch") != config.arch:
@@ -313,8 +316,8 @@ def _restore(net: GCNForecasterNet, gen: torch.Generator, state: dict | None) ->
 
 
 def train_from_specs(data: list[str], out_dir: str | Path, val: list[str] | None = None,
-                     config: TrainConfig = TrainConfig(), stride: int = 1,
-                     resume: bool = True) -> TrainResult:
+                     config: TrainConfig = TrainConfig(),
+                     stride: int | dict[str, int] = 1, resume: bool = True) -> TrainResult:
     """Load clips (``hrc_env.motion`` specs), split them by clip and :func:`train`.
 
     Without ``val``, clips are split by :func:`forecaster.data.split_role` (CHICO's official
@@ -333,7 +336,7 @@ def train_from_specs(data: list[str], out_dir: str | Path, val: list[str] | None
         raise ForecasterError("no validation clips: pass --val SPEC... (the default split only "
                               "knows CHICO subjects and the recorded clips of ../shared/motion)")
     tw = make_windows(load_motions(train_specs), stride=stride)
-    vw = make_windows(load_motions(val_specs), stride=stride)
+    vw = make_windows(load_motions(val_specs), stride=1)
     (Path(out_dir)).mkdir(parents=True, exist_ok=True)
     (Path(out_dir) / "data.json").write_text(json.dumps(
         {"train": train_specs, "val": val_specs, "train_windows": len(tw),

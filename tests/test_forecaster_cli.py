@@ -1,0 +1,57 @@
+"""The forecaster commands, run for real with tiny budgets on procedural motion."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from hrc_env.cli import main
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    pytest.importorskip("hrc_env.motion.procedural")
+    out = tmp_path_factory.mktemp("cli")
+    rc = main(["forecaster", "train", "--data", "procedural:hammer:0", "procedural:lift:1",
+               "--val", "procedural:polish:2", "--out", str(out), "--teacher-epochs", "1",
+               "--student-epochs", "1", "--stride", "25", "--no-progress"])
+    assert rc == 0
+    return out
+
+
+def test_train_then_eval_writes_results_and_plot(trained, tmp_path, capsys):
+    capsys.readouterr()
+    out_json = tmp_path / "eval.json"
+    rc = main(["forecaster", "eval", "--checkpoint", str(trained / "student.pt"), "--data",
+               "procedural:polish:2", "procedural:place-hp:3", "--stride", "25", "--json",
+               str(out_json)])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert "source: procedural" in printed and "zero_velocity" in printed
+    rows = json.loads(out_json.read_text())["results"]
+    models = {r["model"] for r in rows}
+    assert {"zero_velocity", "const_velocity"} < models and len(models) == 3
+    assert {r["clip"] for r in rows} >= {"polish:2", "place-hp:3", "ALL"}
+    assert out_json.with_suffix(".png").stat().st_size > 1000
+
+
+def test_bench_prints_latencies_of_every_path(trained, capsys):
+    capsys.readouterr()
+    assert main(["bench", "forecaster", "--checkpoint", str(trained / "student.pt"),
+                 "--repeats", "3"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result["latency_us"]) == {f"{p}_batch{b}" for p in
+                                         ("eager_torch", "onnxruntime", "numpy") for b in (1, 64)}
+    assert max(result["max_abs_diff_m"].values()) < 1e-5
+
+
+def test_bad_checkpoint_is_one_line_error(tmp_path, capsys):
+    (tmp_path / "x.pt").write_bytes(b"junk")
+    rc = main(["forecaster", "eval", "--checkpoint", str(tmp_path / "x.pt"), "--data",
+               "procedural:hammer:0", "--stride", "50"])
+    assert rc == 2
+    assert "cannot read checkpoint" in capsys.readouterr().err
