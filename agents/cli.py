@@ -26,6 +26,7 @@ def _train_ppo(args: argparse.Namespace) -> int:
         checkpoint_freq=args.checkpoint_freq, eval_freq=args.eval_freq,
         eval_episodes=args.eval_episodes, episode_steps=args.episode_steps,
         motion=tuple(args.motion) if args.motion else None, forecaster=args.forecaster,
+        shield=not args.no_shield,
         vec_env=args.vec_env, progress_bar=not args.no_progress, verbose=args.verbose,
     )
     try:
@@ -109,6 +110,9 @@ def register(groups) -> None:
     p.add_argument("--motion", nargs="+", help="train on these motion specs instead of "
                    "procedural train-split operators")
     p.add_argument("--forecaster", help="env forecaster (default: YAML, sesgcn)")
+    p.add_argument("--no-shield", action="store_true",
+                   help="observe the forecast but let the policy alone set the speed "
+                        "(default: the forecast shield stays on, shielded RL)")
     p.add_argument("--vec-env", default="auto", choices=["auto", "subproc", "dummy"])
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--verbose", type=int, default=0)

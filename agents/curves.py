@@ -220,6 +220,8 @@ def run_curves(cfg: CurveConfig) -> Path:
     from tqdm import tqdm
 
     todo = tasks(cfg)
+    for point in dict.fromkeys(t.point for t in todo if t.curve == "ppo"):
+        from_spec(point).policy  # a broken policy folder fails here, before any episode
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "curves_config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")

@@ -39,7 +39,8 @@ class PolicyMetadata:
 
     env_id: str
     env_kwargs: dict[str, Any]
-    """JSON-serialisable ``gym.make`` kwargs the policy needs (safety mode, forecaster)."""
+    """``gym.make`` kwargs the policy needs (safety mode, forecaster, shield), in the JSON form
+    of :func:`encode_kwargs`."""
     observation_shape: tuple[int, ...]
     observation_structure: dict[str, tuple[int, int]]
     """Observation slices by name, ``(start, stop)``, as the env's ``observation_structure``."""
@@ -73,6 +74,53 @@ class PolicyMetadata:
             raise PolicyError(f"{source}: malformed policy metadata ({exc!r})") from exc
 
 
+#: Modules whose dataclass configs may appear in saved env kwargs (decoding imports them).
+CONFIG_MODULES = ("hrc_env.config", "hrc_env.safety.detector", "hrc_env.safety.shield",
+                  "hrc_env.safety.ssm", "hrc_env.planner", "hrc_env.task", "hrc_env.scene")
+
+
+def encode_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """JSON form of env kwargs: dataclass configs become ``{"config": class path, "fields"}``."""
+    import dataclasses
+
+    out: dict[str, Any] = {}
+    for key, value in env_kwargs.items():
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            cls = type(value)
+            if cls.__module__ not in CONFIG_MODULES:
+                raise PolicyError(f"env kwarg {key!r}: cannot save a {cls.__qualname__}")
+            value = {"config": f"{cls.__module__}.{cls.__qualname__}",
+                     "fields": encode_kwargs(dataclasses.asdict(value))}
+        else:
+            try:
+                json.dumps(value)
+            except TypeError as exc:
+                raise PolicyError(f"env kwarg {key!r}={value!r} cannot be saved with the "
+                                  f"policy") from exc
+        out[key] = value
+    return out
+
+
+def decode_kwargs(data: dict[str, Any]) -> dict[str, Any]:
+    """Inverse of :func:`encode_kwargs`."""
+    import importlib
+
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, dict) and set(value) == {"config", "fields"}:
+            module, _, name = str(value["config"]).rpartition(".")
+            if module not in CONFIG_MODULES:
+                raise PolicyError(f"env kwarg {key!r}: config class {value['config']!r} is not "
+                                  f"one of the env's ({', '.join(CONFIG_MODULES)})")
+            try:
+                value = getattr(importlib.import_module(module), name)(**value["fields"])
+            except (AttributeError, TypeError) as exc:
+                raise PolicyError(f"env kwarg {key!r}: cannot rebuild {value['config']} "
+                                  f"({exc})") from exc
+        out[key] = value
+    return out
+
+
 def structure_of(env) -> dict[str, tuple[int, int]]:
     """The env's ``observation_structure`` as ``name -> (start, stop)``."""
     return {k: (int(s.start), int(s.stop))
@@ -103,8 +151,8 @@ class Policy:
         return self.predict(obs)
 
     def env_kwargs(self) -> dict[str, Any]:
-        """The ``gym.make`` kwargs the policy was trained with (safety mode, forecaster)."""
-        return dict(self.metadata.env_kwargs)
+        """The ``gym.make`` kwargs the policy was trained with (safety mode, forecaster, ...)."""
+        return decode_kwargs(self.metadata.env_kwargs)
 
     def check_env(self, env) -> None:
         """Raise :class:`PolicyError` unless ``env`` gives the observations the policy expects."""

@@ -33,7 +33,7 @@ from typing import Any
 import yaml
 
 from agents.lagrange import LagrangeConfig, load_lagrange_state
-from agents.policy import PolicyMetadata, save_policy
+from agents.policy import PolicyMetadata, encode_kwargs, save_policy
 from agents.wrappers import MONITOR_KEYWORDS, CostPenalty, ProceduralSplit
 from hrc_env import ENV_ID
 from hrc_env.errors import ConfigError, choices
@@ -85,6 +85,10 @@ class TrainConfig:
     """Operator motion specs to train on; None: procedural operators of the train seed split."""
     forecaster: str | None = None
     """Forecaster of the env; None: the YAML's env_kwargs (sesgcn)."""
+    shield: bool = True
+    """Keep the forecast shield on while training and acting (shielded RL). False: the
+    forecast is only observed (a shield that never intervenes) and the policy alone sets the
+    speed."""
     vec_env: str = "auto"
     """"subproc", "dummy", or "auto" (subproc for more than one env)."""
     progress_bar: bool = True
@@ -228,6 +232,10 @@ def _env_setup(cfg: TrainConfig, hp: Hyperparams) -> tuple[dict[str, Any], list]
     env_kwargs = dict(hp.env_kwargs)
     if cfg.forecaster is not None:
         env_kwargs["forecaster"] = cfg.forecaster
+    if not cfg.shield:
+        from hrc_env.safety.shield import ShieldConfig
+
+        env_kwargs["shield"] = ShieldConfig(stop_ttc=0.0, slow_ttc=0.0)  # alarms never act
     wrappers = [(n, dict(k)) for n, k in hp.env_wrapper]
     if cfg.motion is not None:
         env_kwargs["motion"] = list(cfg.motion)
@@ -370,7 +378,8 @@ def train(cfg: TrainConfig, callbacks: tuple = ()) -> TrainResult:
     weight = float(venv.get_attr("cost_weight", indices=0)[0])
     structure = venv.get_attr("observation_structure", indices=0)[0]
     metadata = PolicyMetadata(
-        env_id=ENV_ID, env_kwargs=_json_kwargs(env_kwargs),
+        env_id=ENV_ID, env_kwargs=encode_kwargs({k: v for k, v in env_kwargs.items()
+                                                 if k != "motion"}),  # motion: the eval's
         observation_shape=tuple(venv.observation_space.shape),
         observation_structure={k: (s.start, s.stop) for k, s in structure.items()},
         train={"timesteps": int(model.num_timesteps), "seed": cfg.seed, "n_envs": n_envs,
@@ -415,21 +424,6 @@ def _save_checkpoint(model, out: Path) -> Path:
     if vec is not None:
         vec.save(str(folder / f"{CHECKPOINT_PREFIX}_vecnormalize_{n}_steps.pkl"))
     return path
-
-
-def _json_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
-    """The env kwargs a policy needs to be evaluated (JSON values only; motion is the eval's)."""
-    out = {}
-    for key, value in env_kwargs.items():
-        if key == "motion":
-            continue
-        try:
-            json.dumps(value)
-        except TypeError as exc:
-            raise ConfigError(f"env kwarg {key!r}={value!r} cannot be saved with the policy; "
-                              f"use a YAML-expressible value") from exc
-        out[key] = value
-    return out
 
 
 def _write_json(path: Path, data: dict) -> None:

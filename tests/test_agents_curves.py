@@ -109,6 +109,14 @@ def test_cli_unknown_controller_exits_with_a_clear_error(tmp_path, capsys):
     assert "unknown controller 'bogus'" in err and "'forecast_yield'" in err
 
 
+def test_cli_bad_policy_folder_fails_before_any_episode(tmp_path, capsys):
+    out = tmp_path / "c"
+    code = main(["eval", "curves", "--out", str(out), "--controllers", "full_speed",
+                 "--policy", str(tmp_path / "missing"), "--episodes", "1"])
+    assert code == 2 and "does not exist" in capsys.readouterr().err
+    assert not (out / "episodes.csv").exists()
+
+
 def test_cli_replot(sweep_dir, capsys):
     assert main(["eval", "curves", "--out", str(sweep_dir), "--replot"]) == 0
     printed = capsys.readouterr().out.split()

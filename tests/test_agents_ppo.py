@@ -222,3 +222,33 @@ def test_rl_zoo_trains_from_the_shipped_yaml(tmp_path):
     assert (run / "CHICO-HRC-v0.zip").is_file()
     assert (run / "CHICO-HRC-v0" / "vecnormalize.pkl").is_file()
     assert "collisions" in (run / "0.monitor.csv").read_text().splitlines()[1]
+
+
+def test_env_kwargs_with_configs_round_trip_through_json():
+    import json
+
+    from agents.policy import decode_kwargs, encode_kwargs
+    from hrc_env.config import RewardConfig
+    from hrc_env.safety.detector import DetectorConfig
+    from hrc_env.safety.shield import ShieldConfig
+
+    kwargs = {"safety": "forecast", "reward": RewardConfig(cost_weight=2.0),
+              "detector": DetectorConfig(threshold=0.2), "shield": ShieldConfig(slow_cap=0.1)}
+    assert decode_kwargs(json.loads(json.dumps(encode_kwargs(kwargs)))) == kwargs
+    with pytest.raises(PolicyError, match="not one of the env's"):
+        decode_kwargs({"x": {"config": "os.system", "fields": {}}})
+
+
+def test_unshielded_policy_remembers_its_shield(tmp_path, tiny_yaml):
+    out = tmp_path / "free"
+    train(_cfg(out, tiny_yaml, shield=False, timesteps=64, eval_freq=0))
+    kwargs = load_policy(out).env_kwargs()
+    assert kwargs["shield"].stop_ttc == 0.0 and kwargs["shield"].slow_ttc == 0.0
+    env = gym.make("CHICO-HRC-v0", motion="procedural:polish:1", **kwargs)
+    env.reset(seed=0)
+    alarms = 0
+    for _ in range(10):
+        _, _, _, _, info = env.step(np.ones(1, np.float32))
+        assert info["safety_mode"] == "nominal"  # observed forecast, never acted upon
+        alarms += info["forecast_alarm"]
+    assert alarms > 0  # this operator touches the robot: a shield would have intervened
