@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 
 
 def _csv_list(text: str) -> tuple[str, ...]:
@@ -63,6 +64,8 @@ def _eval_curves(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
+    if not os.environ.get("DISPLAY"):  # headless: MuJoCo's EGL backend (must precede its import)
+        os.environ.setdefault("MUJOCO_GL", "egl")
     from agents.demo import DemoConfig, run_demo
 
     controllers = _csv_list(args.compare) if args.compare else (args.controller,)
