@@ -25,7 +25,7 @@ def register(groups) -> None:
     )
     parser.add_argument("--data", nargs="+", default=list(DEFAULT_DATA), metavar="SPEC",
                         help="motion specs, files, folders or globs (default: every procedural "
-                             "action, operators 0 and 1)")
+                             "action, operators 100 and 101, unseen in forecaster training)")
     parser.add_argument("--json", metavar="OUT", help="write {\"results\": [...]} here")
     parser.add_argument("--forecasters", nargs="+", choices=FORECASTERS, metavar="NAME",
                         help=f"subset of {', '.join(FORECASTERS)} (default: all; learnt ones "

@@ -39,11 +39,13 @@ from hrc_env.skeleton import LIMB_JOINTS, NUM_JOINTS, NUM_LIMBS
 FORECASTERS = ("sesgcn", "sts", "zero_velocity", "const_velocity", "oracle")
 #: Learnt forecasters: they need trained weights (shipped, or a checkpoint).
 LEARNT = ("sesgcn", "sts")
-#: Default operators: every procedural action, two operators (seeds) each, 60 s per clip.
+#: Default operators: every procedural action, two operators each, 60 s per clip. Seeds 100 and
+#: 101 are people (a seed fixes the operator's build) that the forecaster's training runs
+#: (seeds 0, 1, ...) do not see, so learnt models are scored on unseen operators.
 DEFAULT_DATA: tuple[str, ...] = tuple(
     f"procedural:{action}:{seed}"
     for action in ("hammer", "lift", "place-hp", "place-lp", "polish", "span_heavy", "span_light")
-    for seed in (0, 1)
+    for seed in (100, 101)
 )
 #: Row name of the pooled result over every source.
 ALL_SOURCES = "all"
