@@ -99,7 +99,7 @@ def fold(net: GCNForecasterNet) -> FoldedGCN:
         if net.config.separable:
             dw, pbn, _drop, _relu6, pw = block.mix
             k, c = _bn_affine(pbn)
-            w_dw, b_dw = dw.weight[:, 0, 0, 0].numpy(), dw.bias.numpy()
+            w_dw, b_dw = dw.weight.numpy(), dw.bias.numpy()
             scale, shift = w_dw * k, b_dw * k + c
             mix, mix_bias = _conv1x1(pw)
         else:

@@ -71,20 +71,19 @@ def check_past(past, layout: PoseLayout) -> np.ndarray:
 def body_frame(past: np.ndarray, layout: PoseLayout) -> tuple[np.ndarray, np.ndarray]:
     """Origin ``(B, 3)`` and rotation ``(B, 3, 3)`` (body -> world) of each window's body frame."""
     last = past[:, -1]
-    origin = last[:, layout.pelvis]
     pairs = np.asarray(layout.left_right_pairs, dtype=np.intp)
-    left = (last[:, pairs[:, 0]] - last[:, pairs[:, 1]]).sum(axis=1)
-    left_xy = left[:, :2]
-    norm = np.linalg.norm(left_xy, axis=1, keepdims=True)
+    left = last[:, pairs[:, 0], :2].sum(axis=1) - last[:, pairs[:, 1], :2].sum(axis=1)
+    norm = np.sqrt(left[:, 0] ** 2 + left[:, 1] ** 2)
     # A degenerate pose (left/right joints on top of each other) keeps the world axes.
-    left_xy = np.where(norm > 1e-9, left_xy / np.maximum(norm, 1e-9), np.array([0.0, 1.0]))
+    ok = norm > 1e-9
+    left = np.where(ok[:, None], left / np.where(ok, norm, 1.0)[:, None], (0.0, 1.0))
     # heading (body x) = left rotated by -90 deg about z; body y = left; body z = world z.
-    cos, sin = left_xy[:, 1], -left_xy[:, 0]
     rot = np.zeros((past.shape[0], 3, 3))
-    rot[:, 0, 0], rot[:, 0, 1] = cos, -sin
-    rot[:, 1, 0], rot[:, 1, 1] = sin, cos
+    rot[:, 0, 0] = rot[:, 1, 1] = left[:, 1]
+    rot[:, 1, 0] = -left[:, 0]
+    rot[:, 0, 1] = left[:, 0]
     rot[:, 2, 2] = 1.0
-    return origin, rot
+    return last[:, layout.pelvis].copy(), rot
 
 
 def to_body(poses: np.ndarray, origin: np.ndarray, rot: np.ndarray) -> np.ndarray:

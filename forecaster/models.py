@@ -96,10 +96,33 @@ class SpaceTimeGraph(nn.Module):
         """The masked ``(T, A)`` actually applied."""
         return self.temporal * self.temporal_mask, self.spatial * self.spatial_mask
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:  # x: (N, C, T, V)
+    def matrix(self) -> torch.Tensor:
+        """The ``(T V, T V)`` map of both mixings, ``M[(t, v), (q, w)] = T[v, t, q] A[q, v, w]``:
+        the same result as ``einsum("nctv,vtq->ncqv")`` then ``einsum("nctv,tvw->nctw")``, as one
+        matmul, which trains faster on CPU than the two einsums."""
         t, a = self.effective()
-        x = torch.einsum("nctv,vtq->ncqv", x, t)
-        return torch.einsum("nctv,tvw->nctw", x, a)
+        frames, joints = a.shape[0], a.shape[1]
+        m = t.permute(1, 0, 2)[:, :, :, None] * a.permute(1, 0, 2)[None]
+        return m.reshape(frames * joints, frames * joints)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # x: (N, C, T, V)
+        n, c, frames, joints = x.shape
+        return (x.reshape(n, c, frames * joints) @ self.matrix()).reshape(n, c, frames, joints)
+
+
+class ChannelScale(nn.Module):
+    """Depthwise 1x1 convolution (``groups = C``): a learnt scale and bias per channel, applied
+    elementwise (same parameters as ``nn.Conv2d(C, C, 1, groups=C)``, much faster on CPU)."""
+
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        bound = 1.0  # Conv2d's default init bound for fan-in 1
+        self.weight = nn.Parameter(torch.empty(channels).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(channels).uniform_(-bound, bound))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # x: (N, C, ...)
+        shape = (1, -1) + (1,) * (x.dim() - 2)
+        return x * self.weight.view(shape) + self.bias.view(shape)
 
 
 class GraphBlock(nn.Module):
@@ -111,7 +134,7 @@ class GraphBlock(nn.Module):
         self.graph = SpaceTimeGraph(frames, joints)
         if separable:
             self.mix = nn.Sequential(
-                nn.Conv2d(c_in, c_in, 1, groups=c_in), nn.BatchNorm2d(c_in), nn.Dropout(dropout),
+                ChannelScale(c_in), nn.BatchNorm2d(c_in), nn.Dropout(dropout),
                 nn.ReLU6(), nn.Conv2d(c_in, c_out, 1),
             )
         else:
