@@ -21,6 +21,8 @@ from hrc_env.profiling import StageClock
 from hrc_env.robot import JOINT_RANGE, MAX_VELOCITY, Iiwa14
 from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, NUM_JOINTS, limb_segments
 
+#: Joint speed (rad/s) above which the robot counts as moving at a collision.
+_MOVING_SPEED = 0.01
 #: Time-to-collision observation when no collision is forecast within the horizon.
 _TTC_NONE = -1.0
 #: Bound on operator coordinates in the robot base frame (m); forecasts are clipped to it.
@@ -98,7 +100,8 @@ class ChicoHRCEnv(gym.Env):
     | cost, cost_contact, cost_near | safety cost of the step (see Cost) |
     | min_separation_m | exact minimum limb x link capsule distance (m) |
     | collision | True if in contact this step |
-    | collisions | number of contact onsets so far |
+    | collisions | collision events so far: contact onsets more than ``protective_stop_s`` after the previous contact |
+    | moving_collisions | the collisions at which the robot was moving (joint speed > 0.01 rad/s); ISO/TS 15066 SSM permits contact only with a stopped robot |
     | closest_limb, closest_link | names of the closest limb and robot capsule |
     | cycles_completed | pick-and-place cycles done |
     | speed_command, speed_scale | agent's speed command and the speed executed after safety |
@@ -197,7 +200,8 @@ class ChicoHRCEnv(gym.Env):
         self.safety.reset()
         self._speed = 0.0
         self._collisions = 0
-        self._in_contact = False
+        self._moving_collisions = 0
+        self._time_since_contact = np.inf
         self._time_stopped = 0.0
         self._last_phase = self.program.cycle_progress
         self._detection = None
@@ -210,7 +214,7 @@ class ChicoHRCEnv(gym.Env):
         cfg, clock = self.config, self.clock
         clock.start()
         speed_command, invalid = _speed_from_action(action)
-        cap = self.safety.speed_cap(self)  # forecast / SSM shield: 1.0 when off
+        cap = self.safety.speed_cap(self, speed_command)  # forecast / SSM shield: 1.0 when off
         self._speed = min(speed_command, cap)
         clock.lap("safety")
         reference = self.program.advance(self._speed, cfg.substeps)
@@ -220,12 +224,19 @@ class ChicoHRCEnv(gym.Env):
         self._t += 1
         self._separation = self._measure_separation()
         clock.lap("separation")
-        contact = self._separation.distance <= 0.0
-        if contact and not self._in_contact:
-            self._collisions += 1
+        contact = bool(self._separation.distance <= 0.0)
         if contact:
+            # One collision event per contact episode: touches within the protective stop's
+            # hold of an earlier one (a limb resting on the stopped arm) are the same event.
+            if self._time_since_contact > cfg.protective_stop_s:
+                self._collisions += 1
+                # ISO/TS 15066 SSM allows contact only with a stopped robot: count the others.
+                if np.max(np.abs(self.scene.robot_qd)) > _MOVING_SPEED:
+                    self._moving_collisions += 1
+            self._time_since_contact = 0.0
             self.program.protective_stop(cfg.protective_stop_s)
-        self._in_contact = contact
+        else:
+            self._time_since_contact += cfg.frame_dt
         if self._speed == 0.0 or self.program.in_protective_stop:
             self._time_stopped += cfg.frame_dt
         terms = self._reward_terms(contact)
@@ -248,10 +259,13 @@ class ChicoHRCEnv(gym.Env):
         spec = candidates[int(self.np_random.integers(len(candidates)))]
         if isinstance(spec, motion_sources.Motion):
             return spec
-        if spec.startswith("procedural:"):  # generated in ~10 ms: not cached
+        if spec.startswith("procedural:"):  # generated in ~10 ms for this env's cell: not cached
+            from hrc_env.motion import procedural
+
             if spec.count(":") == 1:
                 spec = f"{spec}:{int(self.np_random.integers(2**31 - 1))}"
-            return motion_sources.load(spec)
+            action, seed = procedural.parse_argument(spec.partition(":")[2])
+            return procedural.generate(action, seed, workcell=self.config.workcell)
         if spec not in self._motion_cache:  # recorded files are read once per env
             self._motion_cache[spec] = motion_sources.load(spec)
         return self._motion_cache[spec]
@@ -274,9 +288,10 @@ class ChicoHRCEnv(gym.Env):
         idx = np.minimum(self._t + np.arange(1, self.config.horizon + 1), self.motion.num_frames - 1)
         return self.motion.positions[idx]
 
-    def plan_preview(self) -> np.ndarray:
-        """``(horizon, 7)`` planned joint configurations at the forecast frame times."""
-        return self.program.preview(self._future_times)
+    def plan_preview(self, speed_scale: float | None = None) -> np.ndarray:
+        """``(horizon, 7)`` planned joint configurations at the forecast frame times, under the
+        current command or, with ``speed_scale``, if the robot ran at that speed from now."""
+        return self.program.preview(self._future_times, speed_scale)
 
     def _measure_separation(self):
         """Exact minimum over all limb x robot-link capsule pairs, from the simulated joints."""
@@ -333,6 +348,7 @@ class ChicoHRCEnv(gym.Env):
             min_separation_m=float(sep.distance),
             collision=bool(sep.distance <= 0.0),
             collisions=self._collisions,
+            moving_collisions=self._moving_collisions,
             closest_limb=LIMB_NAMES[int(sep.index_a)],
             closest_link=self.robot.capsule_names[int(sep.index_b)],
             cycles_completed=int(self.program.cycles_completed),

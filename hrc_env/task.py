@@ -32,9 +32,10 @@ _TOOL_DOWN = np.diag([1.0, -1.0, -1.0])
 class TaskConfig:
     """Where and how the robot picks and places. Positions in the world frame (m), times in s."""
 
-    supply_position: tuple[float, float] = (-0.25, 0.24)
-    """(x, y) on the bench top where parts are picked: on the robot's side (y > 0), beyond the
-    operator's reach, 0.6 m from the robot base so that the arm is not folded."""
+    supply_position: tuple[float, float] = (0.05, 0.27)
+    """(x, y) on the bench top where parts are picked: the far back corner on the robot's half
+    of the bench (0.43 m from the base, the closest the tool reaches pointing down), so the arm
+    waits out of the operator's way and only the place into the bay is shared."""
     place_position: tuple[float, float] | None = None
     """(x, y) where parts are placed; None: the workcell's bay (within the operator's reach)."""
     approach_height: float = 0.20

@@ -26,9 +26,11 @@ class Workcell:
     """Robot base on the bench top, 7 cm in from its +x end."""
     robot_yaw: float = np.pi
     """Robot base rotation about z: pi points its x axis along -x, over the bench."""
-    operator_position: tuple[float, float] = (-0.05, -0.52)
+    operator_position: tuple[float, float] = (-0.20, -0.52)
     """Floor point under the operator's pelvis in the default placement: 22 cm behind the bench
-    edge, where a person stands to work on a bench without leaning far."""
+    edge (where a person stands to work without leaning far), 0.58 m along the bench from the
+    robot base, so that a parked arm is about 0.2 m from an operator at rest (median) and only
+    the reaches into the bay and in front of the robot come close."""
     operator_yaw: float = np.pi / 2
     """Direction the operator faces (angle of the facing vector from +x): +y, over the bench."""
     shelf_height: float = 1.70

@@ -130,7 +130,8 @@ def test_protective_stop_through_the_program(program):
     _run_until(program, 1.0, 0.6)  # speed commands are ignored while it holds
     assert program.is_stopped and 0.0 < program.protective_stop_remaining < 1.0
     _run_until(program, 1.0, 1.0)
-    assert not program.in_protective_stop and program.status.mode is Mode.MOVING
+    assert not program.in_protective_stop
+    assert program.status.mode in (Mode.MOVING, Mode.DWELLING)  # back on its cycle
     assert program.planner_status == "ok"
 
 

@@ -190,18 +190,20 @@ class TaskSites:
     """Light P&P delivery place, offset from the bay: the bench's other (left) end."""
     heavy_delivery: tuple[float, float, float] = (0.25, 0.60, 0.80)
     """Heavy P&P side table: forward, left of the operator, and its height (m): a strong turn."""
-    tile_centre: tuple[float, float] = (0.0, -0.12)
-    """Centre of the 60 x 40 cm tile being polished, offset from the bay."""
+    tile_centre: tuple[float, float] = (-0.12, -0.12)
+    """Centre of the 60 x 40 cm tile being polished, offset from the bay: on the operator's half
+    of the bench, so strokes end 10 cm short of the robot's base."""
     tile_half: tuple[float, float] = (0.30, 0.20)
     """Half extents of the polished tile along x and y (paper: 40 x 60 cm)."""
     tile_thickness: float = 0.01
-    strike: tuple[float, float, float] = (0.10, -0.12, 0.20)
-    """Hammer impact point, offset from the bay (x, y) and height above the bench: the tile the
-    robot holds. The wrist sits 20 cm closer to the operator (the handle)."""
+    strike: tuple[float, float, float] = (-0.22, -0.12, 0.20)
+    """Hammer impact point, offset from the bay (x, y) and height above the bench: beside the
+    bay, where the robot's placed tile lies. The wrist sits 20 cm closer to the operator (the
+    handle)."""
     hammer_handle: float = 0.20
-    shelf: tuple[float, float] = (0.40, -0.30)
-    """High-lift shelf (forward, left of the operator) at ``Workcell.shelf_height``: over the
-    robot's end of the bench, so the arm passes over the robot's workspace."""
+    shelf: tuple[float, float] = (0.40, 0.30)
+    """High-lift shelf (forward, left of the operator) at ``Workcell.shelf_height``: above the
+    operator's end of the bench; parts come from the bay, so the lift starts in the shared zone."""
     robot_zone: tuple[float, float, float, float] = (0.16, 0.30, -0.18, 0.12)
     """Bench-top box in front of the robot, in the robot base frame (x0, x1, y0, y1): where the
     robot puts parts close to itself (reaches drawn with ``workspace_reach_fraction``)."""
@@ -227,8 +229,20 @@ class ProceduralConfig:
     """Seconds added per metre of wrist travel in the movement time law."""
     wait_range: tuple[float, float] = (0.4, 2.5)
     """Seconds the operator waits for the robot between work cycles."""
-    workspace_reach_fraction: float = 0.3
+    workspace_reach_fraction: float = 0.15
     """Fraction of pick reaches (P&P and lift) that go to the robot zone close to the robot."""
+    robot_cycle: float = 8.96
+    """Period (s) of the robot's full-speed cycle that the operator paces bay picks to, as
+    CHICO's operators take turns with the robot ("robot places, human picks"); 0 disables
+    turn-taking. The default is the default task's cycle time (checked by a test)."""
+    robot_bay_busy: tuple[float, float] = (3.6, 7.9)
+    """Seconds into the robot's cycle during which its arm is at the bay (end of the transfer
+    to the end of the retreat, default task); the operator's hand waits for it to leave."""
+    robot_phase: float = 0.36
+    """Clip time (s) at which the robot's first cycle starts: the env starts a clip at frame 9,
+    after the 10-frame history."""
+    impatience: float = 0.15
+    """Probability that a bay pick does not wait for the robot (the cause of most collisions)."""
     position_jitter: float = 0.03
     """Standing point scatter around ``Workcell.operator_position`` (m, uniform in a disc)."""
     yaw_jitter: float = 0.06
@@ -254,6 +268,10 @@ class ProceduralConfig:
         _check_range("reach_time_per_metre", self.reach_time_per_metre, 0.0, 5.0)
         _check_interval("wait_range", self.wait_range, 0.0, 60.0)
         _check_range("workspace_reach_fraction", self.workspace_reach_fraction, 0.0, 1.0)
+        _check_range("robot_cycle", self.robot_cycle, 0.0, 600.0)
+        _check_interval("robot_bay_busy", self.robot_bay_busy, 0.0, max(self.robot_cycle, 1e-9))
+        _check_range("robot_phase", self.robot_phase, -600.0, 600.0)
+        _check_range("impatience", self.impatience, 0.0, 1.0)
         _check_range("position_jitter", self.position_jitter, 0.0, 0.2)
         _check_range("yaw_jitter", self.yaw_jitter, 0.0, 0.5)
         _check_range("max_lean", self.max_lean, 0.0, 1.3)
@@ -595,6 +613,13 @@ class _Rest:
 _AT_REST = _Rest()
 
 
+#: Turn-taking: seconds from the decision to the hand's arrival at the bay; the safety margin
+#: (s) before the robot's busy window; the operator's reaction after the robot leaves (s).
+_TURN_LEAD = 0.6
+_TURN_MARGIN = 0.4
+_TURN_REACTION = (0.2, 0.8)
+
+
 class _Script:
     """Accumulates keyframes: wrist targets (world points or :class:`_Rest`), trunk overrides.
 
@@ -657,6 +682,18 @@ class _Script:
         if self.rng.uniform() < self.cfg.workspace_reach_fraction:
             return self.sites.robot_zone_point(self.rng)
         return nominal
+
+    def take_turn(self, lead: float = _TURN_LEAD) -> None:
+        """Before a bay pick: wait until the robot's arm has left the bay, so that the hand
+        (arriving about ``lead`` s from now) does not meet it, unless the operator is impatient.
+        Paced to the robot's nominal cycle: a robot running late is still met."""
+        cfg = self.cfg
+        if cfg.robot_cycle <= 0 or self.rng.uniform() < cfg.impatience:
+            return
+        phase = (self.t + lead - cfg.robot_phase) % cfg.robot_cycle
+        busy0, busy1 = cfg.robot_bay_busy
+        if busy0 - _TURN_MARGIN <= phase <= busy1:
+            self.wait(busy1 - phase + self.rng.uniform(*_TURN_REACTION) / self.tempo)
 
     def reach_down(self, side: str, point: np.ndarray, dwell: float, speed: float = 1.0) -> None:
         """Come down onto ``point`` from above with one hand, dwell there, and lift off again."""
@@ -723,6 +760,7 @@ def _script_span_light(s: _Script) -> None:
     """Light P&P: one hand moves small parts from the robot's bay to the bench's far end."""
     while s.t < s.end:
         hand = s.hand()
+        s.take_turn()
         s.reach_down(hand, s.pick(s.scatter(s.sites.bay, s.cfg.sites.pick_jitter)),
                      s.dwell(_GRASP_DWELL))
         s.reach_down(hand, s.scatter(s.sites.light_delivery, _SCATTER), s.dwell(_RELEASE_DWELL))
@@ -733,6 +771,7 @@ def _script_span_heavy(s: _Script) -> None:
     """Heavy P&P: two hands carry a tile from the bay to a side table, turning the trunk."""
     lift = np.array([0.0, 0.0, _CARRY_LIFT])
     while s.t < s.end:
+        s.take_turn(lead=2 * _TURN_LEAD)
         centre = s.pick(s.scatter(s.sites.bay, s.cfg.sites.pick_jitter))
         drop = s.scatter(s.sites.heavy_delivery, _SCATTER)
         via = _around(s.body, centre, drop, _CARRY_LIFT)
@@ -753,6 +792,7 @@ def _script_place_hp(s: _Script) -> None:
         s.wait(s.rng.uniform(*_PREC_ROBOT_WAIT))
         for corner in s.rng.permutation(4):
             hand = s.hand()
+            s.take_turn()
             s.reach_down(hand, s.sites.corners[corner], s.dwell(_PRECISION_DWELL))
             s.reach_down(hand, s.scatter(s.sites.own_bay, _SCATTER), s.dwell(_RELEASE_DWELL))
             s.move(**{hand: _AT_REST})
@@ -764,6 +804,7 @@ def _script_place_lp(s: _Script) -> None:
     while s.t < s.end:
         nominal = s.sites.bay + np.array([*s.rng.uniform(-half, half, 2), 0.0])
         hand = s.hand()
+        s.take_turn()
         s.reach_down(hand, s.pick(nominal), s.dwell(_GRASP_DWELL))
         s.reach_down(hand, s.scatter(s.sites.own_bay, _SCATTER), s.dwell(_RELEASE_DWELL))
         s.wait(s.rng.uniform(*s.cfg.wait_range) / 2)
@@ -772,6 +813,7 @@ def _script_place_lp(s: _Script) -> None:
 def _script_lift(s: _Script) -> None:
     """High Lift: parts from the robot's bay up to the 1.70 m shelf, over the robot's workspace."""
     while s.t < s.end:
+        s.take_turn()
         pick = s.pick(s.scatter(s.sites.bay, s.cfg.sites.pick_jitter))
         s.reach_down("right", pick, s.dwell(_GRASP_DWELL))
         shelf = s.scatter(s.sites.shelf, _SCATTER)
@@ -1004,21 +1046,24 @@ def generate(action: str, seed: int = 0, config: ProceduralConfig | None = None,
                   f"procedural:{action}:{seed}", action, None, metadata)
 
 
-def load_procedural(argument: str) -> Motion:
-    """Loader for ``"procedural:<action>[:<seed>]"`` specs (seed 0 when omitted)."""
+def parse_argument(argument: str) -> tuple[str, int]:
+    """``"ACTION[:SEED]"`` -> (action, seed); seed 0 when omitted."""
     action, _, seed_text = argument.partition(":")
     if not action:
         raise MotionError(f"procedural spec needs an action: 'procedural:ACTION[:SEED]' with "
                           f"ACTION one of {choices(ACTIONS)}")
     _check_action(action)
     if seed_text == "":
-        seed = 0
-    elif seed_text.isdigit() and seed_text.isascii():
-        seed = int(seed_text)
-    else:
-        raise MotionError(f"procedural seed must be a non-negative integer, got {seed_text!r} "
-                          f"in 'procedural:{argument}'")
-    return generate(action, seed)
+        return action, 0
+    if seed_text.isdigit() and seed_text.isascii():
+        return action, int(seed_text)
+    raise MotionError(f"procedural seed must be a non-negative integer, got {seed_text!r} "
+                      f"in 'procedural:{argument}'")
+
+
+def load_procedural(argument: str) -> Motion:
+    """Loader for ``"procedural:<action>[:<seed>]"`` specs, in the default workcell."""
+    return generate(*parse_argument(argument))
 
 
 register_source("procedural", load_procedural)

@@ -1,7 +1,7 @@
 """The env's safety layer for each ``safety=`` mode, behind one small interface.
 
-Each layer has ``reset()``, ``speed_cap(env) -> float`` (called once per step before the robot
-moves; the env executes ``min(agent speed, cap)``), ``info() -> dict`` and the last forecast and
+Each layer has ``reset()``, ``speed_cap(env, requested) -> float`` (called once per step before
+the robot moves, with the agent's requested speed; the env executes ``min(requested, cap)``), ``info() -> dict`` and the last forecast and
 detection (None when not forecasting). ``env`` is read through its named queries only:
 ``operator_past()``, ``operator_future()``, ``operator_now()``, ``plan_preview()``,
 ``robot_state()``.
@@ -32,7 +32,7 @@ class NoSafety:
     def reset(self) -> None:
         pass
 
-    def speed_cap(self, env) -> float:
+    def speed_cap(self, env, requested: float) -> float:
         return 1.0
 
     def info(self) -> dict[str, Any]:
@@ -51,7 +51,7 @@ class SSMSafety(NoSafety):
         self.shield.reset()
         self.last_verdict = None
 
-    def speed_cap(self, env) -> float:
+    def speed_cap(self, env, requested: float) -> float:
         q, qd = env.robot_state()
         self.last_verdict = self.monitor.assess(env.operator_now(), q, qd)
         return self.shield.from_ssm(self.last_verdict, self.dt).speed_cap
@@ -106,10 +106,13 @@ class ForecastSafety(NoSafety):
     def last_detection(self):
         return self.pipeline.last_detection
 
-    def speed_cap(self, env) -> float:
+    def speed_cap(self, env, requested: float) -> float:
+        # The plan checked is the one the agent asks for (not the shield's current slowdown or
+        # stop), so a stopped robot resumes exactly when its requested motion is clear.
         if self.oracle is not None:
             self.oracle.set_future(env.operator_future())
-        command = self.pipeline.step(env.operator_past(), plan_q=env.plan_preview(), dt=self.dt)
+        plan = env.plan_preview(requested)
+        command = self.pipeline.step(env.operator_past(), plan_q=plan, dt=self.dt)
         return command.speed_cap
 
     def info(self) -> dict[str, Any]:
