@@ -40,8 +40,6 @@ METRICS = ("throughput_cpm", "collisions_per_hour", "moving_collisions_per_hour"
            "min_separation_m", "time_stopped_s", "safety_interventions", "episode_cost")
 #: Collision rates a curve can be plotted (and its Pareto front computed) against.
 Y_METRICS = ("collisions_per_hour", "moving_collisions_per_hour")
-#: Joint speed (rad/s) above which the robot counts as moving at a contact onset.
-MOVING_JOINT_SPEED = 0.01
 #: Envs a worker keeps built (tasks arrive grouped by point, so two avoid most rebuilds).
 _ENV_CACHE_SIZE = 2
 
@@ -183,9 +181,7 @@ def run_episode(task: EpisodeTask) -> EpisodeResult:
     """Play one episode and measure it (called in worker processes)."""
     controller, env = _env_for(task.point, task.seconds)
     obs, info = env.reset(seed=task.seed, options={"motion": task.motion})
-    qd = env.unwrapped.observation_structure["robot_qd"]
     min_sep, cost, steps, step_time = info["min_separation_m"], 0.0, 0, 0.0
-    onsets, moving = info["collisions"], 0
     done = False
     while not done:
         action = controller.act(obs, info)
@@ -195,9 +191,6 @@ def run_episode(task: EpisodeTask) -> EpisodeResult:
         steps += 1
         min_sep = min(min_sep, info["min_separation_m"])
         cost += info["cost"]
-        if info["collisions"] > onsets and np.abs(obs[qd]).max() > MOVING_JOINT_SPEED:
-            moving += 1
-        onsets = info["collisions"]
         done = terminated or truncated
     duration = steps * env.unwrapped.config.frame_dt
     return EpisodeResult(
@@ -206,7 +199,8 @@ def run_episode(task: EpisodeTask) -> EpisodeResult:
         throughput_cpm=info["cycles_completed"] / (duration / 60.0),
         collisions=int(info["collisions"]),
         collisions_per_hour=info["collisions"] / (duration / 3600.0),
-        moving_collisions=moving, moving_collisions_per_hour=moving / (duration / 3600.0),
+        moving_collisions=int(info["moving_collisions"]),
+        moving_collisions_per_hour=info["moving_collisions"] / (duration / 3600.0),
         min_separation_m=float(min_sep), time_stopped_s=float(info["time_stopped_s"]),
         safety_interventions=int(info.get("safety_interventions", 0)), episode_cost=cost,
         sim_steps_per_s=steps / step_time if step_time > 0 else 0.0,

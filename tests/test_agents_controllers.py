@@ -111,7 +111,7 @@ def test_forecast_yield_configures_detector_and_shield():
 def test_cost_penalty_equals_reward_config_cost_weight():
     """CostPenalty(w) on cost_weight 0 gives exactly the reward of RewardConfig(cost_weight=w)."""
     w = 2.5
-    near = "procedural:hammer:1"  # the operator's forearm comes within 10 cm of the tool
+    near = "procedural:lift:1"  # the operator reaches the bay while the robot is there
     a = CostPenalty(gym.make("CHICO-HRC-v0", motion=near), cost_weight=w)
     b = gym.make("CHICO-HRC-v0", motion=near, reward=RewardConfig(cost_weight=w))
     a.reset(seed=1)
