@@ -49,11 +49,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from forecaster.errors import ForecasterError
     from hrc_env.errors import HRCError
 
     try:
         result = args.func(args)
-    except HRCError as exc:  # bad input: one clear line, no traceback
+    except (HRCError, ForecasterError) as exc:  # bad input: one clear line, no traceback
         print(f"chico-hrc: error: {exc}", file=sys.stderr)
         return 2
     return int(result or 0)
