@@ -35,6 +35,7 @@ def _train(args) -> int:
     config = TrainConfig(
         arch=args.arch, predict_offsets=not args.absolute,
         displacement_input=not args.pose_input, mirror=not args.no_mirror,
+        decay_adjacency=not args.no_adjacency_decay,
         teacher=phase_config(base.teacher, epochs=args.teacher_epochs, batch_size=args.batch,
                              lr=args.teacher_lr if args.teacher_lr is not None else args.lr,
                              milestones=milestones),
@@ -128,6 +129,9 @@ def register(groups) -> None:
     p.add_argument("--pose-input", action="store_true",
                    help="feed plain body-frame poses (official) instead of displacements")
     p.add_argument("--no-mirror", action="store_true", help="no left-right mirroring")
+    p.add_argument("--no-adjacency-decay", action="store_true",
+                   help="no weight decay on the graph matrices A and T (keeps deep layers alive "
+                        "for the masks)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")

@@ -52,6 +52,18 @@ class FoldedBlock:
     prelu: float
     """PReLU slope (one shared parameter)."""
 
+    @property
+    def graph_is_zero(self) -> bool:
+        """True when the masks removed every entry of T or of A: the graph branch then outputs
+        zeros, so the channel branch is a constant and the layer is residual + constant."""
+        return not self.temporal.any() or not self.spatial.any()
+
+    def constant_branch(self) -> np.ndarray:
+        """``(C_out,)`` output of the channel branch for an all-zero graph output."""
+        h = np.zeros(self.mix.shape[0], np.float32) if self.scale is None else np.clip(
+            self.shift, 0.0, 6.0)
+        return (h @ self.mix + self.mix_bias).astype(np.float32)
+
 
 @dataclass(frozen=True)
 class FoldedGCN:
@@ -164,6 +176,11 @@ def run_numpy(folded: FoldedGCN, past_body: np.ndarray) -> np.ndarray:
     x = (x * np.float32(folded.unit_scale)).transpose(1, 2, 0, 3)  # (T, V, B, C)
     for blk in folded.blocks:
         c = x.shape[-1]
+        if blk.graph_is_zero:
+            y = blk.constant_branch() + (x if blk.residual is None else
+                                         x @ blk.residual + blk.residual_bias)
+            x = _prelu(y, blk.prelu)
+            continue
         y = blk.temporal @ x.transpose(1, 0, 2, 3).reshape(v, t, n * c)  # (V, T, B C)
         y = (blk.spatial @ y.transpose(1, 0, 2)).reshape(t, v, n, c)  # (T, V, B, C)
         if blk.scale is not None:
@@ -221,6 +238,17 @@ def to_onnx(folded: FoldedGCN):
     scale_in = folded.unit_scale  # multiplied into the first layer's linear parts
     for blk in folded.blocks:
         c_in, c_out = blk.mix.shape
+        if blk.residual is None and scale_in != 1.0:
+            raise ForecasterError("cannot fold the unit scale into an identity residual")
+        if blk.graph_is_zero:  # fully masked graph: residual + constant, no mixing at all
+            if blk.residual is None:
+                y = node("Add", [x, const(blk.constant_branch())])
+            else:
+                y = node("Gemm", [x, const((blk.residual * scale_in).astype(np.float32)),
+                                  const(blk.constant_branch() + blk.residual_bias)])
+            x = node("LeakyRelu", [y], alpha=blk.prelu)
+            scale_in = 1.0
+            continue
         if c_in <= DENSE_GRAPH_MAX_CHANNELS:  # thin input: one (P, P) matmul is cheapest
             m = graph_matrix(blk.temporal.transpose(0, 2, 1), blk.spatial.transpose(0, 2, 1))
             y = node("MatMul", [const((m.T * scale_in).astype(np.float32)),
@@ -237,8 +265,6 @@ def to_onnx(folded: FoldedGCN):
                                             const(np.ones(c_in, np.float32))], epsilon=0.0)
             y = node("Clip", [y, zero, six])
         if blk.residual is None:
-            if scale_in != 1.0:
-                raise ForecasterError("cannot fold the unit scale into an identity residual")
             y = node("Add", [node("Gemm", [y, const(blk.mix), const(blk.mix_bias)]), x])
         else:
             y = node("Gemm", [y, const(blk.mix), const(blk.mix_bias + blk.residual_bias)])

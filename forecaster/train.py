@@ -74,6 +74,10 @@ class TrainConfig:
     mirror_joints: tuple[int, ...] = (0, 4, 5, 6, 1, 2, 3, 7, 8, 12, 13, 14, 9, 10, 11)
     """Joint each joint becomes under mirroring (CHICO order: hips, knees, ankles, shoulders,
     elbows and wrists swap sides)."""
+    decay_adjacency: bool = True
+    """Apply the weight decay to the graph matrices A and T too (the official recipe). With
+    Adam's L2 decay, entries a layer does not need shrink towards zero, so the teacher's masks
+    then also prune whole layers that its residual path can bypass."""
     mask_threshold: float = 0.03
     """Keep an adjacency entry when ``|tanh(w)|`` exceeds this."""
     seed: int = 0
@@ -184,7 +188,13 @@ class _Run:
     def fit(self, phase: str, net: GCNForecasterNet, pc: PhaseConfig, train_data, val_data,
             budget_s: float | None, resume: dict | None, gen: torch.Generator) -> dict:
         """Train ``net`` for one phase; returns ``{"val": best, "epochs": n, "elapsed": s}``."""
-        opt = torch.optim.Adam(net.parameters(), lr=pc.lr, weight_decay=pc.weight_decay)
+        graph = [p for g in net.graphs() for p in (g.temporal, g.spatial)]
+        graph_ids = {id(p) for p in graph}
+        others = [p for p in net.parameters() if id(p) not in graph_ids]
+        opt = torch.optim.Adam(
+            [{"params": others},
+             {"params": graph, "weight_decay": pc.weight_decay if self.config.decay_adjacency
+              else 0.0}], lr=pc.lr, weight_decay=pc.weight_decay)
         best_path = self.out / f"{phase}.pt"
         epoch, elapsed, best = 0, 0.0, {"mpjpe_mean": math.inf}
         if resume is not None and "optimizer" in resume:

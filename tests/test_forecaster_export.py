@@ -56,3 +56,19 @@ def test_graph_matrix_is_the_two_einsums():
     expect = graph(x)
     got = (x.reshape(2, 4, 150) @ m).reshape(2, 4, 10, 15)
     torch.testing.assert_close(got, expect, atol=1e-4, rtol=1e-5)
+
+
+@pytest.mark.parametrize("backend", ["onnx", "numpy"])
+@pytest.mark.parametrize("arch", ["sesgcn", "sts"])
+def test_fully_masked_layers_are_folded_to_constants(arch, backend):
+    net = _net(arch)
+    graphs = net.graphs()
+    with torch.no_grad():  # the teacher's decay can empty whole layers: mask them out entirely
+        graphs[2].temporal_mask.zero_()
+        graphs[-1].spatial_mask.zero_()
+    folded = fold(net)
+    assert [b.graph_is_zero for b in folded.blocks].count(True) == 2
+    fast = FastForecaster(folded, backend=backend)
+    past = _past(4)
+    np.testing.assert_allclose(fast.predict(past), GraphForecaster(net).predict(past),
+                               atol=1e-5, rtol=0)
