@@ -204,7 +204,6 @@ class ChicoHRCEnv(gym.Env):
         self._time_since_contact = np.inf
         self._time_stopped = 0.0
         self._last_phase = self.program.cycle_progress
-        self._detection = None
         self._separation = self._measure_separation()
         if self.render_mode is not None:
             self.scene.set_operator(self.motion.positions[self._t])
@@ -224,21 +223,7 @@ class ChicoHRCEnv(gym.Env):
         self._t += 1
         self._separation = self._measure_separation()
         clock.lap("separation")
-        contact = bool(self._separation.distance <= 0.0)
-        if contact:
-            # One collision event per contact episode: touches within the protective stop's
-            # hold of an earlier one (a limb resting on the stopped arm) are the same event.
-            if self._time_since_contact > cfg.protective_stop_s:
-                self._collisions += 1
-                # ISO/TS 15066 SSM allows contact only with a stopped robot: count the others.
-                if np.max(np.abs(self.scene.robot_qd)) > _MOVING_SPEED:
-                    self._moving_collisions += 1
-            self._time_since_contact = 0.0
-            self.program.protective_stop(cfg.protective_stop_s)
-        else:
-            self._time_since_contact += cfg.frame_dt
-        if self._speed == 0.0 or self.program.in_protective_stop:
-            self._time_stopped += cfg.frame_dt
+        contact = self._register_contact()
         terms = self._reward_terms(contact)
         reward = terms["reward_progress"] + terms["reward_time"] + terms["reward_cost"]
         truncated = self._t + 1 >= self.motion.num_frames
@@ -298,6 +283,27 @@ class ChicoHRCEnv(gym.Env):
         limbs = limb_segments(self.motion.positions[self._t])
         links = self.scene.robot_capsules()
         return min_capsule_distance(limbs, LIMB_RADII, links, self.robot.capsule_radii)
+
+    def _register_contact(self) -> bool:
+        """Contact bookkeeping after the robot moved: protective stop, collision events, time
+        stopped. Returns whether limb and robot capsules touch now."""
+        cfg = self.config
+        contact = bool(self._separation.distance <= 0.0)
+        if contact:
+            # One collision event per contact episode: touches within the protective stop's
+            # hold of an earlier one (a limb resting on the stopped arm) are the same event.
+            if self._time_since_contact > cfg.protective_stop_s:
+                self._collisions += 1
+                # ISO/TS 15066 SSM allows contact only with a stopped robot: count the others.
+                if np.max(np.abs(self.scene.robot_qd)) > _MOVING_SPEED:
+                    self._moving_collisions += 1
+            self._time_since_contact = 0.0
+            self.program.protective_stop(cfg.protective_stop_s)
+        else:
+            self._time_since_contact += cfg.frame_dt
+        if self._speed == 0.0 or self.program.in_protective_stop:
+            self._time_stopped += cfg.frame_dt
+        return contact
 
     def _reward_terms(self, contact: bool) -> dict[str, float]:
         rc = self.config.reward
