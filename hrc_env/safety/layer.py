@@ -20,6 +20,8 @@ from hrc_env.safety.shield import ForecastShield, Shield, ShieldConfig
 from hrc_env.safety.ssm import SSMConfig, SSMMonitor
 
 LEARNT_FORECASTERS = ("sesgcn", "sts")
+#: The STS-GCN ablation's shipped weights in ``assets/`` (the student of its own run).
+STS_WEIGHTS = "sts_gcn.pt"
 BASELINE_FORECASTERS = ("zero_velocity", "const_velocity")
 
 
@@ -139,7 +141,16 @@ def make_forecaster(name_or_model, horizon: int = 25):
 
     if name_or_model == "sesgcn":
         return forecaster.load_pretrained()
-    if name_or_model in LEARNT_FORECASTERS + BASELINE_FORECASTERS:
+    if name_or_model == "sts":
+        from hrc_env.assets import path
+
+        weights = path(STS_WEIGHTS)
+        if not weights.is_file():
+            raise ConfigError(
+                f"no trained STS-GCN weights at {str(weights)!r}; train them with `chico-hrc "
+                "forecaster train --arch sts ...` and pass forecaster=forecaster.load(PATH)")
+        return forecaster.load(weights)
+    if name_or_model in BASELINE_FORECASTERS:
         return forecaster.make(name_or_model)
     valid = LEARNT_FORECASTERS + BASELINE_FORECASTERS + ("oracle",)
     raise ConfigError(f"unknown forecaster {name_or_model!r}; valid: {choices(valid)}")
