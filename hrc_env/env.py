@@ -27,7 +27,7 @@ _MOVING_SPEED = 0.01
 _TTC_NONE = -1.0
 #: Bound on operator coordinates in the robot base frame (m); forecasts are clipped to it.
 _POSITION_BOUND = 10.0
-#: Forecast-separation observation before the first forecast (m): "far".
+#: Separation observations are capped here (m): "far"; also the forecast one before any forecast.
 _SEPARATION_NONE = 5.0
 
 
@@ -164,15 +164,15 @@ class ChicoHRCEnv(gym.Env):
             ("robot_qd", 7, -2.0 * MAX_VELOCITY, 2.0 * MAX_VELOCITY),
             ("task_phase", 2, -1.0, 1.0),
             ("speed_scale", 1, 0.0, 1.0),
-            ("protective_stop", 1, 0.0, np.inf),
+            ("protective_stop", 1, 0.0, cfg.protective_stop_s),
             ("operator_history", cfg.history * NUM_JOINTS * 3, -reach, reach),
-            ("min_separation", 1, -1.0, np.inf),
+            ("min_separation", 1, -1.0, _SEPARATION_NONE),
         ]
         if cfg.safety == "forecast":
             layout += [
                 ("forecast", cfg.horizon * NUM_JOINTS * 3, -reach, reach),
                 ("time_to_collision", 1, _TTC_NONE, horizon_s),
-                ("forecast_min_separation", 1, -np.inf, np.inf),
+                ("forecast_min_separation", 1, -1.0, _SEPARATION_NONE),
             ]
         self.observation_structure: dict[str, slice] = {}
         lows, highs, start = [], [], 0
@@ -331,7 +331,7 @@ class ChicoHRCEnv(gym.Env):
             self.scene.robot_q, self.scene.robot_qd, [np.sin(phase), np.cos(phase)],
             [self._speed], [self.program.protective_stop_remaining],
             np.clip(to_base(self.operator_past()), -_POSITION_BOUND, _POSITION_BOUND).ravel(),
-            [self._separation.distance],
+            [min(self._separation.distance, _SEPARATION_NONE)],
         ]
         if cfg.safety == "forecast":
             det = self.safety.last_detection
@@ -341,7 +341,8 @@ class ChicoHRCEnv(gym.Env):
             ttc = det.time_to_collision if det is not None and det.alarm else _TTC_NONE
             forecast = np.clip(to_base(forecast), -_POSITION_BOUND, _POSITION_BOUND)
             parts += [forecast.ravel(), [ttc],
-                      [det.min_separation if det is not None else _SEPARATION_NONE]]
+                      [min(det.min_separation, _SEPARATION_NONE) if det is not None
+                       else _SEPARATION_NONE]]
         return np.concatenate([np.asarray(p, dtype=np.float64).ravel() for p in parts]).astype(np.float32)
 
     def _info(self, reward_terms, speed_command: float) -> dict[str, Any]:
