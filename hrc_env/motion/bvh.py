@@ -28,9 +28,9 @@ from pathlib import Path
 import numpy as np
 
 from hrc_env.errors import MotionError, choices
-from hrc_env.motion import register_source, split_options
+from hrc_env.motion import register_source
 from hrc_env.motion.base import CHICO_FPS, Motion
-from hrc_env.motion.placement import PlacementConfig, compute_placement
+from hrc_env.motion.placement import PlacementConfig, compute_placement, placed_loader
 from hrc_env.motion.processing import resample
 from hrc_env.skeleton import JOINT_NAMES
 
@@ -62,7 +62,6 @@ JOINT_MAP: dict[str, tuple[str, ...]] = {
 FPS_SNAP = 1e-4
 PLACEMENTS = ("none", "operator")
 DEFAULT_PLACEMENT = "operator"
-_OPTIONS = ("placement",)
 _ROTATION_CHANNELS = {"Xrotation": "X", "Yrotation": "Y", "Zrotation": "Z"}
 _POSITION_CHANNELS = {"Xposition": 0, "Yposition": 1, "Zposition": 2}
 
@@ -313,12 +312,4 @@ def load_bvh(path: str | Path, config: BvhConfig = BvhConfig()) -> Motion:
                   metadata)
 
 
-def _load_spec(argument: str) -> Motion:
-    path, options = split_options(argument, _OPTIONS)
-    config = BvhConfig()
-    if "placement" in options:
-        config = replace(config, placement=replace(config.placement, mode=options["placement"]))
-    return replace(load_bvh(path, config), source=f"bvh:{argument}")
-
-
-register_source("bvh", _load_spec)
+register_source("bvh", placed_loader("bvh", load_bvh, BvhConfig))

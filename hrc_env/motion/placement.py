@@ -192,3 +192,20 @@ def compute_placement(
         raise ConfigError(f"placement offset must be 3 finite numbers and extra_yaw finite, got "
                           f"{config.offset!r}, {config.extra_yaw!r}")
     return placement.then(float(config.extra_yaw), np.asarray(wc.robot_base), offset)
+
+
+def placed_loader(source: str, load, default_config):
+    """A spec loader for ``"SOURCE:PATH[?placement=MODE]"``: ``load(path, config)`` with the
+    default config, its placement mode overridden by the option (BVH and Vicon share this)."""
+    from dataclasses import replace
+
+    from hrc_env.motion import split_options
+
+    def load_spec(argument: str):
+        path, options = split_options(argument, ("placement",))
+        config = default_config()
+        if "placement" in options:
+            config = replace(config, placement=replace(config.placement, mode=options["placement"]))
+        return replace(load(path, config), source=f"{source}:{argument}")
+
+    return load_spec

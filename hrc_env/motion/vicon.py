@@ -30,9 +30,9 @@ from pathlib import Path
 import numpy as np
 
 from hrc_env.errors import MotionError, choices
-from hrc_env.motion import register_source, split_options
+from hrc_env.motion import register_source
 from hrc_env.motion.base import CHICO_FPS, Motion
-from hrc_env.motion.placement import PlacementConfig, compute_placement
+from hrc_env.motion.placement import PlacementConfig, compute_placement, placed_loader
 from hrc_env.motion.processing import SyntheticLegs, fill_gaps, resample, synthesize_legs
 from hrc_env.skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS
 
@@ -61,7 +61,6 @@ PLACEMENTS = ("none", "origin", "operator")
 DEFAULT_PLACEMENT = "operator"
 #: Direction the subject faces in the Vicon lab frame: +y, towards the robot and the table.
 LAB_FACING = np.pi / 2
-_OPTIONS = ("placement",)
 _EMPTY_FIELD = re.compile(r"(^|,)(?=,|$)", flags=re.MULTILINE)
 
 
@@ -209,12 +208,4 @@ def load_vicon(path: str | Path, config: ViconConfig = ViconConfig()) -> Motion:
     return Motion(pos, valid, config.fps, f"vicon:{path}", Path(path).parent.name, None, metadata)
 
 
-def _load_spec(argument: str) -> Motion:
-    path, options = split_options(argument, _OPTIONS)
-    config = ViconConfig()
-    if "placement" in options:
-        config = replace(config, placement=replace(config.placement, mode=options["placement"]))
-    return replace(load_vicon(path, config), source=f"vicon:{argument}")
-
-
-register_source("vicon", _load_spec)
+register_source("vicon", placed_loader("vicon", load_vicon, ViconConfig))

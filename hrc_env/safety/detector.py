@@ -227,6 +227,18 @@ def validate_forecast(forecast: np.ndarray, horizon: int) -> np.ndarray:
     return arr
 
 
+def validate_forecast_batch(out, batch: int, horizon: int, model: str) -> np.ndarray:
+    """A forecaster's raw output for ``batch`` histories as float64 ``(batch, horizon, 15, 3)``;
+    :class:`ForecastError` naming ``model`` if the shape or the values are wrong."""
+    arr = np.asarray(out, dtype=np.float64)
+    if arr.shape != (batch, horizon, NUM_JOINTS, 3):
+        raise ForecastError(f"forecaster {model} returned shape {arr.shape} for {batch} "
+                            f"histories; expected ({batch}, {horizon}, {NUM_JOINTS}, 3)")
+    if not np.isfinite(arr).all():
+        raise ForecastError(f"forecaster {model} returned non-finite values")
+    return arr
+
+
 class ForecastCollisionDetector:
     """Checks a forecast operator against the robot's planned motion over the same horizon.
 

@@ -29,11 +29,16 @@ from pathlib import Path
 
 import numpy as np
 
-from hrc_env.errors import ConfigError, ForecastError, MotionError, choices
+from hrc_env.errors import ConfigError, MotionError, choices
 from hrc_env.motion import Motion, expand, load
 from hrc_env.robot import CHICO_LINK_RADIUS, GEOMETRIES, Iiwa14
-from hrc_env.safety.detector import CHICO_CHAIN_POINTS, chain_capsules, limb_link_distances
-from hrc_env.skeleton import LIMB_JOINTS, NUM_JOINTS, NUM_LIMBS
+from hrc_env.safety.detector import (
+    CHICO_CHAIN_POINTS,
+    chain_capsules,
+    limb_link_distances,
+    validate_forecast_batch,
+)
+from hrc_env.skeleton import LIMB_JOINTS, NUM_LIMBS
 
 #: Forecasters the benchmark knows; ``oracle`` forecasts the true future (the ceiling).
 FORECASTERS = ("sesgcn", "sts", "zero_velocity", "const_velocity", "oracle")
@@ -309,15 +314,8 @@ def _forecast(model, past: np.ndarray, horizon: int, batch: int) -> np.ndarray:
     parts = []
     for lo in range(0, past.shape[0], batch):
         chunk = past[lo:lo + batch]
-        out = np.asarray(model.predict(chunk), dtype=np.float64)
-        if out.shape != (chunk.shape[0], horizon, NUM_JOINTS, 3):
-            raise ForecastError(f"forecaster {getattr(model, 'name', type(model).__name__)} "
-                                f"returned shape {out.shape} for {chunk.shape}; expected "
-                                f"({chunk.shape[0]}, {horizon}, {NUM_JOINTS}, 3)")
-        if not np.isfinite(out).all():
-            raise ForecastError(f"forecaster {getattr(model, 'name', type(model).__name__)} "
-                                "returned non-finite values")
-        parts.append(out)
+        name = getattr(model, "name", type(model).__name__)
+        parts.append(validate_forecast_batch(model.predict(chunk), chunk.shape[0], horizon, name))
     return np.concatenate(parts, axis=0)
 
 

@@ -21,7 +21,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from hrc_env.errors import ConfigError, ForecastError, MotionError, choices
-from hrc_env.safety.detector import Detection, ForecastCollisionDetector, validate_forecast
+from hrc_env.safety.detector import (
+    Detection,
+    ForecastCollisionDetector,
+    validate_forecast,
+    validate_forecast_batch,
+)
 from hrc_env.safety.ssm import SSMVerdict
 from hrc_env.skeleton import NUM_JOINTS
 
@@ -267,13 +272,7 @@ class ForecastShield:
         except Exception as err:  # noqa: BLE001 - any failure of a foreign model is reported
             raise ForecastError(f"forecaster {type(forecaster).__name__} failed on a probe "
                                 f"history of shape {probe.shape}: {err}") from err
-        if out.shape != (1, horizon, NUM_JOINTS, 3):
-            raise ForecastError(f"forecaster {type(forecaster).__name__} returned shape "
-                                f"{out.shape} for a history of shape {probe.shape}; expected "
-                                f"(1, {horizon}, {NUM_JOINTS}, 3)")
-        if not np.isfinite(out).all():
-            raise ForecastError(f"forecaster {type(forecaster).__name__} returned non-finite "
-                                "values on a probe history")
+        validate_forecast_batch(out, 1, horizon, f"{type(forecaster).__name__} (probe history)")
         self.last_forecast: np.ndarray | None = None
         self.last_detection: Detection | None = None
 
