@@ -173,3 +173,21 @@ def test_rgb_array_render():
     frame = env.render()
     assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
     assert frame.std() > 1.0  # not a blank image
+
+
+@pytest.mark.parametrize("forecaster", ["oracle", "sts"])
+def test_forecast_shield_prevents_the_collisions_the_robot_causes(forecaster):
+    """place-lp:101 at full speed: the moving robot meets the operator twice in 20 s; with the
+    forecast shield it never does (the operator may still touch the stopped arm)."""
+    def run(**kwargs):
+        env = make(motion="procedural:place-lp:101", **kwargs)
+        env.reset(seed=0)
+        for _ in range(500):
+            *_, info = env.step(np.ones(1, np.float32))
+        return info
+
+    unsafe = run()
+    shielded = run(safety="forecast", forecaster=forecaster)
+    assert unsafe["moving_collisions"] >= 1
+    assert shielded["moving_collisions"] == 0
+    assert shielded["safety_interventions"] >= 1 and shielded["time_stopped_s"] > unsafe["time_stopped_s"]
