@@ -490,13 +490,23 @@ class Scene:
             )
         if not (np.all(np.isfinite(q_ref)) and np.all(np.isfinite(qd_ref))):
             raise ConfigError("q_ref and qd_ref must be finite")
+        if self.config.kinematic:
+            reached = np.empty_like(q_ref)
+            for k in range(len(q_ref)):
+                self._q_ref, self._qd_ref = q_ref[k], qd_ref[k]
+                self.step()
+                reached[k] = self.data.qpos[self._qpos_adr]
+            return reached
+        # The hot path: one servo target per physics step, no per-step Python beyond that.
+        model, data, servo, qpos = self.model, self.data, self._servo, self._qpos_adr
         ctrl = q_ref + self._lead * qd_ref
         reached = np.empty_like(q_ref)
+        ctrl_view, qpos_view = data.ctrl[servo], data.qpos[qpos]  # views into MuJoCo's arrays
         for k in range(len(q_ref)):
-            self._q_ref, self._qd_ref = q_ref[k], qd_ref[k]
-            self.data.ctrl[self._servo] = ctrl[k]
-            self.step()
-            reached[k] = self.data.qpos[self._qpos_adr]
+            ctrl_view[:] = ctrl[k]
+            mujoco.mj_step(model, data)
+            reached[k] = qpos_view
+        self._q_ref, self._qd_ref = q_ref[-1], qd_ref[-1]
         return reached
 
     def robot_capsules(self) -> np.ndarray:
