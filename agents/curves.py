@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.controllers import PPOController, SCRIPTED, controller_class, from_spec, sweep
+from agents.controllers import SCRIPTED, PPOController, controller_class, from_spec, sweep
 from agents.stats import bootstrap_ci, pareto_front
 from agents.wrappers import split_motion
 from hrc_env.errors import ConfigError

@@ -25,8 +25,14 @@ import torch
 from forecaster import checkpoint
 from forecaster.data import Windows
 from forecaster.errors import ForecasterError, choices
-from forecaster.models import (ARCHITECTURES, GCNConfig, GCNForecasterNet, count_nonzero,
-                               count_parameters, teacher_masks)
+from forecaster.models import (
+    ARCHITECTURES,
+    GCNConfig,
+    GCNForecasterNet,
+    count_nonzero,
+    count_parameters,
+    teacher_masks,
+)
 
 #: Output frame indices reported as 400 ms and 1000 ms (25 fps), as the official code does.
 INDEX_400MS = 9

@@ -16,11 +16,11 @@ def bench_env(steps: int = 2000, safety: str = "none", forecaster: str = "sesgcn
     Returns a dict of env steps/s, mj_step/s, physics-only env-equivalent steps/s and the
     per-stage breakdown in microseconds per env step.
     """
+    import gymnasium as gym
+    import mujoco
     import torch
 
     import hrc_env  # noqa: F401  registers the env
-    import gymnasium as gym
-    import mujoco
 
     torch.set_num_threads(1)
     env = gym.make("CHICO-HRC-v0", safety=safety, forecaster=forecaster, motion=motion,

@@ -85,7 +85,9 @@ class EnvConfig:
 
     def __post_init__(self) -> None:
         if self.safety not in SAFETY_MODES:
-            raise ConfigError(f"unknown safety mode {self.safety!r}; valid: {choices(SAFETY_MODES)}")
+            raise ConfigError(
+                f"unknown safety mode {self.safety!r}; valid: {choices(SAFETY_MODES)}"
+            )
         if isinstance(self.forecaster, str) and self.forecaster not in FORECASTERS:
             raise ConfigError(
                 f"unknown forecaster {self.forecaster!r}; valid: {choices(FORECASTERS)}"
@@ -125,6 +127,8 @@ def _as_motion_list(motion: Any) -> tuple:
     if isinstance(motion, Sequence) and len(motion) > 0:
         for m in motion:
             if not isinstance(m, (str, Motion)):
-                raise ConfigError(f"motion entries must be spec strings or Motion, got {type(m).__name__}")
+                raise ConfigError(
+                    f"motion entries must be spec strings or Motion, got {type(m).__name__}"
+                )
         return tuple(motion)
     raise ConfigError(f"motion must be a spec string, a Motion or a non-empty list, got {motion!r}")

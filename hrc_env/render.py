@@ -91,7 +91,7 @@ def record_episode(
 
 
 def side_by_side(videos: Sequence[Sequence[np.ndarray]]) -> list[np.ndarray]:
-    """Tile several equally sized frame sequences horizontally; shorter ones hold their last frame."""
+    """Tile equally sized frame sequences side by side; shorter ones hold their last frame."""
     if not videos:
         raise ConfigError("side_by_side needs at least one video")
     n = max(len(v) for v in videos)

@@ -46,7 +46,8 @@ from hrc_env.robot import (
     Iiwa14,
     link_offsets,
 )
-from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, NUM_JOINTS as NUM_BODY_JOINTS, limb_segments
+from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, limb_segments
+from hrc_env.skeleton import NUM_JOINTS as NUM_BODY_JOINTS
 from hrc_env.workcell import DEFAULT_WORKCELL, Workcell
 
 MESH_MODES = ("auto", "menagerie", "primitives")

@@ -7,8 +7,16 @@ import numpy as np
 import pytest
 
 import hrc_env  # noqa: F401  registers CHICO-HRC-v0
-from agents.controllers import (CONTROLLERS, SCRIPTED, FixedSpeed, ForecastYield,
-                                from_spec, make_controller, parse_spec, sweep)
+from agents.controllers import (
+    CONTROLLERS,
+    SCRIPTED,
+    FixedSpeed,
+    ForecastYield,
+    from_spec,
+    make_controller,
+    parse_spec,
+    sweep,
+)
 from agents.wrappers import SEED_SPLITS, CostPenalty, ProceduralSplit, split_motion
 from hrc_env.config import RewardConfig
 from hrc_env.errors import ConfigError

@@ -16,8 +16,13 @@ import hrc_env  # noqa: F401
 from agents.controllers import from_spec
 from agents.lagrange import LagrangeConfig
 from agents.policy import PolicyError, load_policy
-from agents.ppo import (TrainConfig, default_hyperparams_path, latest_checkpoint,
-                        load_hyperparams, train)
+from agents.ppo import (
+    TrainConfig,
+    default_hyperparams_path,
+    latest_checkpoint,
+    load_hyperparams,
+    train,
+)
 from hrc_env.errors import ConfigError
 
 torch.set_num_threads(1)

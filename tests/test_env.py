@@ -190,4 +190,5 @@ def test_forecast_shield_prevents_the_collisions_the_robot_causes(forecaster):
     shielded = run(safety="forecast", forecaster=forecaster)
     assert unsafe["moving_collisions"] >= 1
     assert shielded["moving_collisions"] == 0
-    assert shielded["safety_interventions"] >= 1 and shielded["time_stopped_s"] > unsafe["time_stopped_s"]
+    assert shielded["safety_interventions"] >= 1
+    assert shielded["time_stopped_s"] > unsafe["time_stopped_s"]

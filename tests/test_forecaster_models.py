@@ -8,8 +8,14 @@ import torch
 
 import forecaster
 from forecaster import ForecasterError
-from forecaster.models import (GCNConfig, GCNForecasterNet, GraphForecaster, count_nonzero,
-                               count_parameters, teacher_masks)
+from forecaster.models import (
+    GCNConfig,
+    GCNForecasterNet,
+    GraphForecaster,
+    count_nonzero,
+    count_parameters,
+    teacher_masks,
+)
 
 torch.set_num_threads(1)
 

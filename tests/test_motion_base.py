@@ -39,4 +39,5 @@ def test_slice_and_transform_keep_the_metadata():
     part = m.slice(10, 20)
     assert part.num_frames == 10 and part.source == m.source
     shifted = m.transformed(np.eye(3), np.array([1.0, 0.0, 0.0]))
-    np.testing.assert_allclose(shifted.positions - m.positions, np.broadcast_to([1.0, 0, 0], m.positions.shape))
+    offset = np.broadcast_to([1.0, 0.0, 0.0], m.positions.shape)
+    np.testing.assert_allclose(shifted.positions - m.positions, offset)

@@ -13,7 +13,6 @@ from hrc_env.safety.ssm import SSMConfig, SSMMonitor, approach_speed, stopping_t
 from hrc_env.skeleton import LIMB_RADII, limb_segments
 
 
-
 def t_pose() -> np.ndarray:
     """Standing operator, arms stretched sideways along x; right wrist at (0.8, 0, 1.4)."""
     return np.array([

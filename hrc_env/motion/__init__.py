@@ -65,7 +65,9 @@ def load(spec: "str | Motion") -> Motion:
     if name not in _LOADERS and name in _SOURCE_MODULES:
         import_module(_SOURCE_MODULES[name])
     if name not in _LOADERS:
-        raise MotionError(f"unknown motion source {name!r} in {spec!r}; valid: {choices(sources())}")
+        raise MotionError(
+            f"unknown motion source {name!r} in {spec!r}; valid: {choices(sources())}"
+        )
     motion = _LOADERS[name](argument)
     return motion
 

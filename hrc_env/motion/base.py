@@ -63,7 +63,9 @@ class Motion:
         if self.robot_points is not None:
             rp = np.asarray(self.robot_points, dtype=np.float64)
             if rp.shape != (pos.shape[0], 9, 3):
-                raise MotionError(f"robot_points must have shape ({pos.shape[0]}, 9, 3), got {rp.shape}")
+                raise MotionError(
+                    f"robot_points must have shape ({pos.shape[0]}, 9, 3), got {rp.shape}"
+                )
             object.__setattr__(self, "robot_points", rp)
         object.__setattr__(self, "positions", pos)
         object.__setattr__(self, "valid", valid)

@@ -1,10 +1,10 @@
 """The env's safety layer for each ``safety=`` mode, behind one small interface.
 
-Each layer has ``reset()``, ``speed_cap(env, requested) -> float`` (called once per step before
-the robot moves, with the agent's requested speed; the env executes ``min(requested, cap)``), ``info() -> dict`` and the last forecast and
-detection (None when not forecasting). ``env`` is read through its named queries only:
-``operator_past()``, ``operator_future()``, ``operator_now()``, ``plan_preview()``,
-``robot_state()``.
+Each layer has ``reset()``; ``speed_cap(env, requested) -> float``, called once per step before
+the robot moves with the agent's requested speed (the env executes ``min(requested, cap)``);
+``info() -> dict``; and the last forecast and detection (None when not forecasting). ``env`` is
+read through its named queries only: ``operator_past()``, ``operator_future()``,
+``operator_now()``, ``plan_preview()``, ``robot_state()``.
 """
 
 from __future__ import annotations
