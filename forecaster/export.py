@@ -22,7 +22,7 @@ import torch
 from torch import nn
 
 from forecaster.errors import ForecasterError, choices
-from forecaster.layout import PoseLayout, body_frame, check_past, to_body, to_world
+from forecaster.layout import BodyFrameForecaster, PoseLayout
 from forecaster.models import GCNForecasterNet, count_nonzero, count_parameters
 
 BACKENDS = ("onnx", "numpy")
@@ -309,7 +309,7 @@ def onnx_session(folded: FoldedGCN, threads: int = 1):
                                 providers=["CPUExecutionProvider"])
 
 
-class FastForecaster:
+class FastForecaster(BodyFrameForecaster):
     """World-frame ``predict`` on the folded model (ONNX Runtime by default, or numpy)."""
 
     def __init__(self, folded: FoldedGCN, backend: str = "onnx", name: str = "sesgcn",
@@ -324,23 +324,8 @@ class FastForecaster:
         self.nonzero = folded.nonzero
         self._session = onnx_session(folded, threads) if backend == "onnx" else None
 
-    @property
-    def input_frames(self) -> int:
-        return self.layout.input_frames
-
-    @property
-    def output_frames(self) -> int:
-        return self.layout.output_frames
-
     def predict_body(self, past_body: np.ndarray) -> np.ndarray:
         """Body-frame float32 ``(B, T_in, V, 3)`` -> body-frame forecast."""
         if self._session is None:
             return run_numpy(self.folded, past_body)
         return self._session.run(None, {"past": past_body})[0]
-
-    def predict(self, past) -> np.ndarray:
-        """``(B, T_in, V, 3)`` observed world poses (m) -> ``(B, T_out, V, 3)`` forecast (m)."""
-        past = check_past(past, self.layout)
-        origin, rot = body_frame(past, self.layout)
-        body = to_body(past, origin, rot).astype(np.float32)
-        return to_world(self.predict_body(body).astype(np.float64), origin, rot)

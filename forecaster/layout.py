@@ -98,3 +98,31 @@ def to_world(poses: np.ndarray, origin: np.ndarray, rot: np.ndarray) -> np.ndarr
     b = poses.shape[0]
     flat = poses.reshape(b, -1, 3) @ np.swapaxes(rot, 1, 2) + origin[:, None, :]
     return flat.reshape(poses.shape)
+
+
+class BodyFrameForecaster:
+    """Base of the learnt forecasters: world-frame ``predict`` around a body-frame model.
+
+    Subclasses set ``layout`` and implement ``predict_body`` (float32 body-frame history ->
+    body-frame forecast); the world <-> body transforms and input checks live here once.
+    """
+
+    layout: PoseLayout
+
+    @property
+    def input_frames(self) -> int:
+        return self.layout.input_frames
+
+    @property
+    def output_frames(self) -> int:
+        return self.layout.output_frames
+
+    def predict_body(self, past_body: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def predict(self, past) -> np.ndarray:
+        """``(B, T_in, V, 3)`` observed world poses (m) -> ``(B, T_out, V, 3)`` forecast (m)."""
+        past = check_past(past, self.layout)
+        origin, rot = body_frame(past, self.layout)
+        body = to_body(past, origin, rot).astype(np.float32)
+        return to_world(np.asarray(self.predict_body(body), dtype=np.float64), origin, rot)

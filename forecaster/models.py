@@ -21,7 +21,7 @@ import torch
 from torch import nn
 
 from forecaster.errors import ForecasterError, choices
-from forecaster.layout import CHICO_LAYOUT, PoseLayout, body_frame, check_past, to_body, to_world
+from forecaster.layout import CHICO_LAYOUT, BodyFrameForecaster, PoseLayout
 
 #: Architectures this module builds: name -> (encoder channels, depthwise-separable blocks).
 ARCHITECTURES: dict[str, tuple[tuple[int, ...], bool]] = {
@@ -244,7 +244,7 @@ def count_nonzero(net: GCNForecasterNet) -> int:
     return total
 
 
-class GraphForecaster:
+class GraphForecaster(BodyFrameForecaster):
     """World-frame numpy ``predict`` around a :class:`GCNForecasterNet` (eager torch)."""
 
     def __init__(self, net: GCNForecasterNet, name: str | None = None) -> None:
@@ -252,19 +252,7 @@ class GraphForecaster:
         self.layout = net.config.layout
         self.name = name or net.config.arch
 
-    @property
-    def input_frames(self) -> int:
-        return self.layout.input_frames
-
-    @property
-    def output_frames(self) -> int:
-        return self.layout.output_frames
-
-    def predict(self, past) -> np.ndarray:
-        """``(B, T_in, V, 3)`` observed world poses (m) -> ``(B, T_out, V, 3)`` forecast (m)."""
-        past = check_past(past, self.layout)
-        origin, rot = body_frame(past, self.layout)
-        x = torch.from_numpy(to_body(past, origin, rot).astype(np.float32))
+    def predict_body(self, past_body: np.ndarray) -> np.ndarray:
+        """Body-frame float32 ``(B, T_in, V, 3)`` -> body-frame forecast (eager torch)."""
         with torch.inference_mode():
-            y = self.net(x).numpy().astype(np.float64)
-        return to_world(y, origin, rot)
+            return self.net(torch.from_numpy(past_body)).numpy()
