@@ -12,7 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 _EPS = 1e-12
-_TINY = 1e-300  # floor for squared lengths of degenerate (point) segments
+_TINY = 1e-24  # m^2 floor for divisors: keeps point-like segments finite, never changes a result
+_ZERO, _ONE = np.float64(0.0), np.float64(1.0)
 
 
 def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
@@ -64,6 +65,84 @@ class PairwiseDistance:
     all_pairs: np.ndarray
 
 
+def _clip01(x: np.ndarray) -> None:
+    """Clamp to [0, 1] in place (np.clip's Python wrapper costs more than the arithmetic here)."""
+    np.minimum(np.maximum(x, _ZERO, out=x), _ONE, out=x)
+
+
+def axis_distances(a_all: np.ndarray, b_all: np.ndarray) -> np.ndarray:
+    """Segment-segment distances from stacked starts and directions.
+
+    Args:
+        a_all: ``(..., 2La, 3)``: segment starts ``p0`` of set A, then their directions ``d1``
+            (``p1 - p0``).
+        b_all: ``(..., 2Lb, 3)``: the same for set B (``q0``, then ``d2``).
+
+    Returns:
+        ``(..., La, Lb)`` distances between the segment axes, m.
+
+    The clamped closest-point solution of :func:`segment_distance` with every dot product taken
+    from one matrix product of ``a_all`` with ``b_all``; per-set terms are spread to contiguous
+    arrays once and the arithmetic runs in place (numpy is several times slower on small
+    broadcast operands). The squared distance is expanded in the dot products, so axes that
+    touch come out at sqrt(rounding), about 2e-8 m, instead of 0.
+    """
+    nl, nk = a_all.shape[-2] // 2, b_all.shape[-2] // 2
+    p0, d1 = a_all[..., :nl, :], a_all[..., nl:, :]
+    q0, d2 = b_all[..., :nk, :], b_all[..., nk:, :]
+    b_all_t = np.swapaxes(b_all, -1, -2)
+    gram = a_all @ b_all_t
+    sq_a = np.einsum("...ij,...ij->...i", a_all, a_all)              # |p0|^2, |d1|^2
+    sq_b = np.einsum("...ij,...ij->...j", b_all_t, b_all_t)          # |q0|^2, |d2|^2
+    # Per-A and per-B terms are spread to full (..., L, K) arrays once: numpy is several
+    # times slower on broadcast operands than on contiguous ones of this small size. Floors on
+    # the squared lengths keep point-like capsules (spheres) finite without changing results.
+    aa = np.repeat(np.maximum(sq_a[..., nl:, None], _TINY), nk, axis=-1)
+    ee = np.repeat(np.maximum(sq_b[..., None, nk:], _TINY), nl, axis=-2)
+    b = 1.0 * gram[..., nl:, nk:]                                    # d1 . d2
+    c = np.repeat(np.einsum("...i,...i->...", d1, p0)[..., :, None], nk, axis=-1)
+    c -= gram[..., nl:, :nk]                                         # d1 . (p0 - q0)
+    f = np.repeat(np.einsum("...i,...i->...", d2, q0)[..., None, :], nl, axis=-2)
+    np.subtract(gram[..., :nl, nk:], f, out=f)                       # d2 . (p0 - q0)
+    r2 = np.repeat(sq_a[..., :nl, None], nk, axis=-1)
+    r2 += np.repeat(sq_b[..., None, :nk], nl, axis=-2)
+    r2 -= 2.0 * gram[..., :nl, :nk]                                  # |p0 - q0|^2
+    # s on A's axis from the infinite lines, clamped; t for it, clamped; s again for t.
+    # (Parallel axes make the first s arbitrary, which the two re-projections correct.)
+    work = aa * ee
+    work -= b * b
+    np.maximum(work, _TINY, out=work)
+    s = b * f
+    s -= c * ee
+    s /= work
+    _clip01(s)
+    t = b * s
+    t += f
+    t /= ee
+    _clip01(t)
+    s = b * t
+    s -= c
+    s /= aa
+    _clip01(s)
+    # |(p0 + s d1) - (q0 + t d2)|^2 = r2 + s (s aa + 2c - 2 t b) + t (t ee - 2f)
+    b *= t
+    aa *= s
+    aa += c
+    aa += c
+    aa -= b
+    aa -= b
+    aa *= s
+    r2 += aa
+    ee *= t
+    ee -= f
+    ee -= f
+    ee *= t
+    r2 += ee
+    np.maximum(r2, _ZERO, out=r2)  # rounding can leave -1e-17 where axes touch
+    np.sqrt(r2, out=r2)
+    return r2
+
+
 def capsule_distances(
     a: np.ndarray, radius_a: np.ndarray, b: np.ndarray, radius_b: np.ndarray
 ) -> np.ndarray:
@@ -75,38 +154,16 @@ def capsule_distances(
             ``(Lb,)``.
 
     Returns:
-        ``(..., La, Lb)`` distances in metres, negative where capsules overlap.
-
-    The same clamped closest-point solution as :func:`segment_distance`, but every dot product
-    comes from one matrix product of ``[p0; d1]`` with ``[q0; d2]``, and the squared distance is
-    expanded in them: about 2x faster for the env's 17 x 9 pairs and 25 frames. Expansion costs
-    precision only where axes touch (``sqrt(rounding)``, about 1e-8 m).
+        ``(..., La, Lb)`` distances in metres, negative where capsules overlap (exact up to the
+        ~1e-8 m rounding of :func:`axis_distances`).
     """
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
-    p0, d1 = a[..., 0, :], a[..., 1, :] - a[..., 0, :]
-    q0, d2 = b[..., 0, :], b[..., 1, :] - b[..., 0, :]
-    na, nb = p0.shape[-2], q0.shape[-2]
-    left = np.concatenate((p0, d1), axis=-2)  # (..., 2La, 3)
-    right = np.concatenate((q0, d2), axis=-2)  # (..., 2Lb, 3)
-    gram = left @ np.swapaxes(right, -1, -2)  # (..., 2La, 2Lb): every cross dot product
-    sq_left = np.einsum("...ij,...ij->...i", left, left)  # |p0|^2, |d1|^2
-    sq_right = np.einsum("...ij,...ij->...i", right, right)  # |q0|^2, |d2|^2
-    # Floors keep point-like capsules (the head sphere) finite without changing any result.
-    aa = np.maximum(sq_left[..., na:], _TINY)[..., :, None]  # |d1|^2
-    ee = np.maximum(sq_right[..., nb:], _TINY)[..., None, :]  # |d2|^2
-    bb = gram[..., na:, nb:]  # d1 . d2
-    c = np.einsum("...ij,...ij->...i", d1, p0)[..., :, None] - gram[..., na:, :nb]  # d1.(p0-q0)
-    f = gram[..., :na, nb:] - np.einsum("...ij,...ij->...i", d2, q0)[..., None, :]  # d2.(p0-q0)
-    r2 = sq_left[..., :na, None] + sq_right[..., None, :nb] - 2.0 * gram[..., :na, :nb]
-    # s on A's axis from the infinite lines (arbitrary when parallel), t for that s, then s
-    # re-projected for the clamped t: the exact constrained minimum of a convex quadratic.
-    s = np.clip((bb * f - c * ee) / np.maximum(aa * ee - bb * bb, _TINY), 0.0, 1.0)
-    t = np.clip((bb * s + f) / ee, 0.0, 1.0)
-    s = np.clip((bb * t - c) / aa, 0.0, 1.0)
-    squared = r2 + s * (s * aa + 2.0 * c - 2.0 * t * bb) + t * (t * ee - 2.0 * f)
-    axis = np.sqrt(np.maximum(squared, 0.0))
-    return axis - np.asarray(radius_a)[:, None] - np.asarray(radius_b)[None, :]
+    a_all = np.concatenate((a[..., 0, :], a[..., 1, :] - a[..., 0, :]), axis=-2)
+    b_all = np.concatenate((b[..., 0, :], b[..., 1, :] - b[..., 0, :]), axis=-2)
+    dist = axis_distances(a_all, b_all)
+    dist -= np.asarray(radius_a, dtype=np.float64)[:, None] + np.asarray(radius_b, dtype=np.float64)
+    return dist
 
 
 def min_capsule_distance(

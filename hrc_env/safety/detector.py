@@ -17,8 +17,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hrc_env.errors import ConfigError, ForecastError, choices
+from hrc_env.geometry import axis_distances
 from hrc_env.robot import CHICO_LINK_RADIUS  # the paper's 8 cm diameter robot links
-from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, NUM_JOINTS, NUM_LIMBS, limb_segments
+from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, NUM_JOINTS, limb_segments
 from hrc_env.workcell import DEFAULT_WORKCELL, Workcell
 
 #: Robot geometry presets: ``"robot"`` = the iiwa's own link capsules, ``"chico"`` = the paper's
@@ -31,8 +32,6 @@ CHICO_CHAIN_LINKS: tuple[str, ...] = tuple(
     f"chain_{i}_{i + 1}" for i in range(CHICO_CHAIN_POINTS - 1)
 )
 
-_TINY = 1e-24  # m^2 floor for divisors: keeps point-like segments finite, never changes a result
-_ZERO, _ONE = np.float64(0.0), np.float64(1.0)
 
 
 @dataclass(frozen=True)
@@ -108,11 +107,6 @@ def _limb_map() -> np.ndarray:
 _LIMB_MAP = _limb_map()
 
 
-def _clip01(x: np.ndarray) -> None:
-    """Clamp to [0, 1] in place (np.clip's Python wrapper costs more than the arithmetic here)."""
-    np.minimum(np.maximum(x, _ZERO, out=x), _ONE, out=x)
-
-
 def chain_capsules(points: np.ndarray) -> np.ndarray:
     """Segments ``(..., P-1, 2, 3)`` joining consecutive points of a chain ``(..., P, 3)``.
 
@@ -139,72 +133,16 @@ def limb_link_distances(positions: np.ndarray, capsules: np.ndarray,
         squared distance is expanded in dot products, so axes that touch come out at
         sqrt(rounding) ~ 2e-8 m instead of 0).
 
-    The Gram-matrix form of ``geometry.capsule_distances`` tuned for the hot path: the limb
-    segments come from one linear map of the joints, per-limb and per-link terms are spread to
-    contiguous arrays once and the arithmetic runs in place, which makes it about 1.4x faster
-    than the general kernel on the detector's 25 x 17 x K pairs.
+    :func:`hrc_env.geometry.axis_distances` with the limb segments taken from one linear map of
+    the joints (no ``limb_segments`` call on the hot path).
     """
     pos = np.asarray(positions, dtype=np.float64)
     caps = np.asarray(capsules, dtype=np.float64)
-    nl, nk = NUM_LIMBS, caps.shape[-3]
-    # p0 + s d1: limb axes; q0 + t d2: robot capsule axes. Every cross dot product comes from
-    # one matrix product of [p0; d1] (..., 2L, 3) with [q0 | d2] (..., 3, 2K).
-    a_all = _LIMB_MAP @ pos
-    p0, d1 = a_all[..., :nl, :], a_all[..., nl:, :]
-    q0 = caps[..., 0, :]
-    d2 = caps[..., 1, :] - q0
-    b_all_t = np.concatenate((np.swapaxes(q0, -1, -2), np.swapaxes(d2, -1, -2)), axis=-1)
-    gram = a_all @ b_all_t
-    sq_a = np.einsum("...ij,...ij->...i", a_all, a_all)              # |p0|^2, |d1|^2
-    sq_b = np.einsum("...ij,...ij->...j", b_all_t, b_all_t)          # |q0|^2, |d2|^2
-    # Per-limb and per-link terms are spread to full (..., L, K) arrays once: numpy is several
-    # times slower on broadcast operands than on contiguous ones of this small size. Floors on
-    # the squared lengths keep point-like capsules (the head) finite without changing results.
-    aa = np.repeat(np.maximum(sq_a[..., nl:, None], _TINY), nk, axis=-1)
-    ee = np.repeat(np.maximum(sq_b[..., None, nk:], _TINY), nl, axis=-2)
-    b = 1.0 * gram[..., nl:, nk:]                                    # d1 . d2
-    c = np.repeat(np.einsum("...i,...i->...", d1, p0)[..., :, None], nk, axis=-1)
-    c -= gram[..., nl:, :nk]                                         # d1 . (p0 - q0)
-    f = np.repeat(np.einsum("...i,...i->...", d2, q0)[..., None, :], nl, axis=-2)
-    np.subtract(gram[..., :nl, nk:], f, out=f)                       # d2 . (p0 - q0)
-    r2 = np.repeat(sq_a[..., :nl, None], nk, axis=-1)
-    r2 += np.repeat(sq_b[..., None, :nk], nl, axis=-2)
-    r2 -= 2.0 * gram[..., :nl, :nk]                                  # |p0 - q0|^2
-    # s on the limb axis from the infinite lines, clamped; t for it, clamped; s again for t.
-    # (Parallel axes make the first s arbitrary, which the two re-projections correct.)
-    work = aa * ee
-    work -= b * b
-    np.maximum(work, _TINY, out=work)
-    s = b * f
-    s -= c * ee
-    s /= work
-    _clip01(s)
-    t = b * s
-    t += f
-    t /= ee
-    _clip01(t)
-    s = b * t
-    s -= c
-    s /= aa
-    _clip01(s)
-    # |(p0 + s d1) - (q0 + t d2)|^2 = r2 + s (s aa + 2c - 2 t b) + t (t ee - 2f)
-    b *= t
-    aa *= s
-    aa += c
-    aa += c
-    aa -= b
-    aa -= b
-    aa *= s
-    r2 += aa
-    ee *= t
-    ee -= f
-    ee -= f
-    ee *= t
-    r2 += ee
-    np.maximum(r2, _ZERO, out=r2)  # rounding can leave -1e-17 where axes touch
-    np.sqrt(r2, out=r2)
-    r2 -= LIMB_RADII[:, None] + np.asarray(radii, dtype=np.float64)
-    return r2
+    a_all = _LIMB_MAP @ pos  # [limb starts; limb directions], one linear map of the joints
+    b_all = np.concatenate((caps[..., 0, :], caps[..., 1, :] - caps[..., 0, :]), axis=-2)
+    dist = axis_distances(a_all, b_all)
+    dist -= LIMB_RADII[:, None] + np.asarray(radii, dtype=np.float64)
+    return dist
 
 
 def frame_separations(positions: np.ndarray, capsules: np.ndarray,
