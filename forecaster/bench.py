@@ -24,8 +24,9 @@ def _median_us(fn, repeats: int, warmup: int = 10) -> float:
 
 def benchmark(checkpoint: str | None = None, repeats: int = 200, seed: int = 0) -> dict:
     """Median ``predict`` latency (microseconds, world-frame input, normalisation included) for
-    batch 1 and 64: eager torch, ONNX Runtime and numpy on the folded model; plus the largest
-    output difference from eager (metres)."""
+    batch 1 and 64: eager torch, ONNX Runtime and numpy on the folded model; each path's speed-up
+    over eager in the same run; ONNX Runtime on body-frame input (the network alone, no
+    normalisation); plus the largest output difference from eager (metres)."""
     import torch
 
     from forecaster import checkpoint as ckpt_io
@@ -43,7 +44,7 @@ def benchmark(checkpoint: str | None = None, repeats: int = 200, seed: int = 0) 
     rng = np.random.default_rng(seed)
     result = {"checkpoint": str(path), "threads": 1, "repeats": repeats,
               "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-              "latency_us": {}, "max_abs_diff_m": {}}
+              "latency_us": {}, "speedup_vs_eager": {}, "max_abs_diff_m": {}}
     for b in BATCHES:
         pose = rng.normal(scale=0.3, size=(b, 1, 15, 3)) + np.array([0.4, -0.6, 1.0])
         past = pose + np.cumsum(rng.normal(scale=0.01, size=(b, 10, 15, 3)), axis=1)
@@ -55,4 +56,12 @@ def benchmark(checkpoint: str | None = None, repeats: int = 200, seed: int = 0) 
                 diff = float(np.abs(model.predict(past) - reference).max())
                 key = f"{name}_batch{b}"
                 result["max_abs_diff_m"][key] = diff
+        body = past.astype(np.float32)  # any float32 array of the right shape times the network
+        result["latency_us"][f"onnxruntime_network_only_batch{b}"] = round(
+            _median_us(lambda: paths["onnxruntime"].predict_body(body), repeats), 1)
+    eager = {b: result["latency_us"][f"eager_torch_batch{b}"] for b in BATCHES}
+    for key, value in result["latency_us"].items():
+        if not key.startswith("eager_torch"):
+            batch = int(key.rsplit("batch", 1)[1])
+            result["speedup_vs_eager"][key] = round(eager[batch] / value, 2)
     return result

@@ -27,6 +27,17 @@ def _guard(func):
     return run
 
 
+def _fraction(text: str) -> float:
+    """argparse type: a float strictly between 0 and 1."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {text!r}") from None
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {value}")
+    return value
+
+
 def _train(args) -> int:
     from forecaster.train import TrainConfig, phase_config, train_from_specs
 
@@ -43,7 +54,8 @@ def _train(args) -> int:
                              lr=args.student_lr if args.student_lr is not None else args.lr,
                              milestones=milestones),
         seed=args.seed, device=args.device, threads=args.threads,
-        time_budget_s=args.time_budget, progress=not args.no_progress,
+        time_budget_s=args.time_budget, teacher_share=args.teacher_share,
+        progress=not args.no_progress,
     )
     stride = {"default": args.stride}
     for item in args.source_stride or []:
@@ -137,6 +149,9 @@ def register(groups) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     p.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
                    help="wall-clock budget for both phases (half each by default)")
+    p.add_argument("--teacher-share", type=_fraction, default=0.5, metavar="FRACTION",
+                   help="fraction of --time-budget given to the teacher (the student gets the "
+                        "rest, including any time the teacher leaves unused)")
     p.add_argument("--stride", type=int, default=1,
                    help="frames between training window starts (validation uses 1)")
     p.add_argument("--source-stride", nargs="+", metavar="SOURCE=N",

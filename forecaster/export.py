@@ -10,7 +10,8 @@ Folding, done once at load time (eval mode, so Dropout is the identity):
 - features are laid out ``(T, V, B, C)``: both graph mixings act on the leading axes and the
   channel mixing is a plain matmul on the last.
 
-The body-frame normalisation (``forecaster.layout``) stays in numpy around the session.
+The ONNX graph can also hold the body-frame normalisation of ``forecaster.layout`` (world poses
+in, world forecast out), so a forecast is one session call with no numpy glue around it.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import torch
 from torch import nn
 
 from forecaster.errors import ForecasterError, choices
-from forecaster.layout import BodyFrameForecaster, PoseLayout
+from forecaster.layout import BodyFrameForecaster, PoseLayout, check_past, left_weights
 from forecaster.models import GCNForecasterNet, count_nonzero, count_parameters
 
 BACKENDS = ("onnx", "numpy")
@@ -200,9 +201,11 @@ def run_numpy(folded: FoldedGCN, past_body: np.ndarray) -> np.ndarray:
 
 # -- ONNX backend --------------------------------------------------------------------------
 
-def to_onnx(folded: FoldedGCN):
-    """An ONNX model (opset 17) of ``run_numpy``: input ``past`` ``(B, T_in, V, 3)`` body frame,
-    output ``future`` ``(B, T_out, V, 3)``; batch size dynamic."""
+def to_onnx(folded: FoldedGCN, world: bool = False):
+    """An ONNX model (opset 17) of ``run_numpy``: input ``past`` ``(B, T_in, V, 3)``, output
+    ``future`` ``(B, T_out, V, 3)``, batch size dynamic; in the body frame, or with ``world`` in
+    the world frame with the body-frame normalisation of ``forecaster.layout`` inside the graph
+    (one session call per forecast, no numpy glue around it)."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
@@ -226,9 +229,12 @@ def to_onnx(folded: FoldedGCN):
     # Features live as the 2-D view (T V B, C) (rows frame, joint, window): ONNX Runtime runs the
     # channel mixing as Gemm with the bias fused, and BatchNormalization (mean 0, var 1) does the
     # per-channel scale and shift in one node; the graph mixing views it as (T, V, B C).
-    last = node("Slice", ["past", const(np.array([t - 1], np.int64)),
+    body_in = "past"
+    if world:
+        body_in, origin, rot = _world_to_body(folded.layout, node, const)
+    last = node("Slice", [body_in, const(np.array([t - 1], np.int64)),
                           const(np.array([t], np.int64)), const(np.array([1], np.int64))])
-    x = "past"
+    x = body_in
     if folded.displacement_input:  # frames before the last minus the last
         earlier = np.ones((t, 1, 1), np.float32)
         earlier[-1] = 0.0
@@ -282,6 +288,11 @@ def to_onnx(folded: FoldedGCN):
                        const(np.float32(1.0 / folded.unit_scale))])
     if folded.predict_offsets:
         out = node("Add", [out, last])
+    if world:  # R p + o, as forecaster.layout.to_world
+        flat = node("Reshape", [out, const(np.array([0, -1, 3], np.int64))])
+        flat = node("MatMul", [flat, node("Transpose", [rot], perm=[0, 2, 1])])
+        flat = node("Add", [flat, node("Reshape", [origin, const(np.array([-1, 1, 3], np.int64))])])
+        out = node("Reshape", [flat, const(np.array([0, lay.output_frames, v, 3], np.int64))])
     nodes.append(helper.make_node("Identity", [out], ["future"]))
     graph = helper.make_graph(
         nodes, "sesgcn_folded",
@@ -297,20 +308,54 @@ def to_onnx(folded: FoldedGCN):
     return model
 
 
-def onnx_session(folded: FoldedGCN, threads: int = 1):
-    """An ONNX Runtime CPU session of the folded model (``threads`` intra-op threads)."""
+def _world_to_body(lay: PoseLayout, node, const) -> tuple[str, str, str]:
+    """Graph nodes of ``forecaster.layout.body_frame`` + ``to_body`` on the input ``past``:
+    returns the body-frame poses, the origin ``(B, 1, 1, 3)`` and the rotation ``(B, 3, 3)``."""
+    t, v = lay.input_frames, lay.num_joints
+    last = node("Slice", ["past", const(np.array([t - 1], np.int64)),
+                          const(np.array([t], np.int64)), const(np.array([1], np.int64))])
+    pick = np.zeros((v * 3, 2), np.float32)  # (V 3, 2): summed left-minus-right xy
+    pick[0::3, 0] = pick[1::3, 1] = left_weights(lay)
+    left = node("MatMul", [node("Reshape", [last, const(np.array([-1, v * 3], np.int64))]),
+                           const(pick)])
+    norm = node("ReduceL2", [left], axes=[1], keepdims=1)
+    eps = const(np.float32(1e-9))
+    unit = node("Div", [left, node("Max", [norm, eps])])
+    # A degenerate pose (left/right joints on top of each other) keeps the world axes.
+    unit = node("Where", [node("Greater", [norm, eps]), unit,
+                          const(np.array([0.0, 1.0], np.float32))])
+    # rot (row-major 3x3) = [[ly, lx, 0], [-lx, ly, 0], [0, 0, 1]] as one affine map of (lx, ly)
+    lin = np.zeros((2, 9), np.float32)
+    lin[0, 1], lin[0, 3], lin[1, 0], lin[1, 4] = 1.0, -1.0, 1.0, 1.0
+    bias = np.zeros(9, np.float32)
+    bias[8] = 1.0
+    rot = node("Reshape", [node("Gemm", [unit, const(lin), const(bias)]),
+                           const(np.array([-1, 3, 3], np.int64))])
+    origin = node("Slice", [last, const(np.array([lay.pelvis], np.int64)),
+                            const(np.array([lay.pelvis + 1], np.int64)),
+                            const(np.array([2], np.int64))])
+    flat = node("Reshape", [node("Sub", ["past", origin]), const(np.array([0, -1, 3], np.int64))])
+    body = node("Reshape", [node("MatMul", [flat, rot]), const(np.array([0, t, v, 3], np.int64))])
+    return body, origin, rot
+
+
+def onnx_session(folded: FoldedGCN, threads: int = 1, world: bool = False):
+    """An ONNX Runtime CPU session of the folded model (``threads`` intra-op threads; ``world``:
+    see :func:`to_onnx`)."""
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = threads
     opts.inter_op_num_threads = 1
     opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    return ort.InferenceSession(to_onnx(folded).SerializeToString(), opts,
+    return ort.InferenceSession(to_onnx(folded, world).SerializeToString(), opts,
                                 providers=["CPUExecutionProvider"])
 
 
 class FastForecaster(BodyFrameForecaster):
-    """World-frame ``predict`` on the folded model (ONNX Runtime by default, or numpy)."""
+    """World-frame ``predict`` on the folded model: by default one ONNX Runtime call on a graph
+    that also holds the body-frame normalisation; ``backend="numpy"`` runs ``run_numpy`` inside
+    the numpy glue of :class:`~forecaster.layout.BodyFrameForecaster`."""
 
     def __init__(self, folded: FoldedGCN, backend: str = "onnx", name: str = "sesgcn",
                  threads: int = 1) -> None:
@@ -322,10 +367,21 @@ class FastForecaster(BodyFrameForecaster):
         self.name = name
         self.parameters = folded.parameters
         self.nonzero = folded.nonzero
-        self._session = onnx_session(folded, threads) if backend == "onnx" else None
+        self.threads = threads
+        self._world = onnx_session(folded, threads, world=True) if backend == "onnx" else None
+        self._body = None  # body-frame session, built on first predict_body
+
+    def predict(self, past) -> np.ndarray:
+        """``(B, T_in, V, 3)`` observed world poses (m) -> ``(B, T_out, V, 3)`` forecast (m)."""
+        if self._world is None:
+            return super().predict(past)
+        past = check_past(past, self.layout).astype(np.float32)
+        return self._world.run(None, {"past": past})[0].astype(np.float64)
 
     def predict_body(self, past_body: np.ndarray) -> np.ndarray:
         """Body-frame float32 ``(B, T_in, V, 3)`` -> body-frame forecast."""
-        if self._session is None:
+        if self.backend == "numpy":
             return run_numpy(self.folded, past_body)
-        return self._session.run(None, {"past": past_body})[0]
+        if self._body is None:
+            self._body = onnx_session(self.folded, self.threads)
+        return self._body.run(None, {"past": past_body})[0]

@@ -68,15 +68,29 @@ def check_past(past, layout: PoseLayout) -> np.ndarray:
     return arr
 
 
-def body_frame(past: np.ndarray, layout: PoseLayout) -> tuple[np.ndarray, np.ndarray]:
-    """Origin ``(B, 3)`` and rotation ``(B, 3, 3)`` (body -> world) of each window's body frame."""
+def left_weights(layout: PoseLayout) -> np.ndarray:
+    """``(V,)`` weights whose product with a pose's horizontal coordinates is the summed
+    left-minus-right vector of ``layout.left_right_pairs`` (one matmul instead of four gathers)."""
+    w = np.zeros(layout.num_joints)
+    for left, right in layout.left_right_pairs:
+        w[left] += 1.0
+        w[right] -= 1.0
+    return w
+
+
+def body_frame(past: np.ndarray, layout: PoseLayout,
+               weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Origin ``(B, 3)`` and rotation ``(B, 3, 3)`` (body -> world) of each window's body frame
+    (``weights``: :func:`left_weights` of the layout, if the caller has them cached)."""
     last = past[:, -1]
-    pairs = np.asarray(layout.left_right_pairs, dtype=np.intp)
-    left = last[:, pairs[:, 0], :2].sum(axis=1) - last[:, pairs[:, 1], :2].sum(axis=1)
-    norm = np.sqrt(left[:, 0] ** 2 + left[:, 1] ** 2)
-    # A degenerate pose (left/right joints on top of each other) keeps the world axes.
+    w = left_weights(layout) if weights is None else weights
+    left = w @ last[:, :, :2]  # (B, 2): points to the operator's left
+    norm = np.hypot(left[:, 0], left[:, 1])
     ok = norm > 1e-9
-    left = np.where(ok[:, None], left / np.where(ok, norm, 1.0)[:, None], (0.0, 1.0))
+    if ok.all():
+        left = left / norm[:, None]
+    else:  # a degenerate pose (left/right joints on top of each other) keeps the world axes
+        left = np.where(ok[:, None], left / np.where(ok, norm, 1.0)[:, None], (0.0, 1.0))
     # heading (body x) = left rotated by -90 deg about z; body y = left; body z = world z.
     rot = np.zeros((past.shape[0], 3, 3))
     rot[:, 0, 0] = rot[:, 1, 1] = left[:, 1]
@@ -96,7 +110,8 @@ def to_body(poses: np.ndarray, origin: np.ndarray, rot: np.ndarray) -> np.ndarra
 def to_world(poses: np.ndarray, origin: np.ndarray, rot: np.ndarray) -> np.ndarray:
     """Body frame ``(B, ..., 3)`` -> world: ``R p + o``."""
     b = poses.shape[0]
-    flat = poses.reshape(b, -1, 3) @ np.swapaxes(rot, 1, 2) + origin[:, None, :]
+    flat = poses.reshape(b, -1, 3) @ np.swapaxes(rot, 1, 2)
+    flat += origin[:, None, :]
     return flat.reshape(poses.shape)
 
 
@@ -123,6 +138,12 @@ class BodyFrameForecaster:
     def predict(self, past) -> np.ndarray:
         """``(B, T_in, V, 3)`` observed world poses (m) -> ``(B, T_out, V, 3)`` forecast (m)."""
         past = check_past(past, self.layout)
-        origin, rot = body_frame(past, self.layout)
-        body = to_body(past, origin, rot).astype(np.float32)
-        return to_world(np.asarray(self.predict_body(body), dtype=np.float64), origin, rot)
+        weights = getattr(self, "_left_weights", None)
+        if weights is None:
+            weights = self._left_weights = left_weights(self.layout)
+        origin, rot = body_frame(past, self.layout, weights)
+        # float32 from here: the models run in it, and at metre scale it keeps ~0.1 um.
+        body = to_body(past.astype(np.float32), origin.astype(np.float32),
+                       rot.astype(np.float32))
+        out = np.asarray(self.predict_body(body), dtype=np.float32)
+        return to_world(out, origin, rot)

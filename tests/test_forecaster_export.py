@@ -72,3 +72,18 @@ def test_fully_masked_layers_are_folded_to_constants(arch, backend):
     past = _past(4)
     np.testing.assert_allclose(fast.predict(past), GraphForecaster(net).predict(past),
                                atol=1e-5, rtol=0)
+
+
+def test_world_graph_matches_numpy_glue_including_degenerate_poses():
+    """The ONNX graph's own body-frame normalisation equals the numpy one of layout.py, also
+    for a pose whose left and right joints coincide (the world axes are kept)."""
+    net = _net("sesgcn")
+    onnx_path = FastForecaster(fold(net), backend="onnx")
+    eager = GraphForecaster(net)
+    past = _past(3)
+    past[1] = past[1, :, :1]  # every joint on the pelvis: no left/right direction
+    np.testing.assert_allclose(onnx_path.predict(past), eager.predict(past), atol=1e-5, rtol=0)
+    body = past.astype(np.float32) - past[:, -1:, :1].astype(np.float32)
+    np.testing.assert_allclose(onnx_path.predict_body(body),
+                               FastForecaster(fold(net), backend="numpy").predict_body(body),
+                               atol=1e-5, rtol=0)
