@@ -10,8 +10,9 @@ import numpy as np
 
 
 def bench_env(steps: int = 2000, safety: str = "none", forecaster: str = "sesgcn",
-              motion: str = "procedural:span_light:0", seed: int = 0) -> dict:
-    """Time ``steps`` env steps at full speed (one core) and ``mj_step`` of the same model.
+              motion: str = "procedural:span_light:0", seed: int = 0, warmup: int = 50) -> dict:
+    """Time ``steps`` env steps at full speed (one core) and ``mj_step`` of the same model,
+    after ``warmup`` untimed steps (first-call costs: kernel compilation, ONNX allocations).
 
     Returns a dict of env steps/s, mj_step/s, physics-only env-equivalent steps/s and the
     per-stage breakdown in microseconds per env step.
@@ -28,6 +29,9 @@ def bench_env(steps: int = 2000, safety: str = "none", forecaster: str = "sesgcn
     core = env.unwrapped
     core.clock.enabled = True
     action = np.ones(1, dtype=np.float32)
+    obs, info = env.reset(seed=seed)
+    for _ in range(warmup):
+        env.step(action)
     obs, info = env.reset(seed=seed)
     done_steps, resets = 0, 0
     core.clock.reset()

@@ -9,6 +9,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
+import numba
 import numpy as np
 
 _EPS = 1e-12
@@ -56,13 +59,11 @@ class PairwiseDistance:
         distance: minimum surface distance in metres (negative = overlap), batch shape.
         index_a: index of the closest capsule of set A, batch shape.
         index_b: index of the closest capsule of set B, batch shape.
-        all_pairs: ``(..., La, Lb)`` surface distances of every pair.
     """
 
     distance: np.ndarray
     index_a: np.ndarray
     index_b: np.ndarray
-    all_pairs: np.ndarray
 
 
 def _clip01(x: np.ndarray) -> None:
@@ -143,6 +144,119 @@ def axis_distances(a_all: np.ndarray, b_all: np.ndarray) -> np.ndarray:
     return r2
 
 
+#: Slack (m) of the kernel's pruning bound, far above its rounding error.
+_BOUND_SLACK = 1e-9
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _axis_distance(a_all, b_all, h, i, j, nl, nk):  # pragma: no cover
+    # The clamped closed form of axis_distances for one pair (i of A, j of B) of frame h.
+    px, py, pz = a_all[h, i, 0], a_all[h, i, 1], a_all[h, i, 2]
+    ux, uy, uz = a_all[h, nl + i, 0], a_all[h, nl + i, 1], a_all[h, nl + i, 2]
+    rx, ry, rz = px - b_all[h, j, 0], py - b_all[h, j, 1], pz - b_all[h, j, 2]
+    vx, vy, vz = b_all[h, nk + j, 0], b_all[h, nk + j, 1], b_all[h, nk + j, 2]
+    aa = max(ux * ux + uy * uy + uz * uz, _TINY)
+    ee = max(vx * vx + vy * vy + vz * vz, _TINY)
+    b = ux * vx + uy * vy + uz * vz
+    c = ux * rx + uy * ry + uz * rz
+    f = vx * rx + vy * ry + vz * rz
+    s = min(max((b * f - c * ee) / max(aa * ee - b * b, _TINY), 0.0), 1.0)
+    t = min(max((b * s + f) / ee, 0.0), 1.0)
+    s = min(max((b * t - c) / aa, 0.0), 1.0)
+    dx, dy, dz = rx + s * ux - t * vx, ry + s * uy - t * vy, rz + s * uz - t * vz
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+@numba.njit(cache=True, nogil=True)
+def _closest_pairs_kernel(a_all, radius_a, b_all, radius_b, out_dist, out_index):  # pragma: no cover
+    # Compiled loop over (h, i, j) (numba; coverage cannot see inside). Each frame starts from
+    # the previous frame's closest pair (frames are close in time, so it is usually close again);
+    # a pair is then skipped when its bounding spheres (axis midpoint, half length + radius) are
+    # farther apart than the best distance so far.
+    h_n = a_all.shape[0]
+    nl = a_all.shape[1] // 2
+    nk = b_all.shape[1] // 2
+    mid_a = np.empty((nl, 3))
+    reach_a = np.empty(nl)
+    mid_b = np.empty((nk, 3))
+    reach_b = np.empty(nk)
+    seed = 0
+    for h in range(h_n):
+        for i in range(nl):
+            for x in range(3):
+                mid_a[i, x] = a_all[h, i, x] + 0.5 * a_all[h, nl + i, x]
+            reach_a[i] = 0.5 * math.sqrt(a_all[h, nl + i, 0] ** 2 + a_all[h, nl + i, 1] ** 2
+                                         + a_all[h, nl + i, 2] ** 2) + radius_a[i]
+        for j in range(nk):
+            for x in range(3):
+                mid_b[j, x] = b_all[h, j, x] + 0.5 * b_all[h, nk + j, x]
+            reach_b[j] = 0.5 * math.sqrt(b_all[h, nk + j, 0] ** 2 + b_all[h, nk + j, 1] ** 2
+                                         + b_all[h, nk + j, 2] ** 2) + radius_b[j]
+        si, sj = seed // nk, seed % nk
+        best = _axis_distance(a_all, b_all, h, si, sj, nl, nk) - radius_a[si] - radius_b[sj]
+        best_index = seed
+        for i in range(nl):
+            for j in range(nk):
+                bound = best + reach_a[i] + reach_b[j] + _BOUND_SLACK
+                gx = mid_a[i, 0] - mid_b[j, 0]
+                gy = mid_a[i, 1] - mid_b[j, 1]
+                gz = mid_a[i, 2] - mid_b[j, 2]
+                if bound < 0.0 or gx * gx + gy * gy + gz * gz > bound * bound:
+                    continue  # the spheres, hence the capsules, are farther apart than best
+                d = _axis_distance(a_all, b_all, h, i, j, nl, nk) - radius_a[i] - radius_b[j]
+                k = i * nk + j
+                if d < best or (d == best and k < best_index):  # ties: the first pair, as argmin
+                    best, best_index = d, k
+        out_dist[h] = best
+        out_index[h] = best_index
+        seed = best_index
+
+
+def closest_capsule_pairs(a_all: np.ndarray, radius_a: np.ndarray, b_all: np.ndarray,
+                          radius_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per batch element, the minimum A x B capsule surface distance and its pair, exactly.
+
+    Args:
+        a_all: ``(H, 2La, 3)`` capsule axis starts then directions of set A (the layout of
+            :func:`axis_distances`); ``radius_a`` ``(La,)``.
+        b_all: ``(H, 2Lb, 3)`` the same for set B; ``radius_b`` ``(Lb,)``.
+
+    Returns:
+        ``(H,)`` minimum surface distances, m (negative = overlap), and ``(H,)`` flat indices
+        ``a * Lb + b`` of the closest pairs: the minimum over :func:`axis_distances` minus the
+        radii (within 1e-9 m: here the difference vector is formed directly, not expanded).
+
+    The env's hot path (every step: the current separation and 25 forecast frames). One compiled
+    loop (numba) runs the clamped closed form of :func:`axis_distances` on the pairs whose
+    bounding spheres are not already farther apart than the closest pair so far (exact: such a
+    pair cannot be closer), starting each frame from the previous frame's closest pair. At these sizes (17 x 9 pairs x 25 frames) numpy spends its time in
+    per-call overhead and temporaries; ``chico-hrc bench detector`` compares both. The first
+    call compiles the loop (cached on disk afterwards).
+    """
+    a_all = np.ascontiguousarray(a_all, dtype=np.float64)
+    b_all = np.ascontiguousarray(b_all, dtype=np.float64)
+    if a_all.ndim != 3 or b_all.ndim != 3 or a_all.shape[0] != b_all.shape[0] or \
+            a_all.shape[2] != 3 or b_all.shape[2] != 3 or a_all.shape[1] % 2 or b_all.shape[1] % 2:
+        raise ValueError(f"expected (H, 2La, 3) and (H, 2Lb, 3) capsule arrays, got {a_all.shape} "
+                         f"and {b_all.shape}")
+    radius_a = np.ascontiguousarray(radius_a, dtype=np.float64)
+    radius_b = np.ascontiguousarray(radius_b, dtype=np.float64)
+    if radius_a.shape != (a_all.shape[1] // 2,) or radius_b.shape != (b_all.shape[1] // 2,):
+        raise ValueError(f"expected {a_all.shape[1] // 2} and {b_all.shape[1] // 2} radii, got "
+                         f"{radius_a.shape} and {radius_b.shape}")
+    dist = np.empty(a_all.shape[0])
+    index = np.empty(a_all.shape[0], dtype=np.intp)
+    _closest_pairs_kernel(a_all, radius_a, b_all, radius_b, dist, index)
+    return dist, index
+
+
+def capsule_axes(segments: np.ndarray) -> np.ndarray:
+    """``(..., K, 2, 3)`` capsule end points -> ``(..., 2K, 3)`` [starts; axis vectors], the
+    layout of :func:`axis_distances` and :func:`closest_capsule_pairs`."""
+    seg = np.asarray(segments, dtype=np.float64)
+    return np.concatenate((seg[..., 0, :], seg[..., 1, :] - seg[..., 0, :]), axis=-2)
+
+
 def capsule_distances(
     a: np.ndarray, radius_a: np.ndarray, b: np.ndarray, radius_b: np.ndarray
 ) -> np.ndarray:
@@ -157,11 +271,7 @@ def capsule_distances(
         ``(..., La, Lb)`` distances in metres, negative where capsules overlap (exact up to the
         ~1e-8 m rounding of :func:`axis_distances`).
     """
-    a = np.asarray(a, dtype=np.float64)
-    b = np.asarray(b, dtype=np.float64)
-    a_all = np.concatenate((a[..., 0, :], a[..., 1, :] - a[..., 0, :]), axis=-2)
-    b_all = np.concatenate((b[..., 0, :], b[..., 1, :] - b[..., 0, :]), axis=-2)
-    dist = axis_distances(a_all, b_all)
+    dist = axis_distances(capsule_axes(a), capsule_axes(b))
     dist -= np.asarray(radius_a, dtype=np.float64)[:, None] + np.asarray(radius_b, dtype=np.float64)
     return dist
 
@@ -169,10 +279,16 @@ def capsule_distances(
 def min_capsule_distance(
     a: np.ndarray, radius_a: np.ndarray, b: np.ndarray, radius_b: np.ndarray
 ) -> PairwiseDistance:
-    """Minimum over all A x B capsule pairs, with the indices of the closest pair."""
-    pairs = capsule_distances(a, radius_a, b, radius_b)
-    nb = pairs.shape[-1]
-    flat = pairs.reshape(*pairs.shape[:-2], -1)
-    arg = np.argmin(flat, axis=-1)
-    dist = np.take_along_axis(flat, arg[..., None], axis=-1)[..., 0]
-    return PairwiseDistance(distance=dist, index_a=arg // nb, index_b=arg % nb, all_pairs=pairs)
+    """Minimum over all A x B capsule pairs, with the indices of the closest pair.
+
+    ``a`` ``(..., La, 2, 3)`` and ``b`` ``(..., Lb, 2, 3)`` end points (leading shapes
+    broadcast), radii ``(La,)`` and ``(Lb,)``; exact, by :func:`closest_capsule_pairs`.
+    """
+    a_all, b_all = capsule_axes(a), capsule_axes(b)
+    batch = np.broadcast_shapes(a_all.shape[:-2], b_all.shape[:-2])
+    a_all = np.broadcast_to(a_all, batch + a_all.shape[-2:]).reshape((-1,) + a_all.shape[-2:])
+    b_all = np.broadcast_to(b_all, batch + b_all.shape[-2:]).reshape((-1,) + b_all.shape[-2:])
+    dist, index = closest_capsule_pairs(a_all, radius_a, b_all, radius_b)
+    nb = b_all.shape[-2] // 2
+    return PairwiseDistance(distance=dist.reshape(batch), index_a=(index // nb).reshape(batch),
+                            index_b=(index % nb).reshape(batch))

@@ -81,6 +81,29 @@ def limb_segments(positions: np.ndarray) -> np.ndarray:
     return segments
 
 
+def _limb_axis_map() -> np.ndarray:
+    """``(2L, 15)`` linear map from joints to [limb start points; limb axis vectors].
+
+    :func:`limb_segments` is linear in the joint positions (the head centre is a fixed blend of
+    nose and neck), so the map is read off once from unit inputs.
+    """
+    basis = np.zeros((NUM_JOINTS, NUM_JOINTS, 3))
+    basis[np.arange(NUM_JOINTS), np.arange(NUM_JOINTS), 0] = 1.0
+    seg = limb_segments(basis)[..., 0]  # (15 joints, L, 2): weight of joint j in each end point
+    start, end = seg[:, :, 0].T, seg[:, :, 1].T
+    return np.concatenate((start, end - start), axis=0)
+
+
+LIMB_AXIS_MAP: np.ndarray = _limb_axis_map()
+
+
+def limb_axes(positions: np.ndarray) -> np.ndarray:
+    """``(..., 2L, 3)`` limb capsule axes as [start points; axis vectors] (the layout of
+    :func:`hrc_env.geometry.axis_distances`) from ``(..., 15, 3)`` joints: one matrix product,
+    the hot-path form of :func:`limb_segments`."""
+    return LIMB_AXIS_MAP @ np.asarray(positions, dtype=np.float64)
+
+
 def bone_lengths(positions: np.ndarray) -> np.ndarray:
     """``(..., len(EDGES))`` lengths of CHICO's bones in the units of ``positions``."""
     positions = np.asarray(positions, dtype=np.float64)

@@ -1,6 +1,13 @@
 import numpy as np
+import pytest
 
-from hrc_env.geometry import capsule_distances, min_capsule_distance, segment_distance
+from hrc_env.geometry import (
+    capsule_axes,
+    capsule_distances,
+    closest_capsule_pairs,
+    min_capsule_distance,
+    segment_distance,
+)
 from hrc_env.skeleton import EDGES, LIMB_RADII, NUM_LIMBS, bone_lengths, limb_segments
 
 
@@ -66,3 +73,36 @@ def test_capsule_distances_matches_exact_segment_distance_incl_degenerate_and_pa
                              b[:, None, :, 1]) - ra[:, None] - rb[None, :]
     assert fast.shape == (6, 5, 4)
     np.testing.assert_allclose(fast, exact, atol=1e-7)
+
+
+def test_closest_capsule_pairs_is_the_exact_minimum_and_its_pair():
+    """The compiled, pruned kernel agrees with every-pair segment distances: minimum and pair,
+    for scattered, overlapping, point-like and parallel capsules and for smooth frame sequences
+    (where its warm start from the previous frame's pair matters)."""
+    rng = np.random.default_rng(5)
+    for trial in range(60):
+        h, nl, nk = 25, 17, 9
+        if trial % 2:  # smooth motion over frames
+            a = np.cumsum(rng.normal(scale=0.02, size=(h, nl, 2, 3)), axis=0) + \
+                rng.normal(scale=0.5, size=(1, nl, 2, 3))
+            b = np.cumsum(rng.normal(scale=0.02, size=(h, nk, 2, 3)), axis=0) + \
+                rng.normal(scale=0.5, size=(1, nk, 2, 3)) + 0.3
+        else:
+            a = rng.normal(scale=rng.uniform(0.05, 1.0), size=(h, nl, 2, 3))
+            b = rng.normal(scale=rng.uniform(0.05, 1.0), size=(h, nk, 2, 3))
+        a[:, 3, 1] = a[:, 3, 0]  # a sphere
+        b[:, 2, 1] = b[:, 2, 0] + 1.5 * (a[:, 5, 1] - a[:, 5, 0])  # parallel to a limb
+        ra, rb = rng.uniform(0.0, 0.15, nl), rng.uniform(0.0, 0.15, nk)
+        exact = (segment_distance(a[:, :, None, 0], a[:, :, None, 1], b[:, None, :, 0],
+                                  b[:, None, :, 1]) - ra[:, None] - rb).reshape(h, -1)
+        dist, index = closest_capsule_pairs(capsule_axes(a), ra, capsule_axes(b), rb)
+        np.testing.assert_allclose(dist, exact.min(axis=1), atol=1e-9)
+        np.testing.assert_array_equal(index, exact.argmin(axis=1))
+
+
+def test_closest_capsule_pairs_rejects_wrong_shapes():
+    a, b = np.zeros((2, 4, 3)), np.zeros((2, 6, 3))
+    with pytest.raises(ValueError, match="radii"):
+        closest_capsule_pairs(a, np.zeros(3), b, np.zeros(3))
+    with pytest.raises(ValueError, match="capsule arrays"):
+        closest_capsule_pairs(a, np.zeros(2), b[:1], np.zeros(3))

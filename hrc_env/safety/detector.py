@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hrc_env.errors import ConfigError, ForecastError, choices
-from hrc_env.geometry import axis_distances
+from hrc_env.geometry import axis_distances, capsule_axes, closest_capsule_pairs
 from hrc_env.robot import CHICO_LINK_RADIUS  # the paper's 8 cm diameter robot links
-from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, NUM_JOINTS, limb_segments
+from hrc_env.skeleton import LIMB_AXIS_MAP, LIMB_NAMES, LIMB_RADII, NUM_JOINTS, limb_axes
 from hrc_env.workcell import DEFAULT_WORKCELL, Workcell
 
 #: Robot geometry presets: ``"robot"`` = the iiwa's own link capsules, ``"chico"`` = the paper's
@@ -90,21 +90,6 @@ class Detection:
     frame: int
 
 
-def _limb_map() -> np.ndarray:
-    """``(2L, 15)`` linear map from joints to [limb start points; limb axis vectors].
-
-    :func:`hrc_env.skeleton.limb_segments` is linear in the joint positions (the head centre is
-    a fixed blend of nose and neck), so it is read off once from unit inputs and then applied as
-    one matrix product per call.
-    """
-    basis = np.zeros((NUM_JOINTS, NUM_JOINTS, 3))
-    basis[np.arange(NUM_JOINTS), np.arange(NUM_JOINTS), 0] = 1.0
-    seg = limb_segments(basis)[..., 0]  # (15 joints, L, 2): weight of joint j in each end point
-    start, end = seg[:, :, 0].T, seg[:, :, 1].T
-    return np.concatenate((start, end - start), axis=0)
-
-
-_LIMB_MAP = _limb_map()
 
 
 def chain_capsules(points: np.ndarray) -> np.ndarray:
@@ -138,8 +123,8 @@ def limb_link_distances(positions: np.ndarray, capsules: np.ndarray,
     """
     pos = np.asarray(positions, dtype=np.float64)
     caps = np.asarray(capsules, dtype=np.float64)
-    a_all = _LIMB_MAP @ pos  # [limb starts; limb directions], one linear map of the joints
-    b_all = np.concatenate((caps[..., 0, :], caps[..., 1, :] - caps[..., 0, :]), axis=-2)
+    a_all = LIMB_AXIS_MAP @ pos  # [limb starts; limb directions], one linear map of the joints
+    b_all = capsule_axes(caps)
     dist = axis_distances(a_all, b_all)
     dist -= LIMB_RADII[:, None] + np.asarray(radii, dtype=np.float64)
     return dist
@@ -233,9 +218,9 @@ class ForecastCollisionDetector:
         if caps.shape != (cfg.horizon, nk, 2, 3) or radii.shape != (nk,):
             raise ConfigError(f"robot capsules must have shape ({cfg.horizon}, {nk}, 2, 3) with "
                               f"{nk} radii, got {caps.shape} and {radii.shape}")
-        pairs = limb_link_distances(fc, caps, radii).reshape(cfg.horizon, -1)
-        best = pairs.argmin(axis=1)
-        per_frame = pairs[np.arange(cfg.horizon), best]
+        # Exact per-frame minima; only pairs that can be a frame's closest get the exact kernel.
+        per_frame, best = closest_capsule_pairs(limb_axes(fc), LIMB_RADII, capsule_axes(caps),
+                                                radii)
         below = np.flatnonzero(per_frame < cfg.threshold)
         alarm = below.size > 0
         frame = int(below[0]) if alarm else int(per_frame.argmin())

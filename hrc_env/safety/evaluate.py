@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from hrc_env.errors import ConfigError, MotionError, choices
+from hrc_env.geometry import capsule_axes, closest_capsule_pairs
 from hrc_env.motion import Motion, expand, load
 from hrc_env.robot import CHICO_LINK_RADIUS, GEOMETRIES, Iiwa14
 from hrc_env.safety.detector import (
@@ -38,7 +39,7 @@ from hrc_env.safety.detector import (
     limb_link_distances,
     validate_forecast_batch,
 )
-from hrc_env.skeleton import LIMB_JOINTS, NUM_LIMBS
+from hrc_env.skeleton import LIMB_JOINTS, LIMB_RADII, NUM_LIMBS, limb_axes
 
 #: Forecasters the benchmark knows; ``oracle`` forecasts the true future (the ceiling).
 FORECASTERS = ("sesgcn", "sts", "zero_velocity", "const_velocity", "oracle")
@@ -422,8 +423,10 @@ def detector_timings(geometry: str = "robot", repeats: int = 2000, blocks: int =
                      motion: str = "procedural:polish:0") -> dict:
     """Per-call wall time of the detector on a real window (operator at the bay, scripted
     robot): ``detect`` from 25 planned configurations (forward kinematics included) and
-    ``detect_capsules`` from capsules, per call in us: the fastest of ``blocks`` blocks of
-    ``repeats`` calls (the least disturbed by other processes) and their median."""
+    ``detect_capsules`` from capsules, and the distance kernel alone
+    (:func:`~hrc_env.geometry.closest_capsule_pairs`) against the every-pair numpy kernel it
+    replaced, per call in us: the fastest of ``blocks`` blocks of ``repeats`` calls (the least
+    disturbed by other processes) and their median."""
     import timeit
 
     from hrc_env.safety.detector import DetectorConfig, ForecastCollisionDetector
@@ -443,10 +446,17 @@ def detector_timings(geometry: str = "robot", repeats: int = 2000, blocks: int =
     forecast, plan_q = op.positions[s:s + horizon], q[s:s + horizon]
     caps = caps_all[s:s + horizon]
 
+    def numpy_all_pairs():  # the baseline: every pair with the vectorised numpy kernel
+        pairs = limb_link_distances(forecast, caps, det.link_radii).reshape(horizon, -1)
+        return pairs.min(axis=1), pairs.argmin(axis=1)
+
     timed = {
         "detect": lambda: det.detect(forecast, plan_q),
         "detect_capsules": lambda: det.detect_capsules(forecast, caps),
         "fk": lambda: det.robot.link_capsules(plan_q),
+        "kernel": lambda: closest_capsule_pairs(limb_axes(forecast), LIMB_RADII,
+                                                capsule_axes(caps), det.link_radii),
+        "numpy_all_pairs": numpy_all_pairs,
     }
     out = {"geometry": geometry, "links": len(det.link_names),
            "pairs": horizon * NUM_LIMBS * len(det.link_names),
@@ -455,6 +465,7 @@ def detector_timings(geometry: str = "robot", repeats: int = 2000, blocks: int =
         runs = np.array(timeit.repeat(fn, number=repeats, repeat=blocks)) * 1e6 / repeats
         out[f"{name}_us"] = round(float(runs.min()), 1)          # least disturbed block
         out[f"{name}_median_us"] = round(float(np.median(runs)), 1)
+    out["kernel_speedup_vs_numpy"] = round(out["numpy_all_pairs_us"] / out["kernel_us"], 2)
     return out
 
 
