@@ -58,7 +58,7 @@ def benchmark(checkpoint: str | None = None, repeats: int = 200, seed: int = 0) 
                 result["max_abs_diff_m"][key] = diff
         body = past.astype(np.float32)  # any float32 array of the right shape times the network
         result["latency_us"][f"onnxruntime_network_only_batch{b}"] = round(
-            _median_us(lambda: paths["onnxruntime"].predict_body(body), repeats), 1)
+            _median_us(lambda x=body: paths["onnxruntime"].predict_body(x), repeats), 1)
     eager = {b: result["latency_us"][f"eager_torch_batch{b}"] for b in BATCHES}
     for key, value in result["latency_us"].items():
         if not key.startswith("eager_torch"):

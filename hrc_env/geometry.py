@@ -7,9 +7,8 @@ segment-segment distance minus both radii, negative when they overlap (penetrati
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import math
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -168,7 +167,8 @@ def _axis_distance(a_all, b_all, h, i, j, nl, nk):  # pragma: no cover
 
 
 @numba.njit(cache=True, nogil=True)
-def _closest_pairs_kernel(a_all, radius_a, b_all, radius_b, out_dist, out_index):  # pragma: no cover
+def _closest_pairs_kernel(a_all, radius_a, b_all, radius_b, out_dist,
+                          out_index):  # pragma: no cover
     # Compiled loop over (h, i, j) (numba; coverage cannot see inside). Each frame starts from
     # the previous frame's closest pair (frames are close in time, so it is usually close again);
     # a pair is then skipped when its bounding spheres (axis midpoint, half length + radius) are
@@ -229,9 +229,10 @@ def closest_capsule_pairs(a_all: np.ndarray, radius_a: np.ndarray, b_all: np.nda
     The env's hot path (every step: the current separation and 25 forecast frames). One compiled
     loop (numba) runs the clamped closed form of :func:`axis_distances` on the pairs whose
     bounding spheres are not already farther apart than the closest pair so far (exact: such a
-    pair cannot be closer), starting each frame from the previous frame's closest pair. At these sizes (17 x 9 pairs x 25 frames) numpy spends its time in
-    per-call overhead and temporaries; ``chico-hrc bench detector`` compares both. The first
-    call compiles the loop (cached on disk afterwards).
+    pair cannot be closer), starting each frame from the previous frame's closest pair. At these
+    sizes (17 x 9 pairs x 25 frames) numpy spends its time in per-call overhead and
+    temporaries; ``chico-hrc bench detector`` compares both. The first call compiles the loop
+    (cached on disk afterwards).
     """
     a_all = np.ascontiguousarray(a_all, dtype=np.float64)
     b_all = np.ascontiguousarray(b_all, dtype=np.float64)
