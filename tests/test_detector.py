@@ -172,6 +172,25 @@ def test_config_validation_and_times():
     np.testing.assert_allclose(DetectorConfig().times, DT * np.arange(1, H + 1))
     with pytest.raises(ConfigError, match="'chico', 'robot'"):
         DetectorConfig(geometry="mesh")
-    for bad in ({"threshold": -0.1}, {"horizon": 0}, {"dt": float("nan")}):
+    for bad in ({"threshold": -0.1}, {"horizon": 0}, {"dt": float("nan")},
+                {"margin_rate": -0.05}):
         with pytest.raises(ConfigError):
             DetectorConfig(**bad)
+
+
+def test_margin_rate_alarms_for_far_frames_only():
+    """A static gap of 0.20 m: no alarm at the fixed 13 cm; with a margin growing by
+    (0.20 - 0.13) / 0.5 s (a bit more), frames beyond 0.5 s alarm, and the first one sets the
+    time to collision."""
+    plan_q = np.zeros((H, 7))
+    wrist_tip = 0.8 + FOREARM_R
+    plan_q[:, 0] = wrist_tip + 0.05 + 0.20                   # ball surface 0.20 m from the wrist
+    forecast = np.repeat(t_pose()[None], H, axis=0)
+    fixed = ForecastCollisionDetector(robot=SphereOnALine(0.05)).detect(forecast, plan_q)
+    assert not fixed.alarm and fixed.min_separation == pytest.approx(0.20)
+    rate = (0.20 - 0.13) / 0.5 + 1e-6
+    config = DetectorConfig(margin_rate=rate)
+    np.testing.assert_allclose(config.thresholds, 0.13 + rate * config.times)
+    grown = ForecastCollisionDetector(config, robot=SphereOnALine(0.05)).detect(forecast, plan_q)
+    assert grown.alarm
+    assert grown.time_to_collision == pytest.approx(0.52)    # frame 13 of 25: the first > 0.5 s

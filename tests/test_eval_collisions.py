@@ -103,8 +103,14 @@ def test_too_short_and_bad_arguments():
         CollisionEvalConfig(geometry="mesh")
     with pytest.raises(ConfigError, match="oracle"):
         evaluate_collisions(["procedural:hammer:0"], ["magic"])
-    with pytest.raises(ConfigError, match="sts=PATH"):
-        resolve_forecaster("sts")
+    with pytest.raises(ConfigError, match="margin_rate"):
+        CollisionEvalConfig(margin_rate=-0.1)
+
+
+def test_learnt_forecasters_default_to_the_shipped_weights():
+    """Like the env's forecaster= names, "sts" loads the shipped STS-GCN without --checkpoint."""
+    sts = resolve_forecaster("sts")
+    assert sts.predict(np.repeat(T_POSE[None, None], 10, axis=1)).shape == (1, 25, 15, 3)
 
 
 def write_chico(path, human_mm: np.ndarray, robot_mm: np.ndarray) -> None:
@@ -147,8 +153,9 @@ def test_cli_writes_the_json_schema(tmp_path, shared_motion, capsys):
     assert "precision" in table or "prec" in table
     rows = json.loads(out.read_text())["results"]
     keys = {"forecaster", "source", "windows", "positives", "precision", "recall", "f1",
-            "inference_ms"}
+            "inference_ms", "margin_rate_m_per_s"}
     assert all(set(r) == keys for r in rows)
+    assert all(r["margin_rate_m_per_s"] == 0.0 for r in rows)
     assert {(r["forecaster"], r["source"]) for r in rows} >= {
         ("oracle", "procedural"), ("oracle", "vicon"), ("oracle", "bvh"), ("oracle", "all")}
     for r in rows:

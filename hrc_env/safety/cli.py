@@ -37,6 +37,10 @@ def register(groups) -> None:
                         help="at most N windows per motion, evenly spread (quick runs)")
     parser.add_argument("--threshold", type=float, default=defaults.threshold,
                         help=f"collision distance, m (default {defaults.threshold})")
+    parser.add_argument("--margin-rate", type=float, default=defaults.margin_rate,
+                        metavar="M_PER_S",
+                        help="detector margin per second of look-ahead (default 0: the paper's "
+                             "fixed threshold)")
     parser.add_argument("--stride", type=int, default=defaults.stride,
                         help=f"frames between windows (default {defaults.stride})")
     parser.add_argument("--geometry", choices=("chico", "robot"), default=defaults.geometry,
@@ -84,7 +88,8 @@ def collisions_command(args: argparse.Namespace) -> int:
         write_json,
     )
 
-    config = CollisionEvalConfig(threshold=args.threshold, stride=args.stride,
+    config = CollisionEvalConfig(threshold=args.threshold, margin_rate=args.margin_rate,
+                                 stride=args.stride,
                                  geometry=args.geometry, limit=args.limit, split=args.split)
     scores = evaluate_collisions(
         args.data, args.forecasters, config, parse_checkpoints(args.checkpoint),

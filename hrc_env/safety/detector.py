@@ -40,6 +40,11 @@ class DetectorConfig:
 
     threshold: float = 0.13
     """Separation below which a forecast frame counts as a collision, m (paper: 13 cm)."""
+    margin_rate: float = 0.0
+    """Extra separation demanded per second of look-ahead, m/s: frame ``k`` alarms below
+    ``threshold + margin_rate * (k + 1) * dt``. A forecast's error grows with its horizon, so
+    a growing margin buys recall for far frames without stopping for near ones (0: the paper's
+    fixed threshold)."""
     horizon: int = 25
     """Number of forecast frames checked (paper: 25 = 1 s)."""
     dt: float = 0.04
@@ -51,6 +56,9 @@ class DetectorConfig:
         if not (np.isfinite(self.threshold) and self.threshold > 0):
             raise ConfigError(f"DetectorConfig.threshold must be a positive distance in m, got "
                               f"{self.threshold!r}")
+        if not (np.isfinite(self.margin_rate) and self.margin_rate >= 0):
+            raise ConfigError(f"DetectorConfig.margin_rate must be a finite number >= 0 m/s, "
+                              f"got {self.margin_rate!r}")
         if not (isinstance(self.horizon, (int, np.integer)) and self.horizon >= 1):
             raise ConfigError(f"DetectorConfig.horizon must be a positive integer, got "
                               f"{self.horizon!r}")
@@ -65,13 +73,19 @@ class DetectorConfig:
         """``(horizon,)`` future times of the forecast frames, s: where to sample the robot plan."""
         return np.arange(1, self.horizon + 1) * self.dt
 
+    @property
+    def thresholds(self) -> np.ndarray:
+        """``(horizon,)`` alarm distance of each forecast frame, m."""
+        return self.threshold + self.margin_rate * self.times
+
 
 @dataclass(frozen=True)
 class Detection:
     """Result of one forecast check.
 
     Attributes:
-        alarm: True when some forecast frame's separation is below the threshold.
+        alarm: True when some forecast frame's separation is below its threshold
+            (:attr:`DetectorConfig.thresholds`).
         time_to_collision: ``(k + 1) * dt`` for the first such frame ``k``, s; ``inf`` if none.
         limb: name of the operator limb of the closest pair in the decisive frame (the first
             alarm frame, or the frame of minimum separation when there is no alarm).
@@ -176,6 +190,7 @@ class ForecastCollisionDetector:
     def __init__(self, config: DetectorConfig | None = None, robot=None,
                  workcell: Workcell = DEFAULT_WORKCELL) -> None:
         self.config = config or DetectorConfig()
+        self._thresholds = self.config.thresholds
         if robot is None:
             from hrc_env.robot import Iiwa14
 
@@ -221,7 +236,7 @@ class ForecastCollisionDetector:
         # Exact per-frame minima; only pairs that can be a frame's closest get the exact kernel.
         per_frame, best = closest_capsule_pairs(limb_axes(fc), LIMB_RADII, capsule_axes(caps),
                                                 radii)
-        below = np.flatnonzero(per_frame < cfg.threshold)
+        below = np.flatnonzero(per_frame < self._thresholds)
         alarm = below.size > 0
         frame = int(below[0]) if alarm else int(per_frame.argmin())
         limb, link = divmod(int(best[frame]), nk)

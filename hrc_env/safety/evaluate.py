@@ -65,6 +65,10 @@ class CollisionEvalConfig:
 
     threshold: float = 0.13
     """Collision distance between limb and robot surfaces, m (paper: 13 cm)."""
+    margin_rate: float = 0.0
+    """The detector's extra margin per second of look-ahead, m/s (``DetectorConfig``): forecast
+    frame ``k`` alarms below ``threshold + margin_rate * (k + 1) / fps``; the ground truth
+    always uses ``threshold``. 0: the paper's protocol."""
     observed: int = 10
     """Observed frames per window (400 ms)."""
     horizon: int = 25
@@ -89,6 +93,9 @@ class CollisionEvalConfig:
     def __post_init__(self) -> None:
         if not (np.isfinite(self.threshold) and self.threshold > 0):
             raise ConfigError(f"threshold must be a positive distance in m, got {self.threshold!r}")
+        if not (np.isfinite(self.margin_rate) and self.margin_rate >= 0):
+            raise ConfigError(f"margin_rate must be a finite number >= 0 m/s, got "
+                              f"{self.margin_rate!r}")
         for name in ("observed", "horizon", "stride", "batch", "timing_repeats"):
             value = getattr(self, name)
             if not (isinstance(value, (int, np.integer)) and value >= 1):
@@ -107,6 +114,10 @@ class CollisionEvalConfig:
     def window(self) -> int:
         return self.observed + self.horizon
 
+    def frame_thresholds(self, fps: float = 25.0) -> np.ndarray:
+        """``(horizon,)`` alarm distance of each forecast frame, m."""
+        return self.threshold + self.margin_rate * np.arange(1, self.horizon + 1) / fps
+
 
 @dataclass(frozen=True)
 class DetectionScore:
@@ -119,6 +130,8 @@ class DetectionScore:
     predicted: int
     true_positives: int
     inference_ms: float
+    margin_rate: float = 0.0
+    """The detector's margin growth (m/s) the row was scored with."""
 
     @property
     def precision(self) -> float:
@@ -139,7 +152,8 @@ class DetectionScore:
         """The row in the JSON schema other tools read."""
         return {"forecaster": self.forecaster, "source": self.source, "windows": self.windows,
                 "positives": self.positives, "precision": self.precision, "recall": self.recall,
-                "f1": self.f1, "inference_ms": self.inference_ms}
+                "f1": self.f1, "inference_ms": self.inference_ms,
+                "margin_rate_m_per_s": self.margin_rate}
 
 
 @dataclass(frozen=True)
@@ -174,8 +188,10 @@ class Windows:
 
 
 def window_separation(positions: np.ndarray, robot: np.ndarray, radii: np.ndarray,
-                      limb_mask: np.ndarray, batch: int = 256) -> np.ndarray:
-    """Minimum limb-robot surface distance of each window over its frames, m.
+                      limb_mask: np.ndarray, batch: int = 256,
+                      per_frame: bool = False) -> np.ndarray:
+    """Minimum limb-robot surface distance of each window over its frames ``(W,)`` (or of each
+    frame, ``(W, F)``, with ``per_frame``), m.
 
     Args:
         positions: ``(W, F, 15, 3)`` operator joints.
@@ -184,13 +200,13 @@ def window_separation(positions: np.ndarray, robot: np.ndarray, radii: np.ndarra
         limb_mask: ``(W, L)`` limbs to include (others count as infinitely far).
         batch: windows per vectorised pass.
     """
-    out = np.empty(positions.shape[0])
+    out = np.empty(positions.shape[:2])
     for lo in range(0, positions.shape[0], batch):
         hi = lo + batch
         d = limb_link_distances(positions[lo:hi], robot[lo:hi], radii)   # (w, F, L, K)
         d = np.where(limb_mask[lo:hi, None, :, None], d, np.inf)
-        out[lo:hi] = d.min(axis=(1, 2, 3))
-    return out
+        out[lo:hi] = d.min(axis=(2, 3))
+    return out if per_frame else out.min(axis=1)
 
 
 def source_of(spec: str) -> str:
@@ -291,9 +307,12 @@ def load_windows(specs: Sequence[str], config: CollisionEvalConfig) -> list[Wind
 def resolve_forecaster(name: str, checkpoints: dict[str, str] | None = None):
     """A ready forecaster by benchmark name (``oracle`` -> None: the truth is used).
 
-    Learnt models load ``checkpoints[name]`` if given, else (SeS-GCN) the shipped weights.
+    Learnt models load ``checkpoints[name]`` if given, else the shipped weights (the env's
+    ``forecaster=`` names, :func:`hrc_env.safety.layer.make_forecaster`).
     """
     import forecaster
+
+    from hrc_env.safety.layer import make_forecaster
 
     checkpoints = checkpoints or {}
     if name not in FORECASTERS:
@@ -302,12 +321,7 @@ def resolve_forecaster(name: str, checkpoints: dict[str, str] | None = None):
         return None
     if name in checkpoints:
         return forecaster.load(checkpoints[name])
-    if name == "sesgcn":
-        return forecaster.load_pretrained()
-    if name in LEARNT:
-        raise ConfigError(f"forecaster {name!r} needs trained weights: pass --checkpoint "
-                          f"{name}=PATH")
-    return forecaster.make(name)
+    return make_forecaster(name)
 
 
 def _forecast(model, past: np.ndarray, horizon: int, batch: int) -> np.ndarray:
@@ -344,8 +358,10 @@ def score_forecaster(name: str, model, windows: Sequence[Windows],
             forecast = w.future
         else:
             forecast = _forecast(model, w.past, config.horizon, config.batch)
-        sep = window_separation(forecast, w.robot, w.radii, w.limb_mask, config.batch)
-        by_source.setdefault(w.source, []).append((w.labels, sep < config.threshold))
+        sep = window_separation(forecast, w.robot, w.radii, w.limb_mask, config.batch,
+                                per_frame=True)
+        alarm = (sep < config.frame_thresholds()).any(axis=1)
+        by_source.setdefault(w.source, []).append((w.labels, alarm))
         if w.source not in latency:
             latency[w.source] = _latency_ms(model, w.past, config.timing_repeats)
     rows = []
@@ -354,20 +370,21 @@ def score_forecaster(name: str, model, windows: Sequence[Windows],
         truth = np.concatenate([p[0] for p in parts])
         pred = np.concatenate([p[1] for p in parts])
         pooled.append((truth, pred))
-        rows.append(_score(name, source, truth, pred, latency[source]))
+        rows.append(_score(name, source, truth, pred, latency[source], config.margin_rate))
     if len(rows) > 1:
         truth = np.concatenate([p[0] for p in pooled])
         pred = np.concatenate([p[1] for p in pooled])
         rows.append(_score(name, ALL_SOURCES, truth, pred,
-                           float(np.mean([r.inference_ms for r in rows]))))
+                           float(np.mean([r.inference_ms for r in rows])), config.margin_rate))
     return rows
 
 
 def _score(name: str, source: str, truth: np.ndarray, pred: np.ndarray,
-           latency_ms: float) -> DetectionScore:
+           latency_ms: float, margin_rate: float = 0.0) -> DetectionScore:
     return DetectionScore(forecaster=name, source=source, windows=int(truth.size),
                           positives=int(truth.sum()), predicted=int(pred.sum()),
-                          true_positives=int((truth & pred).sum()), inference_ms=latency_ms)
+                          true_positives=int((truth & pred).sum()), inference_ms=latency_ms,
+                          margin_rate=margin_rate)
 
 
 def evaluate_collisions(data: Sequence[str] = DEFAULT_DATA,
