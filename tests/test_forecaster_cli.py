@@ -57,3 +57,13 @@ def test_bad_checkpoint_is_one_line_error(tmp_path, capsys):
                "procedural:hammer:0", "--stride", "50"])
     assert rc == 2
     assert "cannot read checkpoint" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("share", ["0", "1.5", "half"])
+def test_teacher_share_outside_0_1_is_refused(tmp_path, capsys, share):
+    with pytest.raises(SystemExit) as exc:
+        main(["forecaster", "train", "--data", "procedural:hammer:0", "--out", str(tmp_path),
+              "--teacher-share", share])
+    assert exc.value.code == 2
+    assert "--teacher-share" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # nothing written
