@@ -15,6 +15,21 @@ def _csv_list(text: str) -> tuple[str, ...]:
     return tuple(s.strip() for s in text.split(",") if s.strip())
 
 
+def _controller_list(text: str) -> tuple[str, ...]:
+    """Comma-separated controller specs, where a spec's own parameters may hold commas too:
+    ``"full_speed,forecast_yield:threshold=0.13,margin_rate=0.05"`` is two specs (after a spec
+    with parameters, a piece that does not start with a controller name continues it)."""
+    from agents.controllers import CONTROLLERS
+
+    specs: list[str] = []
+    for piece in _csv_list(text):
+        if specs and ":" in specs[-1] and piece.partition(":")[0] not in CONTROLLERS:
+            specs[-1] += "," + piece
+        else:
+            specs.append(piece)
+    return tuple(specs)
+
+
 def _train_ppo(args: argparse.Namespace) -> int:
     from agents.lagrange import LagrangeConfig
     from agents.ppo import TrainConfig, train
@@ -53,7 +68,8 @@ def _eval_curves(args: argparse.Namespace) -> int:
         return 0
     cfg = CurveConfig(
         out=args.out, episodes=args.episodes, motions=tuple(args.motion or ()),
-        controllers=_csv_list(args.controllers) if args.controllers else CurveConfig.controllers,
+        controllers=(_controller_list(args.controllers) if args.controllers
+                     else CurveConfig.controllers),
         policies=tuple(args.policy or ()), seconds=args.seconds, workers=args.workers,
         seed=args.seed, forecaster=args.forecaster, progress=not args.no_progress,
     )
@@ -68,7 +84,7 @@ def _demo(args: argparse.Namespace) -> int:
         os.environ.setdefault("MUJOCO_GL", "egl")
     from agents.demo import DemoConfig, run_demo
 
-    controllers = _csv_list(args.compare) if args.compare else (args.controller,)
+    controllers = _controller_list(args.compare) if args.compare else (args.controller,)
     result = run_demo(DemoConfig(out=args.out, controllers=controllers, motion=args.motion,
                                  seconds=args.seconds, seed=args.seed,
                                  progress=not args.no_progress))

@@ -123,6 +123,9 @@ class ForecastYield(Controller):
     (``ShieldConfig.slow_cap``; a collision closer than ``stop_ttc`` still stops)."""
     forecaster: str = "sesgcn"
     """Forecaster the env runs (one of ``hrc_env.config.FORECASTERS``)."""
+    margin_rate: float = 0.0
+    """Detector margin per second of look-ahead, m/s (``DetectorConfig.margin_rate``; 0: the
+    paper's fixed threshold)."""
     name: ClassVar[str] = "forecast_yield"
     SWEEP: ClassVar = tuple({"threshold": t, "slowdown": 0.3} for t in (0.05, 0.13, 0.25, 0.4))
 
@@ -131,6 +134,7 @@ class ForecastYield(Controller):
 
         _check_range("forecast_yield threshold", self.threshold, 1e-3, 5.0)
         _check_range("forecast_yield slowdown", self.slowdown, 0.0, 1.0)
+        _check_range("forecast_yield margin_rate", self.margin_rate, 0.0, 1.0)
         if self.forecaster not in FORECASTERS:
             raise ConfigError(f"unknown forecaster {self.forecaster!r}; valid: "
                               f"{choices(FORECASTERS)}")
@@ -143,7 +147,7 @@ class ForecastYield(Controller):
         from hrc_env.safety.shield import ShieldConfig
 
         return {"safety": "forecast", "forecaster": self.forecaster,
-                "detector": DetectorConfig(threshold=self.threshold),
+                "detector": DetectorConfig(threshold=self.threshold, margin_rate=self.margin_rate),
                 "shield": ShieldConfig(slow_cap=self.slowdown)}
 
 

@@ -103,9 +103,10 @@ def test_ssm_controller_drives_an_ssm_env():
 
 def test_forecast_yield_configures_detector_and_shield():
     controller = make_controller("forecast_yield", threshold=0.2, slowdown=0.25,
-                                 forecaster="const_velocity")
+                                 forecaster="const_velocity", margin_rate=0.05)
     kwargs = controller.env_kwargs()
     assert kwargs["safety"] == "forecast" and kwargs["detector"].threshold == 0.2
+    assert kwargs["detector"].margin_rate == 0.05
     assert kwargs["shield"].slow_cap == 0.25
     infos = _run(controller)
     assert "forecast_alarm" in infos[-1]
@@ -153,3 +154,13 @@ def test_procedural_split_keeps_seeds_in_range():
     assert int(split_motion("test", 0).rsplit(":", 1)[1]) >= test_low
     with pytest.raises(ConfigError, match="'test', 'train', 'validation'"):
         ProceduralSplit(gym.make("CHICO-HRC-v0"), split="holdout")
+
+
+def test_controller_lists_keep_multi_parameter_specs_whole():
+    from agents.cli import _controller_list
+
+    specs = _controller_list("full_speed, forecast_yield:threshold=0.13,margin_rate=0.05,"
+                             "fixed_speed:0.5,ppo:runs/a,b")
+    assert specs == ("full_speed", "forecast_yield:threshold=0.13,margin_rate=0.05",
+                     "fixed_speed:0.5", "ppo:runs/a,b")
+    assert from_spec(specs[1]).margin_rate == 0.05

@@ -77,7 +77,7 @@ def test_points_and_tasks():
     todo = tasks(cfg)
     assert len(todo) == len(pts) * 4 and todo[3].motion == "procedural:lift:7"
     fc = CurveConfig(out="x", controllers=("forecast_yield",), forecaster="oracle")
-    assert all(p.endswith("forecaster=oracle") for _, p in points(fc))
+    assert all("forecaster=oracle" in p for _, p in points(fc))
 
 
 def test_bad_curve_configs():
