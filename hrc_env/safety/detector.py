@@ -7,7 +7,8 @@ evaluated at the plan's future configurations, or CHICO's recorded 9-point chain
 
 Forecast frame ``i`` (0-based) lies ``(i + 1) * dt`` in the future, so the robot plan must be
 sampled at :attr:`DetectorConfig.times`. Distances are the exact capsule-capsule minima over
-every limb x link pair and every frame, computed in one vectorised pass (no per-pair loop).
+every limb x link pair and every frame, from one call of the compiled kernel
+:func:`hrc_env.geometry.closest_capsule_pairs` (no Python loop over pairs or frames).
 """
 
 from __future__ import annotations
@@ -31,7 +32,6 @@ CHICO_CHAIN_POINTS = 9
 CHICO_CHAIN_LINKS: tuple[str, ...] = tuple(
     f"chain_{i}_{i + 1}" for i in range(CHICO_CHAIN_POINTS - 1)
 )
-
 
 
 @dataclass(frozen=True)
@@ -102,8 +102,6 @@ class Detection:
     min_separation: float
     per_frame: np.ndarray = field(repr=False)
     frame: int
-
-
 
 
 def chain_capsules(points: np.ndarray) -> np.ndarray:

@@ -311,7 +311,6 @@ def resolve_forecaster(name: str, checkpoints: dict[str, str] | None = None):
     ``forecaster=`` names, :func:`hrc_env.safety.layer.make_forecaster`).
     """
     import forecaster
-
     from hrc_env.safety.layer import make_forecaster
 
     checkpoints = checkpoints or {}
