@@ -42,7 +42,7 @@ def _train_ppo(args: argparse.Namespace) -> int:
         checkpoint_freq=args.checkpoint_freq, eval_freq=args.eval_freq,
         eval_episodes=args.eval_episodes, episode_steps=args.episode_steps,
         motion=tuple(args.motion) if args.motion else None, forecaster=args.forecaster,
-        shield=not args.no_shield,
+        shield=not args.no_shield, cost_moving_only=args.cost_moving_only,
         vec_env=args.vec_env, progress_bar=not args.no_progress, verbose=args.verbose,
     )
     try:
@@ -129,6 +129,9 @@ def register(groups) -> None:
     p.add_argument("--motion", nargs="+", help="train on these motion specs instead of "
                    "procedural train-split operators")
     p.add_argument("--forecaster", help="env forecaster (default: YAML, sesgcn)")
+    p.add_argument("--cost-moving-only", action="store_true",
+                   help="charge contacts only while the robot moves (contact with a stopped "
+                        "robot is what ISO/TS 15066 permits)")
     p.add_argument("--no-shield", action="store_true",
                    help="observe the forecast but let the policy alone set the speed "
                         "(default: the forecast shield stays on, shielded RL)")

@@ -89,6 +89,8 @@ class TrainConfig:
     """Keep the forecast shield on while training and acting (shielded RL). False: the
     forecast is only observed (a shield that never intervenes) and the policy alone sets the
     speed."""
+    cost_moving_only: bool = False
+    """Charge contacts only while the robot moves (``RewardConfig.cost_moving_only``)."""
     vec_env: str = "auto"
     """"subproc", "dummy", or "auto" (subproc for more than one env)."""
     progress_bar: bool = True
@@ -236,6 +238,10 @@ def _env_setup(cfg: TrainConfig, hp: Hyperparams) -> tuple[dict[str, Any], list]
         from hrc_env.safety.shield import ShieldConfig
 
         env_kwargs["shield"] = ShieldConfig(stop_ttc=0.0, slow_ttc=0.0)  # alarms never act
+    if cfg.cost_moving_only:
+        from hrc_env.config import RewardConfig
+
+        env_kwargs["reward"] = RewardConfig(cost_moving_only=True)
     wrappers = [(n, dict(k)) for n, k in hp.env_wrapper]
     if cfg.motion is not None:
         env_kwargs["motion"] = list(cfg.motion)

@@ -43,6 +43,11 @@ class RewardConfig:
     """Separation (m) below which a step counts as a near contact."""
     near_contact_cost: float = 0.1
     """Cost of a near-contact step; a contact step costs 1."""
+    cost_moving_only: bool = False
+    """Charge contact and near-contact steps only while the robot moves (ISO/TS 15066 permits
+    contact with a stopped robot; the operator walking into the parked arm is then free, which
+    keeps a learner's cost to what its speed choices can change). ``cost_contact`` and
+    ``cost_near`` in ``info`` stay the raw indicators."""
 
 
 @dataclass

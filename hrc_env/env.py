@@ -81,7 +81,8 @@ class ChicoHRCEnv(gym.Env):
     ## Cost
     ``info["cost"] = cost_contact + near_contact_cost * cost_near`` (safety-gymnasium
     convention): ``cost_contact`` is 1 on a step in contact, ``cost_near`` is 1 on a step with a
-    separation below ``near_contact_distance`` (0.10 m) but no contact.
+    separation below ``near_contact_distance`` (0.10 m) but no contact. With
+    ``RewardConfig(cost_moving_only=True)`` the cost is 0 while the robot stands still.
 
     ## Starting State
     The robot rests at the cycle's home configuration; the operator motion starts at its 10th
@@ -313,6 +314,8 @@ class ChicoHRCEnv(gym.Env):
         cost_contact = float(contact)
         cost_near = float((not contact) and self._separation.distance < rc.near_contact_distance)
         cost = cost_contact + rc.near_contact_cost * cost_near
+        if rc.cost_moving_only and np.max(np.abs(self.scene.robot_qd)) <= _MOVING_SPEED:
+            cost = 0.0
         return {
             "reward_progress": rc.reward_per_cycle * float(delta),
             "reward_time": -rc.time_penalty,

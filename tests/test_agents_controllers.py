@@ -164,3 +164,25 @@ def test_controller_lists_keep_multi_parameter_specs_whole():
     assert specs == ("full_speed", "forecast_yield:threshold=0.13,margin_rate=0.05",
                      "fixed_speed:0.5", "ppo:runs/a,b")
     assert from_spec(specs[1]).margin_rate == 0.05
+
+
+def test_cost_moving_only_charges_contacts_of_a_moving_robot_only():
+    near = "procedural:lift:1"
+    a = gym.make("CHICO-HRC-v0", motion=near)
+    b = gym.make("CHICO-HRC-v0", motion=near, reward=RewardConfig(cost_moving_only=True))
+    a.reset(seed=1)
+    b.reset(seed=1)
+    charged_moving = charged_still = 0.0
+    for _ in range(300):
+        _, _, _, _, ia = a.step(np.ones(1, np.float32))
+        _, _, _, _, ib = b.step(np.ones(1, np.float32))
+        moving = float(np.max(np.abs(b.unwrapped.scene.robot_qd))) > 0.01
+        assert ib["cost_contact"] == ia["cost_contact"] and ib["cost_near"] == ia["cost_near"]
+        assert ib["cost"] == (ia["cost"] if moving else 0.0)
+        charged_moving += ia["cost"] * moving
+        charged_still += ia["cost"] * (not moving)
+    assert charged_moving > 0 and charged_still > 0, "the motion must exercise both cases"
+    from agents.ppo import TrainConfig, _env_setup, load_hyperparams
+
+    kwargs, _ = _env_setup(TrainConfig(out="x", cost_moving_only=True), load_hyperparams())
+    assert kwargs["reward"].cost_moving_only
