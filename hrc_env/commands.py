@@ -67,9 +67,20 @@ def bench_env(steps: int = 2000, safety: str = "none", forecaster: str = "sesgcn
 
 
 def _bench_env_command(args: argparse.Namespace) -> int:
+    from hrc_env.errors import ConfigError
+
+    if args.steps < 1 or args.warmup < 0:
+        raise ConfigError(f"--steps must be >= 1 and --warmup >= 0, got {args.steps}, "
+                          f"{args.warmup}")
     safeties = ["none", args.safety] if args.safety != "none" else ["none"]
+    baseline = None
     for safety in safeties:
-        print(json.dumps(bench_env(args.steps, safety, args.forecaster, args.motion, args.seed)))
+        result = bench_env(args.steps, safety, args.forecaster, args.motion, args.seed,
+                           args.warmup)
+        if baseline is None:
+            baseline = result["env_steps_per_s"]
+        result["ratio_to_none"] = round(result["env_steps_per_s"] / baseline, 3)
+        print(json.dumps(result))
     return 0
 
 
@@ -88,4 +99,6 @@ def register(groups) -> None:
     p.add_argument("--motion", default="procedural:span_light:0",
                    help="operator motion spec (default procedural:span_light:0)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--warmup", type=int, default=50,
+                   help="untimed steps first (kernel compilation, ONNX allocations; default 50)")
     p.set_defaults(func=_bench_env_command)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 import sys
@@ -192,3 +193,16 @@ def test_forecast_shield_prevents_the_collisions_the_robot_causes(forecaster):
     assert shielded["moving_collisions"] == 0
     assert shielded["safety_interventions"] >= 1
     assert shielded["time_stopped_s"] > unsafe["time_stopped_s"]
+
+
+def test_bench_env_prints_both_modes_with_the_ratio_to_none(capsys):
+    from hrc_env.cli import main
+
+    assert main(["bench", "env", "--steps", "20", "--warmup", "2", "--safety", "forecast",
+                 "--forecaster", "const_velocity"]) == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [r["safety"] for r in lines] == ["none", "forecast"]
+    assert lines[0]["ratio_to_none"] == 1.0 and lines[1]["ratio_to_none"] > 0
+    assert lines[1]["steps"] == 20 and "safety" in lines[1]["stage_us_per_step"]
+    assert main(["bench", "env", "--steps", "0"]) == 2
+    assert "--steps must be >= 1" in capsys.readouterr().err
