@@ -7,6 +7,7 @@ operator stands or which way they face; ``to_body`` / ``to_world`` move poses be
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -68,23 +69,23 @@ def check_past(past, layout: PoseLayout) -> np.ndarray:
     return arr
 
 
+@functools.cache
 def left_weights(layout: PoseLayout) -> np.ndarray:
     """``(V,)`` weights whose product with a pose's horizontal coordinates is the summed
-    left-minus-right vector of ``layout.left_right_pairs`` (one matmul instead of four gathers)."""
+    left-minus-right vector of ``layout.left_right_pairs`` (one matmul instead of four gathers;
+    cached per layout, read-only)."""
     w = np.zeros(layout.num_joints)
     for left, right in layout.left_right_pairs:
         w[left] += 1.0
         w[right] -= 1.0
+    w.setflags(write=False)
     return w
 
 
-def body_frame(past: np.ndarray, layout: PoseLayout,
-               weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Origin ``(B, 3)`` and rotation ``(B, 3, 3)`` (body -> world) of each window's body frame
-    (``weights``: :func:`left_weights` of the layout, if the caller has them cached)."""
+def body_frame(past: np.ndarray, layout: PoseLayout) -> tuple[np.ndarray, np.ndarray]:
+    """Origin ``(B, 3)`` and rotation ``(B, 3, 3)`` (body -> world) of each window's body frame."""
     last = past[:, -1]
-    w = left_weights(layout) if weights is None else weights
-    left = w @ last[:, :, :2]  # (B, 2): points to the operator's left
+    left = left_weights(layout) @ last[:, :, :2]  # (B, 2): points to the operator's left
     norm = np.hypot(left[:, 0], left[:, 1])
     ok = norm > 1e-9
     if ok.all():
@@ -138,10 +139,7 @@ class BodyFrameForecaster:
     def predict(self, past) -> np.ndarray:
         """``(B, T_in, V, 3)`` observed world poses (m) -> ``(B, T_out, V, 3)`` forecast (m)."""
         past = check_past(past, self.layout)
-        weights = getattr(self, "_left_weights", None)
-        if weights is None:
-            weights = self._left_weights = left_weights(self.layout)
-        origin, rot = body_frame(past, self.layout, weights)
+        origin, rot = body_frame(past, self.layout)
         # float32 from here: the models run in it, and at metre scale it keeps ~0.1 um.
         body = to_body(past.astype(np.float32), origin.astype(np.float32),
                        rot.astype(np.float32))

@@ -285,6 +285,11 @@ class ChicoHRCEnv(gym.Env):
         links = self.scene.robot_capsules()
         return min_capsule_distance(limbs, LIMB_RADII, links, self.robot.capsule_radii)
 
+    def _robot_moving(self) -> bool:
+        """Whether any joint turns faster than ``_MOVING_SPEED`` (a "moving" robot for collision
+        counts and the moving-only cost)."""
+        return bool(np.max(np.abs(self.scene.robot_qd)) > _MOVING_SPEED)
+
     def _register_contact(self) -> bool:
         """Contact bookkeeping after the robot moved: protective stop, collision events, time
         stopped. Returns whether limb and robot capsules touch now."""
@@ -296,7 +301,7 @@ class ChicoHRCEnv(gym.Env):
             if self._time_since_contact > cfg.protective_stop_s:
                 self._collisions += 1
                 # ISO/TS 15066 SSM allows contact only with a stopped robot: count the others.
-                if np.max(np.abs(self.scene.robot_qd)) > _MOVING_SPEED:
+                if self._robot_moving():
                     self._moving_collisions += 1
             self._time_since_contact = 0.0
             self.program.protective_stop(cfg.protective_stop_s)
@@ -314,7 +319,7 @@ class ChicoHRCEnv(gym.Env):
         cost_contact = float(contact)
         cost_near = float((not contact) and self._separation.distance < rc.near_contact_distance)
         cost = cost_contact + rc.near_contact_cost * cost_near
-        if rc.cost_moving_only and np.max(np.abs(self.scene.robot_qd)) <= _MOVING_SPEED:
+        if rc.cost_moving_only and not self._robot_moving():
             cost = 0.0
         return {
             "reward_progress": rc.reward_per_cycle * float(delta),

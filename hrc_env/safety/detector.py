@@ -20,7 +20,7 @@ import numpy as np
 from hrc_env.errors import ConfigError, ForecastError, choices
 from hrc_env.geometry import axis_distances, capsule_axes, closest_capsule_pairs
 from hrc_env.robot import CHICO_LINK_RADIUS  # the paper's 8 cm diameter robot links
-from hrc_env.skeleton import LIMB_AXIS_MAP, LIMB_NAMES, LIMB_RADII, NUM_JOINTS, limb_axes
+from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, NUM_JOINTS, limb_axes
 from hrc_env.workcell import DEFAULT_WORKCELL, Workcell
 
 #: Robot geometry presets: ``"robot"`` = the iiwa's own link capsules, ``"chico"`` = the paper's
@@ -133,11 +133,7 @@ def limb_link_distances(positions: np.ndarray, capsules: np.ndarray,
     :func:`hrc_env.geometry.axis_distances` with the limb segments taken from one linear map of
     the joints (no ``limb_segments`` call on the hot path).
     """
-    pos = np.asarray(positions, dtype=np.float64)
-    caps = np.asarray(capsules, dtype=np.float64)
-    a_all = LIMB_AXIS_MAP @ pos  # [limb starts; limb directions], one linear map of the joints
-    b_all = capsule_axes(caps)
-    dist = axis_distances(a_all, b_all)
+    dist = axis_distances(limb_axes(positions), capsule_axes(capsules))
     dist -= LIMB_RADII[:, None] + np.asarray(radii, dtype=np.float64)
     return dist
 

@@ -114,9 +114,13 @@ class CollisionEvalConfig:
     def window(self) -> int:
         return self.observed + self.horizon
 
-    def frame_thresholds(self, fps: float = 25.0) -> np.ndarray:
-        """``(horizon,)`` alarm distance of each forecast frame, m."""
-        return self.threshold + self.margin_rate * np.arange(1, self.horizon + 1) / fps
+    @property
+    def frame_thresholds(self) -> np.ndarray:
+        """``(horizon,)`` alarm distance of each forecast frame (25 fps), m: the detector's."""
+        from hrc_env.safety.detector import DetectorConfig
+
+        return DetectorConfig(threshold=self.threshold, margin_rate=self.margin_rate,
+                              horizon=self.horizon, dt=1.0 / 25.0).thresholds
 
 
 @dataclass(frozen=True)
@@ -352,6 +356,7 @@ def score_forecaster(name: str, model, windows: Sequence[Windows],
     """Rows for one forecaster: one per source and the pooled ``"all"``."""
     by_source: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     latency: dict[str, float] = {}
+    thresholds = config.frame_thresholds
     for w in windows:
         if model is None:
             forecast = w.future
@@ -359,7 +364,7 @@ def score_forecaster(name: str, model, windows: Sequence[Windows],
             forecast = _forecast(model, w.past, config.horizon, config.batch)
         sep = window_separation(forecast, w.robot, w.radii, w.limb_mask, config.batch,
                                 per_frame=True)
-        alarm = (sep < config.frame_thresholds()).any(axis=1)
+        alarm = (sep < thresholds).any(axis=1)
         by_source.setdefault(w.source, []).append((w.labels, alarm))
         if w.source not in latency:
             latency[w.source] = _latency_ms(model, w.past, config.timing_repeats)
