@@ -38,6 +38,17 @@ def _fraction(text: str) -> float:
     return value
 
 
+def _weight(text: str) -> float:
+    """argparse type: a float in [0, 1)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1), got {text!r}") from None
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1), got {value}")
+    return value
+
+
 def _train(args) -> int:
     from forecaster.train import TrainConfig, phase_config, train_from_specs
 
@@ -46,15 +57,16 @@ def _train(args) -> int:
     config = TrainConfig(
         arch=args.arch, predict_offsets=not args.absolute,
         displacement_input=not args.pose_input, mirror=not args.no_mirror,
-        decay_adjacency=not args.no_adjacency_decay,
         teacher=phase_config(base.teacher, epochs=args.teacher_epochs, batch_size=args.batch,
                              lr=args.teacher_lr if args.teacher_lr is not None else args.lr,
-                             milestones=milestones),
+                             milestones=milestones,
+                             decay_adjacency=args.no_adjacency_decay not in ("teacher", "both")),
         student=phase_config(base.student, epochs=args.student_epochs, batch_size=args.batch,
                              lr=args.student_lr if args.student_lr is not None else args.lr,
-                             milestones=milestones),
+                             milestones=milestones,
+                             decay_adjacency=args.no_adjacency_decay not in ("student", "both")),
         seed=args.seed, device=args.device, threads=args.threads,
-        time_budget_s=args.time_budget, teacher_share=args.teacher_share,
+        time_budget_s=args.time_budget, teacher_share=args.teacher_share, distill=args.distill,
         progress=not args.no_progress,
     )
     stride = {"default": args.stride}
@@ -141,9 +153,11 @@ def register(groups) -> None:
     p.add_argument("--pose-input", action="store_true",
                    help="feed plain body-frame poses (official) instead of displacements")
     p.add_argument("--no-mirror", action="store_true", help="no left-right mirroring")
-    p.add_argument("--no-adjacency-decay", action="store_true",
-                   help="no weight decay on the graph matrices A and T (keeps deep layers alive "
-                        "for the masks)")
+    p.add_argument("--no-adjacency-decay", nargs="?", const="both", default=None,
+                   choices=("teacher", "student", "both"), metavar="PHASE",
+                   help="no weight decay on the graph matrices A and T in PHASE (teacher, "
+                        "student or both, the default): an undecayed teacher keeps its deep "
+                        "layers alive for the masks")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
@@ -152,6 +166,9 @@ def register(groups) -> None:
     p.add_argument("--teacher-share", type=_fraction, default=0.5, metavar="FRACTION",
                    help="fraction of --time-budget given to the teacher (the student gets the "
                         "rest, including any time the teacher leaves unused)")
+    p.add_argument("--distill", type=_weight, default=0.0, metavar="WEIGHT",
+                   help="weight in [0, 1) of the teacher's forecast as a second target of the "
+                        "student (0: the official recipe, the teacher only gives the masks)")
     p.add_argument("--stride", type=int, default=1,
                    help="frames between training window starts (validation uses 1)")
     p.add_argument("--source-stride", nargs="+", metavar="SOURCE=N",

@@ -59,6 +59,11 @@ class PhaseConfig:
     """Learning-rate decay factor."""
     weight_decay: float = 1e-5
     """Adam weight decay."""
+    decay_adjacency: bool = True
+    """Apply the weight decay to the graph matrices A and T too (the official recipe). With
+    Adam's L2 decay, entries a layer does not need shrink towards zero, so a decayed teacher's
+    masks also prune whole layers that its residual path can bypass (BatchNorm after the graph
+    mixing undoes the shrinking, so such layers still work in the teacher)."""
 
 
 @dataclass(frozen=True)
@@ -80,10 +85,11 @@ class TrainConfig:
     mirror_joints: tuple[int, ...] = (0, 4, 5, 6, 1, 2, 3, 7, 8, 12, 13, 14, 9, 10, 11)
     """Joint each joint becomes under mirroring (CHICO order: hips, knees, ankles, shoulders,
     elbows and wrists swap sides)."""
-    decay_adjacency: bool = True
-    """Apply the weight decay to the graph matrices A and T too (the official recipe). With
-    Adam's L2 decay, entries a layer does not need shrink towards zero, so the teacher's masks
-    then also prune whole layers that its residual path can bypass."""
+    distill: float = 0.0
+    """Weight ``w`` of the teacher's forecast as a second target of the student:
+    ``(1 - w) MPJPE(truth) + w MPJPE(teacher)``. 0 is the official recipe, where the teacher
+    only gives the masks; the teacher's forecast carries what its deep layers learnt even when
+    the masks remove them from the student."""
     mask_threshold: float = 0.03
     """Keep an adjacency entry when ``|tanh(w)|`` exceeds this."""
     seed: int = 0
@@ -192,15 +198,17 @@ class _Run:
                              for k, v in row.items()})
 
     def fit(self, phase: str, net: GCNForecasterNet, pc: PhaseConfig, train_data, val_data,
-            budget_s: float | None, resume: dict | None, gen: torch.Generator) -> dict:
-        """Train ``net`` for one phase; returns ``{"val": best, "epochs": n, "elapsed": s}``."""
+            budget_s: float | None, resume: dict | None, gen: torch.Generator,
+            teacher: GCNForecasterNet | None = None) -> dict:
+        """Train ``net`` for one phase (with ``teacher``, distilled from it with weight
+        ``config.distill``); returns ``{"val": best, "epochs": n, "elapsed": s}``."""
         graph = [p for g in net.graphs() for p in (g.temporal, g.spatial)]
         graph_ids = {id(p) for p in graph}
         others = [p for p in net.parameters() if id(p) not in graph_ids]
         opt = torch.optim.Adam(
             [{"params": others},
-             {"params": graph, "weight_decay": pc.weight_decay if self.config.decay_adjacency
-              else 0.0}], lr=pc.lr, weight_decay=pc.weight_decay)
+             {"params": graph, "weight_decay": pc.weight_decay if pc.decay_adjacency else 0.0}],
+            lr=pc.lr, weight_decay=pc.weight_decay)
         best_path = self.out / f"{phase}.pt"
         epoch, elapsed, best = 0, 0.0, {"mpjpe_mean": math.inf}
         if resume is not None and "optimizer" in resume:
@@ -226,7 +234,13 @@ class _Run:
                 past, future, mask = (t[idx] for t in train_data)
                 if self.config.mirror:
                     past, future, mask = mirror_half(past, future, mask, swap, gen)
-                loss = _loss(net(past), future, mask)
+                pred = net(past)
+                loss = _loss(pred, future, mask)
+                if teacher is not None:
+                    with torch.no_grad():
+                        target = teacher(past)
+                    w = self.config.distill
+                    loss = (1.0 - w) * loss + w * _loss(pred, target, mask)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
@@ -264,6 +278,8 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
     if len(train_windows) == 0 or len(val_windows) == 0:
         raise ForecasterError(f"need training and validation windows, got {len(train_windows)} "
                               f"and {len(val_windows)} (clips shorter than 35 frames give none)")
+    if not 0.0 <= config.distill < 1.0:
+        raise ForecasterError(f"distill weight must be in [0, 1), got {config.distill}")
     if config.mirror and len(config.mirror_joints) != train_windows.past.shape[2]:
         raise ForecasterError(f"mirror_joints has {len(config.mirror_joints)} entries for "
                               f"{train_windows.past.shape[2]} joints")
@@ -301,8 +317,8 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
     # Student: fresh weights, masks from the best teacher, fixed.
     torch.manual_seed(config.seed + 1)
     net = GCNForecasterNet(net_config).to(config.device)
-    masks = teacher_masks(checkpoint.load_net(out / "teacher.pt", expect_layout=None),
-                          config.mask_threshold)
+    teacher_net = checkpoint.load_net(out / "teacher.pt", expect_layout=None).to(config.device)
+    masks = teacher_masks(teacher_net, config.mask_threshold)
     net.set_masks([(t.to(config.device), s.to(config.device)) for t, s in masks])
     resume_student = state if state is not None and "optimizer" in state else None
     _restore(net, gen, resume_student)
@@ -312,7 +328,7 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
         checkpoint.save(run.last_path, net, {"phase": "student", "train_config": config.to_dict(),
                                              **run.carry})
     student = run.fit("student", net, config.student, train_data, val_data, budget,
-                      resume_student, gen)
+                      resume_student, gen, teacher_net.eval() if config.distill > 0 else None)
     if not (out / "student.pt").exists():
         raise ForecasterError("the student never finished an epoch (time budget too small?)")
     final = checkpoint.load_net(out / "student.pt", expect_layout=None)

@@ -18,9 +18,17 @@ def trained(tmp_path_factory):
     out = tmp_path_factory.mktemp("cli")
     rc = main(["forecaster", "train", "--data", "procedural:hammer:0", "procedural:lift:1",
                "--val", "procedural:polish:2", "--out", str(out), "--teacher-epochs", "1",
-               "--student-epochs", "1", "--stride", "25", "--no-progress"])
+               "--student-epochs", "1", "--stride", "25", "--no-progress",
+               "--no-adjacency-decay", "teacher", "--distill", "0.5"])
     assert rc == 0
     return out
+
+
+def test_train_options_reach_the_saved_config(trained):
+    config = json.loads((trained / "config.json").read_text())
+    assert config["teacher"]["decay_adjacency"] is False
+    assert config["student"]["decay_adjacency"] is True
+    assert config["distill"] == 0.5
 
 
 def test_train_then_eval_writes_results_and_plot(trained, tmp_path, capsys):
@@ -57,6 +65,17 @@ def test_bad_checkpoint_is_one_line_error(tmp_path, capsys):
                "procedural:hammer:0", "--stride", "50"])
     assert rc == 2
     assert "cannot read checkpoint" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flag,value", [("--distill", "1.0"), ("--distill", "-0.1"),
+                                        ("--no-adjacency-decay", "everything")])
+def test_bad_training_options_are_refused(tmp_path, capsys, flag, value):
+    with pytest.raises(SystemExit) as exc:
+        main(["forecaster", "train", "--data", "procedural:hammer:0", "--out", str(tmp_path),
+              flag, value])
+    assert exc.value.code == 2
+    assert flag in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # nothing written
 
 
 @pytest.mark.parametrize("share", ["0", "1.5", "half"])

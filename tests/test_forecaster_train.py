@@ -178,3 +178,40 @@ def test_windows_reject_other_frame_rates_and_layouts():
         make_windows([m])
     with pytest.raises(ForecasterError, match="expected \\(17, 3\\)"):
         make_windows([_motion(1)], layout=PoseLayout(num_joints=17))
+
+
+def _teacher_student(tw, vw, out, **overrides):
+    config = TrainConfig(teacher=PhaseConfig(epochs=2, batch_size=32, lr=0.03),
+                         student=PhaseConfig(epochs=4, batch_size=32, lr=0.01), progress=False,
+                         **overrides)
+    train(tw, vw, out, config, resume=False)
+    return checkpoint.load_net(out / "teacher.pt"), checkpoint.load_net(out / "student.pt")
+
+
+def test_distillation_pulls_the_student_towards_its_teacher(tiny_run, tmp_path):
+    _, _, tw, vw, _ = tiny_run
+    past = torch.from_numpy(vw.body_frame()[0])
+    gaps = {}
+    for w in (0.0, 0.9):
+        teacher, student = _teacher_student(tw, vw, tmp_path / str(w), distill=w)
+        with torch.no_grad():
+            gaps[w] = float((student(past) - teacher(past)).norm(dim=-1).mean())
+    assert gaps[0.9] < 0.8 * gaps[0.0]
+    with pytest.raises(ForecasterError, match="distill weight must be in \\[0, 1\\), got 1.0"):
+        train(tw, vw, tmp_path / "bad", TrainConfig(distill=1.0, progress=False))
+    assert not (tmp_path / "bad").exists()
+
+
+def test_adjacency_decay_can_be_switched_off_per_phase(tiny_run, tmp_path):
+    _, _, tw, vw, _ = tiny_run
+    norms = {}
+    for decay in (True, False):
+        phase = PhaseConfig(epochs=1, batch_size=32, lr=0.03, weight_decay=1.0,
+                            decay_adjacency=decay)
+        config = TrainConfig(teacher=phase, student=PhaseConfig(epochs=1, batch_size=32),
+                             progress=False)
+        train(tw, vw, tmp_path / str(decay), config, resume=False)
+        teacher = checkpoint.load_net(tmp_path / str(decay) / "teacher.pt")
+        norms[decay] = float(sum(g.temporal.abs().mean() + g.spatial.abs().mean()
+                                 for g in teacher.graphs()))
+    assert norms[True] < 0.5 * norms[False]
