@@ -98,6 +98,17 @@ def _eval(args) -> int:
         specs = [s for s in specs if split_role(s) == args.split]
     if not specs:
         raise ForecasterError(f"no clips in split {args.split!r} among {args.data}")
+    linear = None
+    if args.fit_linear is not None:  # fit before the long evaluation, so bad specs fail fast
+        from forecaster.baselines import LinearRegression
+
+        fit_specs = [s for s in expand_specs(args.fit_linear or args.data)
+                     if split_role(s) == "train"]
+        if not fit_specs:
+            raise ForecasterError(f"--fit-linear: no training-split clips among "
+                                  f"{args.fit_linear or args.data}")
+        linear = LinearRegression(ridge=args.ridge).fit(
+            make_windows(load_motions(fit_specs), stride=2))
     windows = make_windows(load_motions(specs), stride=args.stride)
     if args.checkpoint:
         model = forecaster.load(args.checkpoint, fast=not args.eager)
@@ -105,6 +116,8 @@ def _eval(args) -> int:
         model = forecaster.load_pretrained(fast=not args.eager)
     models = {"sesgcn": model, "zero_velocity": forecaster.make("zero_velocity"),
               "const_velocity": forecaster.make("const_velocity")}
+    if linear is not None:
+        models["linear"] = linear
     report = evaluate(models, windows, group=args.group)
     print(format_table(report))
     if args.json:
@@ -194,6 +207,11 @@ def register(groups) -> None:
     p.add_argument("--json", default=None, help="write results JSON here")
     p.add_argument("--plot", default=None, help="per-joint PNG (default: next to --json)")
     p.add_argument("--eager", action="store_true", help="evaluate the eager torch model")
+    p.add_argument("--fit-linear", nargs="*", default=None, metavar="SPEC",
+                   help="also report a ridge-regression baseline fitted on the training-split "
+                        "clips of these specs (none given: of --data), windows every 2 frames")
+    p.add_argument("--ridge", type=float, default=1.0,
+                   help="ridge penalty of --fit-linear (inputs in metres)")
     p.set_defaults(func=_guard(_eval))
 
     p = groups["bench"].add_parser(

@@ -86,3 +86,20 @@ def test_teacher_share_outside_0_1_is_refused(tmp_path, capsys, share):
     assert exc.value.code == 2
     assert "--teacher-share" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())  # nothing written
+
+
+def test_eval_can_add_a_fitted_linear_baseline(trained, tmp_path, capsys):
+    pytest.importorskip("hrc_env.motion.procedural")
+    out_json = tmp_path / "eval.json"
+    rc = main(["forecaster", "eval", "--checkpoint", str(trained / "student.pt"), "--data",
+               "procedural:polish:2", "--stride", "25", "--json", str(out_json),
+               "--fit-linear", "procedural:hammer:0"])
+    assert rc == 0
+    rows = json.loads(out_json.read_text())["results"]
+    linear = [r for r in rows if r["model"] == "linear" and r["clip"] == "ALL"]
+    assert len(linear) == 1 and linear[0]["mpjpe_1000ms"] > 0
+    capsys.readouterr()  # a validation-split clip cannot fit it
+    rc = main(["forecaster", "eval", "--data", "procedural:polish:2", "--fit-linear",
+               "vicon:/x/ObjectInspection/6.csv"])
+    assert rc == 2
+    assert "--fit-linear: no training-split clips" in capsys.readouterr().err

@@ -140,3 +140,47 @@ def test_baselines_are_exact_on_their_own_motion():
     line[..., 0] = 0.01 * t[None, :, None]
     cv = forecaster.make("const_velocity").predict(line[:, :10])
     np.testing.assert_allclose(cv, line[:, 10:], atol=1e-12)
+
+
+def _line_windows(n: int = 40, seed: int = 0):
+    """Windows of operators moving every joint at their own constant velocity (with rotation
+    of the heading left fixed), and a mask with joint 3 never recorded."""
+    from forecaster.data import ClipInfo, Windows
+
+    rng = np.random.default_rng(seed)
+    base = _clip(n, seed)[:, :1]  # (n, 1, 15, 3)
+    vel = rng.normal(scale=0.02, size=(n, 1, 15, 3))
+    vel[..., [1, 4, 9, 12], 1] = vel[..., [1, 4, 9, 12], 1].mean(axis=-1, keepdims=True)
+    t = np.arange(35, dtype=float)[None, :, None, None]
+    seq = base + vel * t
+    mask = np.ones((n, 25, 15), bool)
+    mask[:, :, 3] = False
+    seq[:, 10:, 3] = 99.0  # garbage where unrecorded: must not train the fit
+    return Windows(seq[:, :10], seq[:, 10:], mask, np.zeros(n, np.int64),
+                   (ClipInfo("synthetic:lines", "synthetic", ""),))
+
+
+def test_linear_baseline_fits_linear_motion_and_ignores_unrecorded_joints():
+    from forecaster.baselines import LinearRegression
+
+    w = _line_windows()
+    model = LinearRegression(ridge=1e-9).fit(w)
+    pred = model.predict(w.past)
+    recorded = np.ones(15, bool)
+    recorded[3] = False
+    np.testing.assert_allclose(pred[:, :, recorded], w.future[:, :, recorded], atol=1e-4)
+    # joint 3 was never recorded: it keeps its last observed position instead of learning 99 m
+    np.testing.assert_allclose(pred[:, :, 3], np.repeat(w.past[:, -1:, 3], 25, axis=1), atol=1e-6)
+    assert model.parameters == (10 * 15 * 3 + 1) * 25 * 15 * 3
+
+
+def test_linear_baseline_refuses_bad_use():
+    from forecaster.baselines import LinearRegression
+
+    with pytest.raises(ForecasterError, match="not fitted yet"):
+        LinearRegression().predict(_clip(1))
+    for ridge in (-1.0, float("nan")):
+        with pytest.raises(ForecasterError, match="ridge penalty must be >= 0"):
+            LinearRegression(ridge=ridge)
+    with pytest.raises(ForecasterError, match="zero windows"):
+        LinearRegression().fit(_line_windows().select(np.zeros(0, np.int64)))
