@@ -99,7 +99,9 @@ class TrainConfig:
     threads: int = 1
     """Torch CPU threads."""
     time_budget_s: float | None = None
-    """Wall-clock budget for both phases together (None: run every epoch)."""
+    """Wall-clock budget of the whole run: loading the clips, both phases and their checkpoints
+    (None: run every epoch). An epoch starts only when the longest epoch so far would still end
+    inside its phase's share, so a run ends within the budget."""
     teacher_share: float = 0.5
     """Fraction of the time budget given to the teacher."""
     progress: bool = True
@@ -211,6 +213,7 @@ class _Run:
             lr=pc.lr, weight_decay=pc.weight_decay)
         best_path = self.out / f"{phase}.pt"
         epoch, elapsed, best = 0, 0.0, {"mpjpe_mean": math.inf}
+        longest = 0.0  # longest epoch so far (s): the next one must fit in what is left
         if resume is not None and "optimizer" in resume:
             opt.load_state_dict(resume["optimizer"])
             epoch, elapsed, best = resume["epoch"], resume["elapsed"], resume["best"]
@@ -218,12 +221,14 @@ class _Run:
         swap = torch.tensor(self.config.mirror_joints, device=train_data[0].device)
         from tqdm.auto import tqdm
 
-        while epoch < pc.epochs and (budget_s is None or elapsed < budget_s):
+        phase_start = time.perf_counter() - elapsed  # wall clock, resumed time included
+        epoch_end = phase_start + elapsed
+        while epoch < pc.epochs and (budget_s is None or (
+                budget_s > 0 and elapsed + longest <= budget_s)):
             progress = max(epoch / pc.epochs, 0.0 if budget_s is None else elapsed / budget_s)
             lr = pc.lr * pc.gamma ** sum(progress >= m for m in pc.milestones)
             for group in opt.param_groups:
                 group["lr"] = lr
-            start = time.perf_counter()
             net.train()
             order = torch.randperm(n, generator=gen)
             total, seen = 0.0, 0
@@ -249,12 +254,14 @@ class _Run:
                 bar.set_postfix(mpjpe_mm=f"{total / seen * MM:.1f}")
             val = validate(net, val_data)
             epoch += 1
-            elapsed += time.perf_counter() - start
             improved = val["mpjpe_mean"] < best["mpjpe_mean"]
             if improved:
                 best = dict(val, epoch=epoch)
                 checkpoint.save(best_path, net, {"phase": phase, "epoch": epoch, "val": best,
                                                  "train_config": self.config.to_dict()})
+            now = time.perf_counter()  # an epoch's time includes the previous one's last.pt
+            longest, epoch_end = max(longest, now - epoch_end), now
+            elapsed = now - phase_start
             self.log({"phase": phase, "epoch": epoch, "lr": lr, "train_mpjpe_mm": total / seen * MM,
                       "val_mpjpe_mean_mm": val["mpjpe_mean"], "val_400ms_mm": val["mpjpe_400ms"],
                       "val_1000ms_mm": val["mpjpe_1000ms"], "elapsed_s": elapsed,
@@ -268,13 +275,16 @@ class _Run:
 
 
 def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
-          config: TrainConfig = TrainConfig(), resume: bool = True) -> TrainResult:
+          config: TrainConfig = TrainConfig(), resume: bool = True,
+          setup_s: float = 0.0) -> TrainResult:
     """Teacher-student training into ``out_dir`` (``teacher.pt``, ``student.pt``, ``log.csv``).
 
-    With ``resume`` a run continues from ``out_dir/last.pt`` if one is there.
+    With ``resume`` a run continues from ``out_dir/last.pt`` if one is there. ``setup_s``: time
+    already spent on the run (loading the clips), taken from ``config.time_budget_s``.
     """
     if config.arch not in ARCHITECTURES:
-        raise ForecasterError(f"unknown architecture {config.arch!r}; valid: {choices(ARCHITECTURES)}")
+        raise ForecasterError(f"unknown architecture {config.arch!r}; "
+                              f"valid: {choices(ARCHITECTURES)}")
     if len(train_windows) == 0 or len(val_windows) == 0:
         raise ForecasterError(f"need training and validation windows, got {len(train_windows)} "
                               f"and {len(val_windows)} (clips shorter than 35 frames give none)")
@@ -288,7 +298,7 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
     torch.set_num_threads(config.threads)
     run = _Run(out, config)
     (out / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
-    wall_start = time.perf_counter()
+    wall_start = time.perf_counter() - setup_s
     train_data = _tensors(train_windows, config.device)
     val_data = _tensors(val_windows, config.device)
     net_config = GCNConfig.for_arch(config.arch, predict_offsets=config.predict_offsets,
@@ -309,9 +319,11 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
         torch.manual_seed(config.seed)
         net = GCNForecasterNet(net_config).to(config.device)
         _restore(net, gen, state)
-        budget = None if config.time_budget_s is None else config.time_budget_s * config.teacher_share
+        budget = None if config.time_budget_s is None else max(
+            config.time_budget_s - (time.perf_counter() - wall_start), 0.0) * config.teacher_share
         teacher = run.fit("teacher", net, config.teacher, train_data, val_data, budget, state, gen)
         state = None
+    overhead = time.perf_counter() - wall_start - teacher["elapsed"]  # setup (this process)
     run.carry = {"teacher_elapsed": teacher["elapsed"], "teacher_epochs": teacher["epochs"]}
 
     # Student: fresh weights, masks from the best teacher, fixed.
@@ -323,7 +335,7 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
     resume_student = state if state is not None and "optimizer" in state else None
     _restore(net, gen, resume_student)
     budget = None if config.time_budget_s is None else max(
-        config.time_budget_s - teacher["elapsed"], 0.0)
+        config.time_budget_s - teacher["elapsed"] - max(overhead, 0.0), 0.0)
     if resume_student is None:  # mark the teacher as done before the first student epoch
         checkpoint.save(run.last_path, net, {"phase": "student", "train_config": config.to_dict(),
                                              **run.carry})
@@ -367,13 +379,14 @@ def train_from_specs(data: list[str], out_dir: str | Path, val: list[str] | None
     if not val_specs:
         raise ForecasterError("no validation clips: pass --val SPEC... (the default split only "
                               "knows CHICO subjects and the recorded clips of ../shared/motion)")
+    start = time.perf_counter()
     tw = make_windows(load_motions(train_specs), stride=stride)
     vw = make_windows(load_motions(val_specs), stride=1)
     (Path(out_dir)).mkdir(parents=True, exist_ok=True)
     (Path(out_dir) / "data.json").write_text(json.dumps(
         {"train": train_specs, "val": val_specs, "train_windows": len(tw),
          "val_windows": len(vw), "stride": stride}, indent=2))
-    return train(tw, vw, out_dir, config, resume=resume)
+    return train(tw, vw, out_dir, config, resume=resume, setup_s=time.perf_counter() - start)
 
 
 def phase_config(base: PhaseConfig, **overrides) -> PhaseConfig:

@@ -212,6 +212,38 @@ def test_adjacency_decay_can_be_switched_off_per_phase(tiny_run, tmp_path):
                              progress=False)
         train(tw, vw, tmp_path / str(decay), config, resume=False)
         teacher = checkpoint.load_net(tmp_path / str(decay) / "teacher.pt")
-        norms[decay] = float(sum(g.temporal.abs().mean() + g.spatial.abs().mean()
-                                 for g in teacher.graphs()))
+        norms[decay] = float(sum(g.temporal.detach().abs().mean() +
+                                 g.spatial.detach().abs().mean() for g in teacher.graphs()))
     assert norms[True] < 0.5 * norms[False]
+
+
+def test_time_budget_bounds_the_whole_run(tiny_run, tmp_path, monkeypatch):
+    """On a clock where every epoch takes 1 s (and everything else 1 ms a call), no epoch
+    starts that would end past its phase's share, and the run, setup included, ends within the
+    budget."""
+    from types import SimpleNamespace as NS
+
+    import forecaster.train as train_module
+
+    _, _, tw, vw, _ = tiny_run
+    clock = NS(now=0.0)
+
+    def perf_counter() -> float:
+        clock.now += 1e-3
+        return clock.now
+
+    def slow_validate(net, data):
+        clock.now += 1.0
+        return real_validate(net, data)
+
+    real_validate = train_module.validate
+    monkeypatch.setattr(train_module, "time", NS(perf_counter=perf_counter))
+    monkeypatch.setattr(train_module, "validate", slow_validate)
+    config = TrainConfig(teacher=PhaseConfig(epochs=100, batch_size=64),
+                         student=PhaseConfig(epochs=100, batch_size=64), progress=False,
+                         time_budget_s=13.0)
+    result = train(tw, vw, tmp_path, config, resume=False, setup_s=1.0)
+    # teacher: (13 - 1 s of setup) / 2 = 6 s, so 5 epochs (a sixth would end after 6 s);
+    # student: what is left, 13 - 1 - 5 = 7 s, so 6 epochs
+    assert (result.teacher_epochs, result.student_epochs) == (5, 6)
+    assert 11.0 < result.wall_s <= 13.0
