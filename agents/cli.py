@@ -72,6 +72,7 @@ def _eval_curves(args: argparse.Namespace) -> int:
                      else CurveConfig.controllers),
         policies=tuple(args.policy or ()), seconds=args.seconds, workers=args.workers,
         seed=args.seed, forecaster=args.forecaster, progress=not args.no_progress,
+        split=args.split,
     )
     out = run_curves(cfg)
     print(json.dumps({"episodes": str(out / "episodes.csv"), "curves": str(out / "curves.csv"),
@@ -147,7 +148,10 @@ def register(groups) -> None:
                     "and DIR/curves.png.")
     p.add_argument("--out", required=True)
     p.add_argument("--episodes", type=int, default=5,
-                   help="procedural test-split operators per point (default %(default)s)")
+                   help="procedural operators per point (default %(default)s)")
+    p.add_argument("--split", default="test", choices=("validation", "test"),
+                   help="seed split of the procedural operators: test for results, validation "
+                        "for choosing a controller or forecaster (default %(default)s)")
     p.add_argument("--motion", nargs="+", help="recorded clips (specs, files, folders, globs), "
                    "one episode each per point")
     p.add_argument("--policy", nargs="+", help="PPO policy folders (one point each)")
@@ -157,8 +161,8 @@ def register(groups) -> None:
     p.add_argument("--seconds", type=float, default=60.0, help="episode length (default 60 s)")
     p.add_argument("--workers", type=int, default=1, help="episode processes (default 1)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--forecaster", help="forecaster of the default forecast_yield sweep "
-                   "(default sesgcn)")
+    p.add_argument("--forecaster", help="forecaster of the default forecast_yield sweep: a name "
+                   "or a checkpoint path (default sesgcn)")
     p.add_argument("--replot", action="store_true",
                    help="only redo curves.csv and curves.png from DIR/episodes.csv")
     p.add_argument("--no-progress", action="store_true")

@@ -122,7 +122,7 @@ class ForecastYield(Controller):
     """Speed-scale cap in [0, 1] while the shield slows for a forecast collision
     (``ShieldConfig.slow_cap``; a collision closer than ``stop_ttc`` still stops)."""
     forecaster: str = "sesgcn"
-    """Forecaster the env runs (one of ``hrc_env.config.FORECASTERS``)."""
+    """Forecaster the env runs (one of ``hrc_env.config.FORECASTERS``, or a checkpoint path)."""
     margin_rate: float = 0.0
     """Detector margin per second of look-ahead, m/s (``DetectorConfig.margin_rate``; 0: the
     paper's fixed threshold)."""
@@ -130,14 +130,12 @@ class ForecastYield(Controller):
     SWEEP: ClassVar = tuple({"threshold": t, "slowdown": 0.3} for t in (0.05, 0.13, 0.25, 0.4))
 
     def __post_init__(self) -> None:
-        from hrc_env.config import FORECASTERS
+        from hrc_env.config import check_forecaster_name
 
         _check_range("forecast_yield threshold", self.threshold, 1e-3, 5.0)
         _check_range("forecast_yield slowdown", self.slowdown, 0.0, 1.0)
         _check_range("forecast_yield margin_rate", self.margin_rate, 0.0, 1.0)
-        if self.forecaster not in FORECASTERS:
-            raise ConfigError(f"unknown forecaster {self.forecaster!r}; valid: "
-                              f"{choices(FORECASTERS)}")
+        check_forecaster_name(self.forecaster)
 
     def act(self, obs, info):
         return FULL_SPEED_ACTION.copy()

@@ -51,7 +51,10 @@ class CurveConfig:
     out: str
     """Output folder for episodes.csv, curves.csv and curves.png."""
     episodes: int = 5
-    """Procedural test-split operators per point (seeded; the same for every point)."""
+    """Procedural operators of ``split`` per point (seeded; the same for every point)."""
+    split: str = "test"
+    """Seed split of the procedural operators (``agents.wrappers.SEED_SPLITS``): ``"test"`` for
+    reported results, ``"validation"`` for choosing a controller or forecaster."""
     motions: tuple[str, ...] = ()
     """Extra operator motion specs (recorded clips), one episode each per point."""
     controllers: tuple[str, ...] = SCRIPTED
@@ -63,7 +66,7 @@ class CurveConfig:
     workers: int = 1
     """Episode processes (spawn); 1 runs in this process."""
     seed: int = 0
-    """Index of the first test-split operator and first reset seed."""
+    """Index of the first operator of the split and first reset seed."""
     forecaster: str | None = None
     """Forecaster of the default ``forecast_yield`` sweep; None: the controller's (sesgcn)."""
     progress: bool = True
@@ -76,6 +79,8 @@ class CurveConfig:
             raise ConfigError(f"seconds must be > 0, got {self.seconds!r}")
         if self.workers < 1:
             raise ConfigError(f"workers must be >= 1, got {self.workers!r}")
+        if self.split not in ("validation", "test"):
+            raise ConfigError(f"split must be 'validation' or 'test', got {self.split!r}")
 
 
 @dataclass(frozen=True)
@@ -135,7 +140,7 @@ def tasks(cfg: CurveConfig) -> list[EpisodeTask]:
     """Every episode of the sweep, grouped by point."""
     from hrc_env.motion import expand
 
-    motions = [split_motion("test", cfg.seed + i) for i in range(cfg.episodes)]
+    motions = [split_motion(cfg.split, cfg.seed + i) for i in range(cfg.episodes)]
     motions += [spec for m in cfg.motions for spec in expand(m)]
     return [EpisodeTask(curve, point, motion, cfg.seed + i, cfg.seconds)
             for curve, point in points(cfg) for i, motion in enumerate(motions)]

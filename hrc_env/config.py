@@ -20,6 +20,14 @@ from hrc_env.workcell import Workcell
 SAFETY_MODES = ("none", "ssm", "forecast")
 FORECASTERS = ("sesgcn", "sts", "zero_velocity", "const_velocity", "oracle")
 
+
+def check_forecaster_name(name: str) -> None:
+    """A forecaster string is one of FORECASTERS or the path of a checkpoint (``*.pt``, from
+    ``chico-hrc forecaster train``); raise ConfigError otherwise."""
+    if name not in FORECASTERS and not name.endswith(".pt"):
+        raise ConfigError(f"unknown forecaster {name!r}; valid: {choices(FORECASTERS)} or a "
+                          "checkpoint path ending in .pt")
+
 #: The embedded default operator: all seven CHICO actions, procedurally generated, one drawn
 #: per reset with a fresh seed from the env's RNG.
 DEFAULT_MOTIONS: tuple[str, ...] = (
@@ -62,7 +70,8 @@ class EnvConfig:
     """Safety layer: ``"none"``, ``"ssm"`` (ISO/TS 15066 separation monitoring) or
     ``"forecast"`` (forecast collision detector; adds the forecast to the observation)."""
     forecaster: Any = "sesgcn"
-    """Forecaster for ``safety="forecast"``: one of FORECASTERS or an object with ``predict``."""
+    """Forecaster for ``safety="forecast"``: one of FORECASTERS, a checkpoint path (``*.pt``) or
+    an object with ``predict``."""
     frame_dt: float = 0.04
     """One env step = one operator frame at CHICO's 25 fps."""
     substeps: int = 20
@@ -93,10 +102,8 @@ class EnvConfig:
             raise ConfigError(
                 f"unknown safety mode {self.safety!r}; valid: {choices(SAFETY_MODES)}"
             )
-        if isinstance(self.forecaster, str) and self.forecaster not in FORECASTERS:
-            raise ConfigError(
-                f"unknown forecaster {self.forecaster!r}; valid: {choices(FORECASTERS)}"
-            )
+        if isinstance(self.forecaster, str):
+            check_forecaster_name(self.forecaster)
         if not isinstance(self.forecaster, str) and not hasattr(self.forecaster, "predict"):
             raise ConfigError("forecaster must be a name or an object with a predict(past) method")
         if not (isinstance(self.substeps, int) and self.substeps >= 1):

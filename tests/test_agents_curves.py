@@ -78,6 +78,14 @@ def test_points_and_tasks():
     assert len(todo) == len(pts) * 4 and todo[3].motion == "procedural:lift:7"
     fc = CurveConfig(out="x", controllers=("forecast_yield",), forecaster="oracle")
     assert all("forecaster=oracle" in p for _, p in points(fc))
+    # validation-split operators are other operators than the test split's
+    val = CurveConfig(out="x", episodes=3, controllers=("full_speed",), split="validation")
+    test = CurveConfig(out="x", episodes=3, controllers=("full_speed",))
+    seeds = [{int(t.motion.rsplit(":", 1)[1]) for t in tasks(c)} for c in (val, test)]
+    assert all(1_000_000_000 <= s < 1_500_000_000 for s in seeds[0])
+    assert all(s >= 1_500_000_000 for s in seeds[1])
+    ckpt = CurveConfig(out="x", controllers=("forecast_yield",), forecaster="runs/x/student.pt")
+    assert all("forecaster=runs/x/student.pt" in p for _, p in points(ckpt))
 
 
 def test_bad_curve_configs():
@@ -87,6 +95,10 @@ def test_bad_curve_configs():
         CurveConfig(out="x", episodes=0)
     with pytest.raises(ConfigError):
         CurveConfig(out="x", seconds=float("nan"))
+    with pytest.raises(ConfigError, match="split must be 'validation' or 'test'"):
+        CurveConfig(out="x", split="train")
+    with pytest.raises(ConfigError, match="unknown forecaster 'psychic'"):
+        points(CurveConfig(out="x", controllers=("forecast_yield",), forecaster="psychic"))
     with pytest.raises(ConfigError, match="does not exist"):
         summarise("/nonexistent/dir")
 

@@ -157,8 +157,10 @@ def test_short_motion_truncates_and_too_short_is_refused():
 def test_bad_arguments_are_clear_errors():
     with pytest.raises(ConfigError, match="safety"):
         ChicoHRCEnv(safety="sometimes")
-    with pytest.raises(ConfigError, match="forecaster"):
+    with pytest.raises(ConfigError, match="forecaster.*checkpoint path ending in .pt"):
         ChicoHRCEnv(safety="forecast", forecaster="crystal_ball")
+    with pytest.raises(ConfigError, match="forecaster '/no/such.pt': .*does not exist"):
+        ChicoHRCEnv(safety="forecast", forecaster="/no/such.pt")
     with pytest.raises(ConfigError, match="unknown CHICO-HRC-v0 argument"):
         ChicoHRCEnv(speed=3)
     with pytest.raises(MotionError, match="unknown motion source"):
@@ -206,3 +208,19 @@ def test_bench_env_prints_both_modes_with_the_ratio_to_none(capsys):
     assert lines[1]["steps"] == 20 and "safety" in lines[1]["stage_us_per_step"]
     assert main(["bench", "env", "--steps", "0"]) == 2
     assert "--steps must be >= 1" in capsys.readouterr().err
+
+
+def test_a_checkpoint_path_selects_the_forecaster():
+    from hrc_env.assets import path
+
+    weights = str(path("sesgcn_student.pt"))
+    env = ChicoHRCEnv(motion=FAST, safety="forecast", forecaster=weights)
+    obs, info = env.reset(seed=0)
+    obs, *_ = env.step(np.ones(1, np.float32))
+    assert env.observation_space.contains(obs)
+    shipped = ChicoHRCEnv(motion=FAST, safety="forecast", forecaster="sesgcn")
+    shipped.reset(seed=0)
+    other = shipped.step(np.ones(1, np.float32))[0]
+    part = env.observation_structure["forecast"]
+    assert np.abs(obs[part]).max() > 0
+    np.testing.assert_allclose(obs[part], other[part], atol=1e-6)

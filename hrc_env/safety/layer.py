@@ -130,9 +130,18 @@ class ForecastSafety(NoSafety):
 
 
 def make_forecaster(name_or_model, horizon: int = 25):
-    """The forecaster for ``forecaster=``: a name (see FORECASTERS) or an object with predict."""
+    """The forecaster for ``forecaster=``: a name (see FORECASTERS), a checkpoint path (``*.pt``,
+    loaded on its fast path) or an object with predict."""
     if not isinstance(name_or_model, str):
         return name_or_model
+    if name_or_model.endswith(".pt"):
+        import forecaster
+        from forecaster import ForecasterError
+
+        try:
+            return forecaster.load(name_or_model)
+        except ForecasterError as exc:
+            raise ConfigError(f"forecaster {name_or_model!r}: {exc}") from None
     if name_or_model == "oracle":
         oracle = OracleForecaster()
         oracle.horizon = horizon
