@@ -7,18 +7,19 @@ metres (world frame, z up) and the result is the ``(B, 25, 15, 3)`` forecast, 1 
     model = forecaster.load_pretrained()          # shipped sparse student, fast exported path
     future = model.predict(past)
     baseline = forecaster.make("const_velocity")
+    linear = forecaster.LinearRegression().fit(windows)   # fitted ridge baseline
 
 Torch is imported only when a learnt model is built.
 """
 
 from __future__ import annotations
 
-from forecaster.baselines import ConstantVelocity, ZeroVelocity
+from forecaster.baselines import ConstantVelocity, LinearRegression, ZeroVelocity
 from forecaster.errors import ForecasterError, choices
 from forecaster.layout import CHICO_LAYOUT, PoseLayout
 
 __all__ = ["make", "load_pretrained", "load", "NAMES", "ForecasterError", "ZeroVelocity",
-           "ConstantVelocity", "PoseLayout", "CHICO_LAYOUT"]
+           "ConstantVelocity", "LinearRegression", "PoseLayout", "CHICO_LAYOUT"]
 
 #: Names ``make`` accepts.
 NAMES = ("sesgcn", "sts", "zero_velocity", "const_velocity")
