@@ -27,26 +27,21 @@ def _guard(func):
     return run
 
 
-def _fraction(text: str) -> float:
-    """argparse type: a float strictly between 0 and 1."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {text!r}") from None
-    if not 0.0 < value < 1.0:
-        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {value}")
-    return value
+def _unit_interval(zero_allowed: bool):
+    """argparse type: a float in (0, 1), or in [0, 1) with ``zero_allowed``."""
+    interval = "[0, 1)" if zero_allowed else "(0, 1)"
 
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected a number in {interval}, got {text!r}") from None
+        if not (0.0 < value < 1.0 or (zero_allowed and value == 0.0)):
+            raise argparse.ArgumentTypeError(f"expected a number in {interval}, got {value}")
+        return value
 
-def _weight(text: str) -> float:
-    """argparse type: a float in [0, 1)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1), got {text!r}") from None
-    if not 0.0 <= value < 1.0:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1), got {value}")
-    return value
+    return parse
 
 
 def _train(args) -> int:
@@ -175,11 +170,14 @@ def register(groups) -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     p.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
-                   help="wall-clock budget for both phases (half each by default)")
-    p.add_argument("--teacher-share", type=_fraction, default=0.5, metavar="FRACTION",
+                   help="wall-clock budget of the whole run: loading the clips and both phases "
+                        "(half each by default)")
+    p.add_argument("--teacher-share", type=_unit_interval(zero_allowed=False), default=0.5,
+                   metavar="FRACTION",
                    help="fraction of --time-budget given to the teacher (the student gets the "
                         "rest, including any time the teacher leaves unused)")
-    p.add_argument("--distill", type=_weight, default=0.0, metavar="WEIGHT",
+    p.add_argument("--distill", type=_unit_interval(zero_allowed=True), default=0.0,
+                   metavar="WEIGHT",
                    help="weight in [0, 1) of the teacher's forecast as a second target of the "
                         "student (0: the official recipe, the teacher only gives the masks)")
     p.add_argument("--stride", type=int, default=1,

@@ -21,12 +21,19 @@ SAFETY_MODES = ("none", "ssm", "forecast")
 FORECASTERS = ("sesgcn", "sts", "zero_velocity", "const_velocity", "oracle")
 
 
+def is_checkpoint_path(name: str) -> bool:
+    """Whether a ``forecaster=`` string names a checkpoint file (``*.pt``, from ``chico-hrc
+    forecaster train``) rather than one of FORECASTERS."""
+    return name.endswith(".pt")
+
+
 def check_forecaster_name(name: str) -> None:
-    """A forecaster string is one of FORECASTERS or the path of a checkpoint (``*.pt``, from
-    ``chico-hrc forecaster train``); raise ConfigError otherwise."""
-    if name not in FORECASTERS and not name.endswith(".pt"):
+    """A forecaster string is one of FORECASTERS or a checkpoint path; raise ConfigError
+    otherwise."""
+    if name not in FORECASTERS and not is_checkpoint_path(name):
         raise ConfigError(f"unknown forecaster {name!r}; valid: {choices(FORECASTERS)} or a "
                           "checkpoint path ending in .pt")
+
 
 #: The embedded default operator: all seven CHICO actions, procedurally generated, one drawn
 #: per reset with a fresh seed from the env's RNG.

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from hrc_env.config import is_checkpoint_path
 from hrc_env.errors import ConfigError, choices
 from hrc_env.safety.detector import DetectorConfig, ForecastCollisionDetector
 from hrc_env.safety.shield import ForecastShield, Shield, ShieldConfig
@@ -134,7 +135,7 @@ def make_forecaster(name_or_model, horizon: int = 25):
     loaded on its fast path) or an object with predict."""
     if not isinstance(name_or_model, str):
         return name_or_model
-    if name_or_model.endswith(".pt"):
+    if is_checkpoint_path(name_or_model):
         import forecaster
         from forecaster import ForecasterError
 
