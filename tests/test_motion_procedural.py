@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import replace
 
 import numpy as np
@@ -281,3 +282,43 @@ def test_out_of_range_config_raises_config_error(kwargs):
 def test_config_of_the_wrong_type_is_refused():
     with pytest.raises(ConfigError, match="ProceduralConfig"):
         generate("hammer", 0, config={"duration": 5.0})
+
+
+def _positions_digest(motion) -> str:
+    """SHA-256 of the positions rounded to 1 um (-0.0 folded to 0.0): portable across CPUs,
+    yet any change to the generator's arithmetic or random draws changes it."""
+    return hashlib.sha256((np.round(motion.positions, 6) + 0.0).tobytes()).hexdigest()[:16]
+
+
+#: Digests of 20 s clips recorded before ``procedural.py`` was split into a package: the split
+#: (and any later refactoring) must keep every generated motion identical.
+RECORDED_DIGESTS = {
+    "hammer:0": "d7fb785a7546fd5b",
+    "hammer:7": "42cea29c40236bdb",
+    "hammer:1000003": "3603c972ef755990",
+    "lift:0": "a62367ddc7c88736",
+    "lift:7": "d8b2aef97170a7a0",
+    "lift:1000003": "52e956e26dd67d0d",
+    "place-hp:0": "bf9ae3ee9ce9da06",
+    "place-hp:7": "b7b035995c16ba43",
+    "place-hp:1000003": "1e71c3cd5ddc0b50",
+    "place-lp:0": "f0abef15da6bc8b1",
+    "place-lp:7": "2d9ae5d07494b574",
+    "place-lp:1000003": "b176aa1193a6a584",
+    "polish:0": "768f33ef8786a13c",
+    "polish:7": "720cd6d1c63c33f1",
+    "polish:1000003": "559c58ae510fad1a",
+    "span_heavy:0": "c33d3d30cb215d12",
+    "span_heavy:7": "b8522046c73ee638",
+    "span_heavy:1000003": "74a414453aac899a",
+    "span_light:0": "b604ed9fa4bc94c3",
+    "span_light:7": "03a0985a59507762",
+    "span_light:1000003": "9433e208d58beb93",
+}
+
+
+@pytest.mark.parametrize("key", sorted(RECORDED_DIGESTS))
+def test_generated_motion_matches_the_recorded_digest(key):
+    action, seed = key.rsplit(":", 1)
+    motion = generate(action, int(seed), ProceduralConfig(duration=20.0))
+    assert _positions_digest(motion) == RECORDED_DIGESTS[key]
