@@ -122,7 +122,7 @@ class ForecastYield(Controller):
     """Speed-scale cap in [0, 1] while the shield slows for a forecast collision
     (``ShieldConfig.slow_cap``; a collision closer than ``stop_ttc`` still stops)."""
     forecaster: str = "sesgcn"
-    """Forecaster the env runs (one of ``hrc_env.config.FORECASTERS``, or a checkpoint path)."""
+    """Forecaster the env runs (a ``forecaster.registry`` name, or a checkpoint path)."""
     margin_rate: float = 0.0
     """Detector margin per second of look-ahead, m/s (``DetectorConfig.margin_rate``; 0: the
     paper's fixed threshold)."""

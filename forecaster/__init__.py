@@ -7,6 +7,7 @@ metres (world frame, z up) and the result is the ``(B, 25, 15, 3)`` forecast, 1 
     model = forecaster.load_pretrained()          # shipped sparse student, fast exported path
     future = model.predict(past)
     baseline = forecaster.make("const_velocity")
+    shield_model = forecaster.resolve("oracle")   # any name of forecaster.registry, or a .pt path
     linear = forecaster.LinearRegression().fit(windows)   # fitted ridge baseline
 
 Torch is imported only when a learnt model is built.
@@ -17,12 +18,13 @@ from __future__ import annotations
 from forecaster.baselines import ConstantVelocity, LinearRegression, ZeroVelocity
 from forecaster.errors import ForecasterError, choices
 from forecaster.layout import CHICO_LAYOUT, PoseLayout
+from forecaster.registry import MAKEABLE, resolve
 
-__all__ = ["make", "load_pretrained", "load", "NAMES", "ForecasterError", "ZeroVelocity",
-           "ConstantVelocity", "LinearRegression", "PoseLayout", "CHICO_LAYOUT"]
+__all__ = ["make", "load_pretrained", "load", "resolve", "NAMES", "ForecasterError",
+           "ZeroVelocity", "ConstantVelocity", "LinearRegression", "PoseLayout", "CHICO_LAYOUT"]
 
-#: Names ``make`` accepts.
-NAMES = ("sesgcn", "sts", "zero_velocity", "const_velocity")
+#: Names ``make`` accepts (``forecaster.registry`` lists every name, the oracle included).
+NAMES = MAKEABLE
 
 
 def make(name: str, layout: PoseLayout = CHICO_LAYOUT, **config):
@@ -32,7 +34,7 @@ def make(name: str, layout: PoseLayout = CHICO_LAYOUT, **config):
         return ZeroVelocity(layout)
     if name == "const_velocity":
         return ConstantVelocity(layout)
-    if name in ("sesgcn", "sts"):
+    if name in NAMES:  # the learnt ones
         from forecaster.models import GCNConfig, GCNForecasterNet, GraphForecaster
 
         return GraphForecaster(GCNForecasterNet(GCNConfig.for_arch(name, layout=layout, **config)))

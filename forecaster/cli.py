@@ -11,6 +11,7 @@ import argparse
 import json
 import sys
 
+from forecaster import registry
 from forecaster.errors import ForecasterError
 
 
@@ -109,8 +110,7 @@ def _eval(args) -> int:
         model = forecaster.load(args.checkpoint, fast=not args.eager)
     else:
         model = forecaster.load_pretrained(fast=not args.eager)
-    models = {"sesgcn": model, "zero_velocity": forecaster.make("zero_velocity"),
-              "const_velocity": forecaster.make("const_velocity")}
+    models = {"sesgcn": model, **{name: forecaster.make(name) for name in registry.BASELINES}}
     if linear is not None:
         models["linear"] = linear
     report = evaluate(models, windows, group=args.group)
@@ -149,7 +149,7 @@ def register(groups) -> None:
                    help="validation clips (default: CHICO subjects S00/S04 and the recorded "
                         "validation clips of FACTS.md among --data)")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--arch", default="sesgcn", choices=["sesgcn", "sts"])
+    p.add_argument("--arch", default="sesgcn", choices=registry.LEARNT)
     p.add_argument("--teacher-epochs", type=int, default=None, help="default 25")
     p.add_argument("--student-epochs", type=int, default=None, help="default 20")
     p.add_argument("--batch", type=int, default=None, help="default 64")

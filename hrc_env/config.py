@@ -13,26 +13,24 @@ from typing import Any
 
 import numpy as np
 
+from forecaster import ForecasterError, registry
+from forecaster.registry import is_checkpoint_path  # noqa: F401 - re-exported for callers
 from hrc_env.errors import ConfigError, choices
 from hrc_env.motion import Motion
 from hrc_env.workcell import Workcell
 
 SAFETY_MODES = ("none", "ssm", "forecast")
-FORECASTERS = ("sesgcn", "sts", "zero_velocity", "const_velocity", "oracle")
-
-
-def is_checkpoint_path(name: str) -> bool:
-    """Whether a ``forecaster=`` string names a checkpoint file (``*.pt``, from ``chico-hrc
-    forecaster train``) rather than one of FORECASTERS."""
-    return name.endswith(".pt")
+#: The ``forecaster=`` names (``forecaster.registry.NAMES``).
+FORECASTERS = registry.NAMES
 
 
 def check_forecaster_name(name: str) -> None:
     """A forecaster string is one of FORECASTERS or a checkpoint path; raise ConfigError
     otherwise."""
-    if name not in FORECASTERS and not is_checkpoint_path(name):
-        raise ConfigError(f"unknown forecaster {name!r}; valid: {choices(FORECASTERS)} or a "
-                          "checkpoint path ending in .pt")
+    try:
+        registry.check(name)
+    except ForecasterError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 #: The embedded default operator: all seven CHICO actions, procedurally generated, one drawn

@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+import forecaster
+from forecaster import ForecasterError, registry
 from hrc_env.errors import ConfigError, MotionError, choices
 from hrc_env.geometry import capsule_axes, closest_capsule_pairs
 from hrc_env.motion import Motion, expand, load
@@ -41,10 +43,11 @@ from hrc_env.safety.detector import (
 )
 from hrc_env.skeleton import LIMB_JOINTS, LIMB_RADII, NUM_LIMBS, limb_axes
 
-#: Forecasters the benchmark knows; ``oracle`` forecasts the true future (the ceiling).
-FORECASTERS = ("sesgcn", "sts", "zero_velocity", "const_velocity", "oracle")
+#: Forecasters the benchmark knows (``forecaster.registry.NAMES``); ``oracle`` forecasts the
+#: true future (the ceiling).
+FORECASTERS = registry.NAMES
 #: Learnt forecasters: they need trained weights (shipped, or a checkpoint).
-LEARNT = ("sesgcn", "sts")
+LEARNT = registry.LEARNT
 #: Default operators: every procedural action, two operators each, 60 s per clip. Seeds 100 and
 #: 101 are people (a seed fixes the operator's build) that the forecaster's training runs
 #: (seeds 0, 1, ...) do not see, so learnt models are scored on unseen operators.
@@ -311,20 +314,25 @@ def load_windows(specs: Sequence[str], config: CollisionEvalConfig) -> list[Wind
 def resolve_forecaster(name: str, checkpoints: dict[str, str] | None = None):
     """A ready forecaster by benchmark name (``oracle`` -> None: the truth is used).
 
-    Learnt models load ``checkpoints[name]`` if given, else the shipped weights (the env's
-    ``forecaster=`` names, :func:`hrc_env.safety.layer.make_forecaster`).
+    Learnt models load ``checkpoints[name]`` if given, else the shipped weights
+    (:func:`forecaster.registry.resolve`).
     """
-    import forecaster
     from hrc_env.safety.layer import make_forecaster
 
     checkpoints = checkpoints or {}
-    if name not in FORECASTERS:
-        raise ConfigError(f"unknown forecaster {name!r}; valid: {choices(FORECASTERS)}")
+    _check_name(name)
     if name == "oracle":
         return None
     if name in checkpoints:
         return forecaster.load(checkpoints[name])
     return make_forecaster(name)
+
+
+def _check_name(name: str) -> None:
+    try:
+        registry.check(name, checkpoints=False)
+    except ForecasterError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def _forecast(model, past: np.ndarray, horizon: int, batch: int) -> np.ndarray:
@@ -402,8 +410,7 @@ def evaluate_collisions(data: Sequence[str] = DEFAULT_DATA,
     explicit = forecasters is not None
     names = list(forecasters) if explicit else list(FORECASTERS)
     for name in names:
-        if name not in FORECASTERS:
-            raise ConfigError(f"unknown forecaster {name!r}; valid: {choices(FORECASTERS)}")
+        _check_name(name)
     windows = load_windows(data, config)
     scores: list[DetectionScore] = []
     for name in names:

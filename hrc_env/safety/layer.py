@@ -14,16 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from hrc_env.config import is_checkpoint_path
-from hrc_env.errors import ConfigError, choices
+from hrc_env.errors import ConfigError
 from hrc_env.safety.detector import DetectorConfig, ForecastCollisionDetector
 from hrc_env.safety.shield import ForecastShield, Shield, ShieldConfig
 from hrc_env.safety.ssm import SSMConfig, SSMMonitor
-
-LEARNT_FORECASTERS = ("sesgcn", "sts")
-#: The STS-GCN ablation's shipped weights in ``assets/`` (the student of its own run).
-STS_WEIGHTS = "sts_gcn.pt"
-BASELINE_FORECASTERS = ("zero_velocity", "const_velocity")
 
 
 class NoSafety:
@@ -131,39 +125,16 @@ class ForecastSafety(NoSafety):
 
 
 def make_forecaster(name_or_model, horizon: int = 25):
-    """The forecaster for ``forecaster=``: a name (see FORECASTERS), a checkpoint path (``*.pt``,
-    loaded on its fast path) or an object with predict."""
-    if not isinstance(name_or_model, str):
-        return name_or_model
-    if is_checkpoint_path(name_or_model):
-        import forecaster
-        from forecaster import ForecasterError
+    """The forecaster for ``forecaster=``: :func:`forecaster.registry.resolve` (a registered
+    name, a checkpoint path or an object with predict), its errors raised as ConfigError."""
+    from forecaster import ForecasterError, registry
 
-        try:
-            return forecaster.load(name_or_model)
-        except ForecasterError as exc:
-            raise ConfigError(f"forecaster {name_or_model!r}: {exc}") from None
-    if name_or_model == "oracle":
-        oracle = OracleForecaster()
-        oracle.horizon = horizon
-        return oracle
-    import forecaster
-
-    if name_or_model == "sesgcn":
-        return forecaster.load_pretrained()
-    if name_or_model == "sts":
-        from hrc_env.assets import path
-
-        weights = path(STS_WEIGHTS)
-        if not weights.is_file():
-            raise ConfigError(
-                f"no trained STS-GCN weights at {str(weights)!r}; train them with `chico-hrc "
-                "forecaster train --arch sts ...` and pass forecaster=forecaster.load(PATH)")
-        return forecaster.load(weights)
-    if name_or_model in BASELINE_FORECASTERS:
-        return forecaster.make(name_or_model)
-    valid = LEARNT_FORECASTERS + BASELINE_FORECASTERS + ("oracle",)
-    raise ConfigError(f"unknown forecaster {name_or_model!r}; valid: {choices(valid)}")
+    try:
+        return registry.resolve(name_or_model, horizon)
+    except ForecasterError as exc:
+        checkpoint = registry.is_checkpoint_path(name_or_model)
+        raise ConfigError(f"forecaster {name_or_model!r}: {exc}" if checkpoint else str(exc)) \
+            from None
 
 
 def make_safety_layer(cfg, robot):
