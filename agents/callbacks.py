@@ -13,6 +13,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from agents.lagrange import LagrangeConfig, LagrangeState, adam_step, save_lagrange_state
+from agents.metrics import episode_metrics
 
 
 class EpisodeMetricsCallback(BaseCallback):
@@ -49,10 +50,15 @@ class EpisodeMetricsCallback(BaseCallback):
             for key in self.keys:
                 if key in episode:
                     self.logger.record_mean(f"safety/{key}", float(episode[key]))
-            minutes = episode["l"] * self.frame_dt / 60.0
-            if "cycles_completed" in episode and minutes > 0:
-                self.logger.record_mean("safety/cycles_per_min",
-                                        episode["cycles_completed"] / minutes)
+            duration = episode["l"] * self.frame_dt
+            if duration <= 0:
+                continue
+            metrics = episode_metrics(episode, duration)
+            if "cycles_completed" in episode:
+                self.logger.record_mean("safety/cycles_per_min", metrics["throughput_cpm"])
+            for key in ("collisions", "moving_collisions"):
+                if key in episode:
+                    self.logger.record_mean(f"safety/{key}_per_hour", metrics[f"{key}_per_hour"])
         return True
 
 

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from agents.controllers import SCRIPTED, PPOController, controller_class, from_spec, sweep
+from agents.metrics import EpisodeTotals, episode_metrics
 from agents.stats import bootstrap_ci, pareto_front
 from agents.wrappers import split_motion
 from hrc_env.errors import ConfigError
@@ -186,29 +187,22 @@ def run_episode(task: EpisodeTask) -> EpisodeResult:
     """Play one episode and measure it (called in worker processes)."""
     controller, env = _env_for(task.point, task.seconds)
     obs, info = env.reset(seed=task.seed, options={"motion": task.motion})
-    min_sep, cost, steps, step_time = info["min_separation_m"], 0.0, 0, 0.0
+    totals, step_time = EpisodeTotals(), 0.0
+    totals.reset(info)
     done = False
     while not done:
         action = controller.act(obs, info)
         t0 = time.perf_counter()
         obs, _, terminated, truncated, info = env.step(action)
         step_time += time.perf_counter() - t0
-        steps += 1
-        min_sep = min(min_sep, info["min_separation_m"])
-        cost += info["cost"]
+        totals.add(info)
         done = terminated or truncated
-    duration = steps * env.unwrapped.config.frame_dt
+    steps = totals.steps
+    m = episode_metrics(info, steps * env.unwrapped.config.frame_dt, totals)
     return EpisodeResult(
         curve=task.curve, point=task.point, motion=task.motion, seed=task.seed,
-        duration_s=duration, steps=steps, cycles=int(info["cycles_completed"]),
-        throughput_cpm=info["cycles_completed"] / (duration / 60.0),
-        collisions=int(info["collisions"]),
-        collisions_per_hour=info["collisions"] / (duration / 3600.0),
-        moving_collisions=int(info["moving_collisions"]),
-        moving_collisions_per_hour=info["moving_collisions"] / (duration / 3600.0),
-        min_separation_m=float(min_sep), time_stopped_s=float(info["time_stopped_s"]),
-        safety_interventions=int(info.get("safety_interventions", 0)), episode_cost=cost,
-        sim_steps_per_s=steps / step_time if step_time > 0 else 0.0,
+        steps=steps, sim_steps_per_s=steps / step_time if step_time > 0 else 0.0,
+        **{f.name: m[f.name] for f in fields(EpisodeResult) if f.name in m},
     )
 
 

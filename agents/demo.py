@@ -19,6 +19,7 @@ import numpy as np
 
 from agents.controllers import from_spec
 from agents.curves import episode_steps
+from agents.metrics import episode_metrics
 from agents.wrappers import split_motion
 from hrc_env.errors import ConfigError
 
@@ -88,12 +89,8 @@ def run_controller(spec: str, motion: str, seconds: float, seed: int,
     duration = env.steps * frame_dt
     summary = {
         "controller": controller.spec, "motion": motion, "seed": seed, "steps": env.steps,
-        "duration_s": duration, "cycles": int(last["cycles_completed"]),
-        "throughput_cpm": last["cycles_completed"] / (duration / 60.0) if duration else 0.0,
-        "collisions": int(last["collisions"]),
+        **episode_metrics(last, duration),
         "min_separation_m": float(min(i["min_separation_m"] for i in infos)),
-        "time_stopped_s": float(last["time_stopped_s"]),
-        "safety_interventions": int(last.get("safety_interventions", 0)),
         "sim_steps_per_s": env.steps / env.step_seconds if env.step_seconds else 0.0,
         "realtime_factor": (duration / env.step_seconds) if env.step_seconds else 0.0,
         "recording_wall_s": wall,

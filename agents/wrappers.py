@@ -15,6 +15,7 @@ import math
 import gymnasium as gym
 import numpy as np
 
+from agents.metrics import EpisodeTotals
 from hrc_env.errors import ConfigError, choices
 
 #: Per-episode totals this wrapper adds to every step's ``info`` (for ``Monitor(info_keywords)``),
@@ -22,7 +23,7 @@ from hrc_env.errors import ConfigError, choices
 EPISODE_KEYS = ("episode_cost", "episode_min_separation_m")
 #: Info keys logged per episode by training (Monitor CSV and TensorBoard).
 MONITOR_KEYWORDS = EPISODE_KEYS + (
-    "collisions", "cycles_completed", "time_stopped_s", "safety_interventions",
+    "collisions", "moving_collisions", "cycles_completed", "time_stopped_s", "safety_interventions",
 )
 
 
@@ -32,8 +33,7 @@ class CostPenalty(gym.Wrapper):
     def __init__(self, env: gym.Env, cost_weight: float = 0.0) -> None:
         super().__init__(env)
         self.set_cost_weight(cost_weight)
-        self._episode_cost = 0.0
-        self._min_separation = math.inf
+        self._totals = EpisodeTotals()
 
     def set_cost_weight(self, cost_weight: float) -> None:
         """Change the weight from the next step on (must be finite and >= 0)."""
@@ -44,22 +44,19 @@ class CostPenalty(gym.Wrapper):
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        self._episode_cost = 0.0
-        self._min_separation = float(info.get("min_separation_m", math.inf))
+        self._totals.reset(info)
         return obs, self._add_totals(info)
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        cost = float(info["cost"])
-        self._episode_cost += cost
-        self._min_separation = min(self._min_separation, float(info["min_separation_m"]))
-        reward = float(reward) - self.cost_weight * cost
+        self._totals.add(info)
+        reward = float(reward) - self.cost_weight * float(info["cost"])
         return obs, reward, terminated, truncated, self._add_totals(info)
 
     def _add_totals(self, info: dict) -> dict:
         info = dict(info)
-        info["episode_cost"] = self._episode_cost
-        info["episode_min_separation_m"] = self._min_separation
+        info["episode_cost"] = self._totals.cost
+        info["episode_min_separation_m"] = self._totals.min_separation_m
         info["cost_weight"] = self.cost_weight
         return info
 
