@@ -24,16 +24,6 @@ DT, H = 0.04, 25
 FOREARM_R = LIMB_RADII[LIMB_NAMES.index("r_forearm")]
 
 
-def t_pose() -> np.ndarray:
-    """Standing operator, arms stretched sideways along x; right wrist at (0.8, 0, 1.4)."""
-    return np.array([
-        [0.0, 0.0, 1.0], [-0.09, 0.0, 0.92], [-0.09, 0.0, 0.5], [-0.09, 0.0, 0.1],
-        [0.09, 0.0, 0.92], [0.09, 0.0, 0.5], [0.09, 0.0, 0.1], [0.0, 0.1, 1.62],
-        [0.0, 0.0, 1.45], [0.2, 0.0, 1.4], [0.5, 0.0, 1.4], [0.8, 0.0, 1.4],
-        [-0.2, 0.0, 1.4], [-0.5, 0.0, 1.4], [-0.8, 0.0, 1.4],
-    ])
-
-
 class SphereOnALine:
     """A one-capsule 'robot': a sphere whose x coordinate is joint 0 (the rest is ignored)."""
 
@@ -71,14 +61,14 @@ def test_limb_link_distances_match_exact_segment_distance():
 
 @pytest.mark.parametrize("speed,start",
                          [(0.5, 1.6), (1.0, 1.85), (0.3, 1.1), (0.1, 1.0), (0.2, 2.0)])
-def test_ball_approaching_static_operator_has_closed_form_ttc(speed, start):
+def test_ball_approaching_static_operator_has_closed_form_ttc(speed, start, t_pose):
     radius = 0.05
     det = ForecastCollisionDetector(robot=SphereOnALine(radius))
     times = det.config.times
     plan_q = np.zeros((H, 7))
     plan_q[:, 0] = start - speed * times                     # ball centre x at each forecast frame
     assert plan_q[-1, 0] >= 0.8                              # stays beyond the right wrist
-    forecast = np.repeat(t_pose()[None], H, axis=0)
+    forecast = np.repeat(t_pose[None], H, axis=0)
     result = det.detect(forecast, plan_q)
 
     separation = plan_q[:, 0] - 0.8 - FOREARM_R - radius    # ball to the tip of the forearm
@@ -98,11 +88,11 @@ def test_ball_approaching_static_operator_has_closed_form_ttc(speed, start):
         result.per_frame[0] = 0.0                            # frozen result
 
 
-def test_far_robot_gives_no_alarm_and_reports_closest_pair():
+def test_far_robot_gives_no_alarm_and_reports_closest_pair(t_pose):
     det = ForecastCollisionDetector(robot=SphereOnALine(0.05))
     plan_q = np.zeros((H, 7))
     plan_q[:, 0] = np.linspace(3.0, 2.0, H)                  # recedes to 2 m, never within 13 cm
-    result = det.detect(np.repeat(t_pose()[None], H, axis=0), plan_q)
+    result = det.detect(np.repeat(t_pose[None], H, axis=0), plan_q)
     assert not result.alarm
     assert result.time_to_collision == math.inf
     assert result.frame == H - 1                             # the closest frame
@@ -110,12 +100,12 @@ def test_far_robot_gives_no_alarm_and_reports_closest_pair():
     assert result.min_separation == pytest.approx(2.0 - 0.8 - FOREARM_R - 0.05)
 
 
-def test_operator_walking_into_a_static_robot():
+def test_operator_walking_into_a_static_robot(t_pose):
     """Moving forecast, static robot: frames are checked at their own times."""
     det = ForecastCollisionDetector(robot=SphereOnALine(0.05))
     plan_q = np.zeros((H, 7))
     plan_q[:, 0] = 1.3
-    forecast = np.repeat(t_pose()[None], H, axis=0)
+    forecast = np.repeat(t_pose[None], H, axis=0)
     forecast[..., 0] += 0.4 * det.config.times[:, None]   # walks +x at 0.4 m/s
     result = det.detect(forecast, plan_q)
     gap0 = 1.3 - 0.8 - FOREARM_R - 0.05 - 0.13
@@ -124,7 +114,7 @@ def test_operator_walking_into_a_static_robot():
     assert result.time_to_collision == pytest.approx((k + 1) * DT)
 
 
-def test_iiwa_plan_matches_brute_force_and_chico_chain():
+def test_iiwa_plan_matches_brute_force_and_chico_chain(t_pose):
     robot = Iiwa14()
     det = ForecastCollisionDetector()
     rng = np.random.default_rng(0)
@@ -132,7 +122,7 @@ def test_iiwa_plan_matches_brute_force_and_chico_chain():
     plan_q = q0 + np.linspace(0.0, 1.0, H)[:, None] * rng.uniform(-0.5, 0.5, 7)
     # Operator at the bench with the right wrist near the robot's flange at mid-horizon.
     flange = robot.flange_pose(plan_q[12])[:3, 3]
-    forecast = np.repeat(t_pose()[None], H, axis=0)
+    forecast = np.repeat(t_pose[None], H, axis=0)
     forecast += flange - forecast[0, 11] + np.array([0.0, -0.2, 0.0])
     result = det.detect(forecast, plan_q)
     caps = robot.link_capsules(plan_q)
@@ -152,10 +142,10 @@ def test_iiwa_plan_matches_brute_force_and_chico_chain():
     assert chain_capsules(robot.chain_points(plan_q)).shape == (H, 8, 2, 3)
 
 
-def test_bad_forecasts_and_plans_raise_clear_errors():
+def test_bad_forecasts_and_plans_raise_clear_errors(t_pose):
     det = ForecastCollisionDetector(robot=SphereOnALine(0.05))
     plan_q = np.ones((H, 7))
-    good = np.repeat(t_pose()[None], H, axis=0)
+    good = np.repeat(t_pose[None], H, axis=0)
     with pytest.raises(ForecastError, match=r"\(25, 15, 3\)"):
         det.detect(good[:10], plan_q)
     bad = good.copy()
@@ -178,14 +168,14 @@ def test_config_validation_and_times():
             DetectorConfig(**bad)
 
 
-def test_margin_rate_alarms_for_far_frames_only():
+def test_margin_rate_alarms_for_far_frames_only(t_pose):
     """A static gap of 0.20 m: no alarm at the fixed 13 cm; with a margin growing by
     (0.20 - 0.13) / 0.5 s (a bit more), frames beyond 0.5 s alarm, and the first one sets the
     time to collision."""
     plan_q = np.zeros((H, 7))
     wrist_tip = 0.8 + FOREARM_R
     plan_q[:, 0] = wrist_tip + 0.05 + 0.20                   # ball surface 0.20 m from the wrist
-    forecast = np.repeat(t_pose()[None], H, axis=0)
+    forecast = np.repeat(t_pose[None], H, axis=0)
     fixed = ForecastCollisionDetector(robot=SphereOnALine(0.05)).detect(forecast, plan_q)
     assert not fixed.alarm and fixed.min_separation == pytest.approx(0.20)
     rate = (0.20 - 0.13) / 0.5 + 1e-6

@@ -24,12 +24,6 @@ from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII
 
 FOREARM_R = LIMB_RADII[LIMB_NAMES.index("r_forearm")]
 BALL_R = 0.05
-T_POSE = np.array([
-    [0.0, 0.0, 1.0], [-0.09, 0.0, 0.92], [-0.09, 0.0, 0.5], [-0.09, 0.0, 0.1],
-    [0.09, 0.0, 0.92], [0.09, 0.0, 0.5], [0.09, 0.0, 0.1], [0.0, 0.1, 1.62],
-    [0.0, 0.0, 1.45], [0.2, 0.0, 1.4], [0.5, 0.0, 1.4], [0.8, 0.0, 1.4],
-    [-0.2, 0.0, 1.4], [-0.5, 0.0, 1.4], [-0.8, 0.0, 1.4],
-])  # right wrist at (0.8, 0, 1.4), arms along x
 
 
 def ball_robot(x: np.ndarray) -> np.ndarray:
@@ -38,19 +32,19 @@ def ball_robot(x: np.ndarray) -> np.ndarray:
     return np.repeat(centre[:, None, None, :], 2, axis=2)
 
 
-def static_operator(n_frames: int, velocity=(0.0, 0.0, 0.0)) -> Motion:
+def static_operator(pose: np.ndarray, n_frames: int, velocity=(0.0, 0.0, 0.0)) -> Motion:
     t = np.arange(n_frames) / 25.0
-    pos = T_POSE[None] + t[:, None, None] * np.asarray(velocity)
+    pos = pose[None] + t[:, None, None] * np.asarray(velocity)
     return Motion(pos, np.ones(pos.shape[:2], bool), source="test:pose")
 
 
-def test_labels_follow_closed_form_separation():
+def test_labels_follow_closed_form_separation(t_pose):
     """A ball oscillating along x in front of a static operator: a window is positive exactly
     when the ball's future comes within 13 cm of the forearm tip."""
     n = 400
     cfg = CollisionEvalConfig()
     x = 1.3 + 0.3 * np.cos(2 * np.pi * np.arange(n) / 25.0 / 4.0)   # 1.0 .. 1.6 m, 4 s period
-    w = make_windows(static_operator(n), ball_robot(x), np.array([BALL_R]), cfg)
+    w = make_windows(static_operator(t_pose, n), ball_robot(x), np.array([BALL_R]), cfg)
     starts = np.arange(0, n - 35 + 1, 10)
     assert w.count == starts.size
     gap = x - 0.8 - FOREARM_R - BALL_R
@@ -60,11 +54,11 @@ def test_labels_follow_closed_form_separation():
     assert 0 < w.labels.sum() < w.count                               # both kinds occur
 
 
-def test_perfect_forecasters_score_one_and_const_velocity_is_exact_for_linear_motion():
+def test_perfect_forecasters_score_one_and_const_velocity_is_exact_for_linear_motion(t_pose):
     n = 300
     cfg = CollisionEvalConfig(timing_repeats=2)
     x = 1.3 + 0.3 * np.cos(2 * np.pi * np.arange(n) / 25.0 / 4.0)
-    static = make_windows(static_operator(n), ball_robot(x), np.array([BALL_R]), cfg,
+    static = make_windows(static_operator(t_pose, n), ball_robot(x), np.array([BALL_R]), cfg,
                           spec="procedural:static")
     for name in ("oracle", "zero_velocity", "const_velocity"):
         (row,) = score_forecaster(name, resolve_forecaster(name), [static], cfg)
@@ -72,7 +66,7 @@ def test_perfect_forecasters_score_one_and_const_velocity_is_exact_for_linear_mo
         assert row.source == "procedural" and row.positives == static.labels.sum()
     # The operator walks at 0.3 m/s towards a parked ball: constant velocity is exact, zero
     # velocity predicts too late (misses windows whose truth comes close).
-    walk = make_windows(static_operator(n, (0.3, 0.0, 0.0)), ball_robot(np.full(n, 3.5)),
+    walk = make_windows(static_operator(t_pose, n, (0.3, 0.0, 0.0)), ball_robot(np.full(n, 3.5)),
                         np.array([BALL_R]), cfg, spec="procedural:walk")
     assert walk.labels.any()
     cv = score_forecaster("const_velocity", resolve_forecaster("const_velocity"), [walk], cfg)[0]
@@ -81,9 +75,9 @@ def test_perfect_forecasters_score_one_and_const_velocity_is_exact_for_linear_mo
     assert zv.recall < 1.0 and zv.precision == 1.0
 
 
-def test_unmeasured_limbs_are_left_out():
+def test_unmeasured_limbs_are_left_out(t_pose):
     n = 60
-    motion = static_operator(n)
+    motion = static_operator(t_pose, n)
     valid = np.ones((n, 15), bool)
     valid[:, 11] = False                       # right wrist never measured
     masked = Motion(motion.positions, valid, source="test:pose")
@@ -95,10 +89,10 @@ def test_unmeasured_limbs_are_left_out():
     assert not w_masked.limb_mask[:, LIMB_NAMES.index("r_forearm")].any()
 
 
-def test_too_short_and_bad_arguments():
+def test_too_short_and_bad_arguments(t_pose):
     cfg = CollisionEvalConfig()
     with pytest.raises(MotionError, match="34 frames.*needs 35"):
-        make_windows(static_operator(34), ball_robot(np.ones(34)), np.array([BALL_R]), cfg)
+        make_windows(static_operator(t_pose, 34), ball_robot(np.ones(34)), np.array([BALL_R]), cfg)
     with pytest.raises(ConfigError, match="'chico', 'robot'"):
         CollisionEvalConfig(geometry="mesh")
     with pytest.raises(ConfigError, match="oracle"):
@@ -107,10 +101,10 @@ def test_too_short_and_bad_arguments():
         CollisionEvalConfig(margin_rate=-0.1)
 
 
-def test_learnt_forecasters_default_to_the_shipped_weights():
+def test_learnt_forecasters_default_to_the_shipped_weights(t_pose):
     """Like the env's forecaster= names, "sts" loads the shipped STS-GCN without --checkpoint."""
     sts = resolve_forecaster("sts")
-    assert sts.predict(np.repeat(T_POSE[None, None], 10, axis=1)).shape == (1, 25, 15, 3)
+    assert sts.predict(np.repeat(t_pose[None, None], 10, axis=1)).shape == (1, 25, 15, 3)
 
 
 def write_chico(path, human_mm: np.ndarray, robot_mm: np.ndarray) -> None:
@@ -119,13 +113,13 @@ def write_chico(path, human_mm: np.ndarray, robot_mm: np.ndarray) -> None:
     path.write_bytes(pickle.dumps(frames))
 
 
-def test_chico_crash_files_use_the_recorded_robot(tmp_path):
+def test_chico_crash_files_use_the_recorded_robot(tmp_path, t_pose):
     """A CHICO root: the recorded 9-point chain is the robot; folders give *_CRASH files only."""
     n = 80
     robot = np.zeros((n, 9, 3))
     robot[:, :, 2] = np.linspace(0.9, 1.7, 9)                       # vertical chain at x
     robot[:, :, 0] = (1.5 - 0.2 * np.arange(n) / 25.0)[:, None]      # approaching at 0.2 m/s
-    human = np.repeat(T_POSE[None], n, axis=0)
+    human = np.repeat(t_pose[None], n, axis=0)
     write_chico(tmp_path / "S02" / "place-hp_CRASH.pkl", 1e3 * human, 1e3 * robot)
     write_chico(tmp_path / "S02" / "place-hp.pkl", 1e3 * human, 1e3 * robot)
     cfg = CollisionEvalConfig()

@@ -14,39 +14,33 @@ from hrc_env.motion import Motion
 from hrc_env.motion.inspect import inspect_motion, inspect_path
 from hrc_env.skeleton import EDGES, JOINT_INDEX
 
-# A rigid T-pose-ish skeleton (m); only its bone lengths matter here.
-_POSE = np.array([
-    [0, 0, 1.0], [0.1, 0, 1.0], [0.1, 0, 0.55], [0.1, 0, 0.1], [-0.1, 0, 1.0], [-0.1, 0, 0.55],
-    [-0.1, 0, 0.1], [0, 0.1, 1.65], [0, 0, 1.5], [0.18, 0, 1.45], [0.45, 0, 1.45],
-    [0.7, 0, 1.45], [-0.18, 0, 1.45], [-0.45, 0, 1.45], [-0.7, 0, 1.45],
-])
 
-
-def _walking(num_frames: int = 50, speed: float = 1.0) -> Motion:
-    """The rigid skeleton translating along +y at ``speed`` m/s, 25 fps."""
+def _walking(pose: np.ndarray, num_frames: int = 50, speed: float = 1.0) -> Motion:
+    """The rigid skeleton ``pose`` (the T-pose of conftest) translating along +y at ``speed``
+    m/s, 25 fps."""
     t = np.arange(num_frames) / 25.0
-    pos = _POSE[None] + (speed * t)[:, None, None] * np.array([0.0, 1.0, 0.0])
+    pos = pose[None] + (speed * t)[:, None, None] * np.array([0.0, 1.0, 0.0])
     return Motion(pos, np.ones((num_frames, 15), dtype=bool), 25.0, "test:walk")
 
 
-def test_inspect_motion_known_answers():
-    report = inspect_motion(_walking(50, 1.0))
+def test_inspect_motion_known_answers(t_pose):
+    report = inspect_motion(_walking(t_pose, 50, 1.0))
     assert report.frames == 50 and report.duration == pytest.approx(2.0) and report.fps == 25
     assert all(c == 1.0 for c in report.joint_coverage.values())
     assert len(report.bones) == len(EDGES)
     thigh = next(b for b in report.bones if b.name == "r_hip-r_knee")
-    assert thigh.mean == pytest.approx(0.45) and thigh.std == pytest.approx(0.0, abs=1e-12)
+    assert thigh.mean == pytest.approx(0.42) and thigh.std == pytest.approx(0.0, abs=1e-12)
     assert report.max_bone_relative_std == pytest.approx(0.0, abs=1e-9)
     w = report.wrist_speed
     assert (w.p50, w.p99, w.max) == pytest.approx((1.0, 1.0, 1.0)) and w.samples == 2 * 49
-    # the wrists pass the robot base (0.38, 0, 0.85) at 0.6 m height difference and 0.32 m in x
+    # the wrists pass the robot base (0.38, 0, 0.85) at 0.55 m height difference and 0.42 m in x
     reach = report.wrist_to_robot_base
-    assert reach.min == pytest.approx(np.hypot(0.32, 0.6), abs=0.02)
+    assert reach.min == pytest.approx(np.hypot(0.42, 0.55), abs=0.02)
     assert reach.min <= reach.p5 <= reach.p50
 
 
-def test_inspect_motion_respects_the_valid_mask():
-    m = _walking(20)
+def test_inspect_motion_respects_the_valid_mask(t_pose):
+    m = _walking(t_pose, 20)
     pos = m.positions.copy()
     pos[10, JOINT_INDEX["r_wrist"]] += (0.0, 0.0, 0.5)   # a glitch ...
     valid = m.valid.copy()
@@ -65,9 +59,9 @@ def test_inspect_motion_respects_the_valid_mask():
     assert loud.wrist_speed.max > 10 and loud.max_bone_relative_std > 0.1
 
 
-def _chico_file(path, frames=30):
+def _chico_file(pose, path, frames=30):
     rng = np.random.default_rng(0)
-    human = (_POSE + rng.normal(scale=1e-3, size=(frames, 15, 3))) * 1000
+    human = (pose + rng.normal(scale=1e-3, size=(frames, 15, 3))) * 1000
     robot = np.linspace([0, 0, 0], [0, 0, 900.0], 9)[None].repeat(frames, 0)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(pickle.dumps([[h.tolist(), r.tolist()] for h, r in zip(human, robot,
@@ -75,9 +69,9 @@ def _chico_file(path, frames=30):
 
 
 @pytest.fixture
-def folder(tmp_path):
-    _chico_file(tmp_path / "S02" / "hammer.pkl")
-    _chico_file(tmp_path / "S03" / "lift.pkl", 20)
+def folder(tmp_path, t_pose):
+    _chico_file(t_pose, tmp_path / "S02" / "hammer.pkl")
+    _chico_file(t_pose, tmp_path / "S03" / "lift.pkl", 20)
     (tmp_path / "S03" / "polish.pkl").write_bytes(b"\x80\x04broken")
     return tmp_path
 
@@ -99,7 +93,7 @@ def test_cli_text_json_and_exit_codes(folder, capsys):
     assert main(["data", "inspect", str(folder / "S02" / "hammer.pkl")]) == 0
     out = capsys.readouterr().out
     assert "frames 30, 1.20 s at 25 fps" in out and "wrist speed m/s p50" in out
-    assert "r_hip-r_knee 0.450/" in out and "1 motions, 1.2 s, 0 errors" in out
+    assert "r_hip-r_knee 0.420/" in out and "1 motions, 1.2 s, 0 errors" in out
     assert main(["data", "inspect", str(folder), "--json"]) == 1
     data = json.loads(capsys.readouterr().out)
     assert data["ok"] is False and data["motions"] == 2 and len(data["errors"]) == 1

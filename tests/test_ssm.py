@@ -13,16 +13,6 @@ from hrc_env.safety.ssm import SSMConfig, SSMMonitor, approach_speed, stopping_t
 from hrc_env.skeleton import LIMB_RADII, limb_segments
 
 
-def t_pose() -> np.ndarray:
-    """Standing operator, arms stretched sideways along x; right wrist at (0.8, 0, 1.4)."""
-    return np.array([
-        [0.0, 0.0, 1.0], [-0.09, 0.0, 0.92], [-0.09, 0.0, 0.5], [-0.09, 0.0, 0.1],
-        [0.09, 0.0, 0.92], [0.09, 0.0, 0.5], [0.09, 0.0, 0.1], [0.0, 0.1, 1.62],
-        [0.0, 0.0, 1.45], [0.2, 0.0, 1.4], [0.5, 0.0, 1.4], [0.8, 0.0, 1.4],
-        [-0.2, 0.0, 1.4], [-0.5, 0.0, 1.4], [-0.8, 0.0, 1.4],
-    ])
-
-
 @pytest.fixture(scope="module")
 def monitor() -> SSMMonitor:
     return SSMMonitor()
@@ -92,8 +82,8 @@ def test_stopping_time_closed_form_and_against_ruckig():
     assert measured == pytest.approx(expected, abs=2 * cfg.control_period)
 
 
-def test_approach_speed_projects_onto_the_operator():
-    op = t_pose()
+def test_approach_speed_projects_onto_the_operator(t_pose):
+    op = t_pose
     point = np.array([[1.2, 0.0, 1.4]])                      # beyond the right wrist, on its axis
     assert approach_speed(point, np.array([[-0.5, 0.0, 0.0]]), op) == pytest.approx(0.5)
     assert approach_speed(point, np.array([[0.5, 0.0, 0.0]]), op) == 0.0
@@ -102,10 +92,10 @@ def test_approach_speed_projects_onto_the_operator():
     assert approach_speed(point, diagonal, op) == pytest.approx(0.3)
 
 
-def test_assess_from_robot_state(monitor):
+def test_assess_from_robot_state(monitor, t_pose):
     robot = Iiwa14()
     q = np.array([0.0, 0.6, 0.0, -1.4, 0.0, 0.9, 0.0])
-    op = t_pose() + robot.flange_pose(q)[:3, 3] - t_pose()[11] + np.array([0.0, -0.4, 0.0])
+    op = t_pose + robot.flange_pose(q)[:3, 3] - t_pose[11] + np.array([0.0, -0.4, 0.0])
     at_rest = monitor.assess(op, q, np.zeros(7))
     expected = min_capsule_distance(limb_segments(op), LIMB_RADII, robot.link_capsules(q),
                                     robot.capsule_radii).distance
