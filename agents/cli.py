@@ -85,13 +85,19 @@ def _demo(args: argparse.Namespace) -> int:
         os.environ.setdefault("MUJOCO_GL", "egl")
     from agents.demo import DemoConfig, run_demo
 
-    controllers = _controller_list(args.compare) if args.compare else (args.controller,)
-    result = run_demo(DemoConfig(out=args.out, controllers=controllers, motion=args.motion,
-                                 seconds=args.seconds, seed=args.seed,
-                                 progress=not args.no_progress))
+    controllers = (args.controller,) if args.controller else _controller_list(args.compare)
+    result = run_demo(DemoConfig(
+        out=args.out, controllers=controllers, motion=args.motion, operator=args.operator,
+        search=args.search, min_cycles=args.min_cycles, seconds=args.seconds, seed=args.seed,
+        width=args.width, height=args.height, progress=not args.no_progress))
+    op = result["operator"]
+    where = ("" if op["test_split_index"] is None
+             else f"test-split operator {op['test_split_index']}, ")
+    print(f"operator: {op['motion']} ({where}chosen by {op['chosen_by']})")
     for run in result["runs"]:
         print(json.dumps(run))
     print(result["video"])
+    print(result["frame"]["file"])
     return 0
 
 
@@ -168,16 +174,44 @@ def register(groups) -> None:
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_eval_curves)
 
+    from agents.demo import DEFAULT_CONTROLLERS, DemoConfig
+
     p = groups[""].add_parser(
-        "demo", help="record one episode (or a side-by-side comparison) as a video",
-        description="Run one episode and write DIR/episode.mp4 and DIR/summary.json; with "
-                    "--compare, the controllers run on the same operator, tiled side by side.")
-    p.add_argument("--out", required=True)
-    p.add_argument("--motion", help="operator motion spec (default: a held-out procedural one)")
-    p.add_argument("--seconds", type=float, default=20.0)
-    p.add_argument("--controller", default="forecast_yield",
-                   help="controller spec, e.g. full_speed, fixed_speed:0.5, ppo:DIR")
-    p.add_argument("--compare", help="comma-separated controller specs to show side by side")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--no-progress", action="store_true")
+        "demo", help="the same operator with and without the forecast shield, side by side",
+        description="Run the controllers (default: full speed with no safety layer, and the "
+                    "forecast shield) on the same operator and reset seed, stepped in lockstep; "
+                    "write DIR/episode.mp4 (tiled left to right; red banner: collision with the "
+                    "robot moving, amber: the operator touched a stopped robot), DIR/frame.png "
+                    "(the frame of the first moving collision on the left) and DIR/summary.json. "
+                    "Without --motion or --operator the operator is the first of the first "
+                    "--search test-split operators on which the first controller has a moving "
+                    "collision and the last has none while completing --min-cycles cycles.")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="output folder for episode.mp4, frame.png and summary.json")
+    p.add_argument("--compare", default=",".join(DEFAULT_CONTROLLERS), metavar="SPECS",
+                   help="comma-separated controller specs shown left to right, e.g. "
+                        "full_speed,ssm,forecast_yield:threshold=0.25 (default %(default)s)")
+    p.add_argument("--controller", metavar="SPEC",
+                   help="record this one controller alone instead of --compare, e.g. "
+                        "fixed_speed:0.5 or ppo:DIR")
+    p.add_argument("--motion", metavar="SPEC",
+                   help="operator motion spec, e.g. procedural:hammer:3 (default: the operator "
+                        "rule, see --search)")
+    p.add_argument("--operator", type=int, metavar="K",
+                   help="show test-split operator K instead of the rule's choice")
+    p.add_argument("--search", type=int, default=DemoConfig.search, metavar="N",
+                   help="test-split operators the rule examines (default %(default)s)")
+    p.add_argument("--min-cycles", type=int, default=DemoConfig.min_cycles, metavar="K",
+                   help="cycles the last controller must complete on the chosen operator "
+                        "(default %(default)s)")
+    p.add_argument("--seconds", type=float, default=DemoConfig.seconds,
+                   help="episode length in seconds of operator time (default %(default)s)")
+    p.add_argument("--seed", type=int, default=DemoConfig.seed,
+                   help="reset seed of every env (default %(default)s)")
+    p.add_argument("--width", type=int, default=DemoConfig.width,
+                   help="width of one panel in pixels (default %(default)s)")
+    p.add_argument("--height", type=int, default=DemoConfig.height,
+                   help="height of one panel in pixels (default %(default)s)")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress lines or bars on stderr")
     p.set_defaults(func=_demo)
