@@ -116,7 +116,8 @@ def register(groups) -> None:
     p.add_argument("--n-envs", type=int, help="parallel envs (default: YAML n_envs)")
     p.add_argument("--cost-weight", type=float,
                    help="reward weight of info['cost'] (default: YAML CostPenalty weight)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the policy, the envs and their operators (default 0)")
     p.add_argument("--config", help="zoo-format hyperparameter YAML (default: the shipped one)")
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
     p.add_argument("--lagrangian", action="store_true",
@@ -131,7 +132,8 @@ def register(groups) -> None:
                    help="env steps between checkpoints (default %(default)s)")
     p.add_argument("--eval-freq", type=int, default=TrainConfig.eval_freq,
                    help="env steps between validation runs, 0 = none (default %(default)s)")
-    p.add_argument("--eval-episodes", type=int, default=TrainConfig.eval_episodes)
+    p.add_argument("--eval-episodes", type=int, default=TrainConfig.eval_episodes,
+                   help="validation episodes per run (default %(default)s)")
     p.add_argument("--episode-steps", type=int, help="episode length in steps (default 1500)")
     p.add_argument("--motion", nargs="+", help="train on these motion specs instead of "
                    "procedural train-split operators")
@@ -142,17 +144,21 @@ def register(groups) -> None:
     p.add_argument("--no-shield", action="store_true",
                    help="observe the forecast but let the policy alone set the speed "
                         "(default: the forecast shield stays on, shielded RL)")
-    p.add_argument("--vec-env", default="auto", choices=["auto", "subproc", "dummy"])
+    p.add_argument("--vec-env", default="auto", choices=["auto", "subproc", "dummy"],
+                   help="vectorised env: subproc (processes), dummy (in process) or auto "
+                        "(subproc with more than one env; default auto)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--verbose", type=int, default=0)
+    p.add_argument("--verbose", type=int, default=0,
+                   help="SB3 verbosity: 0 quiet, 1 training logs, 2 debug (default 0)")
     p.set_defaults(func=_train_ppo)
 
     p = groups["eval"].add_parser(
         "curves", help="safety-vs-throughput curves of the controllers",
         description="Sweep each controller's safety knob over seeded held-out episodes; write "
-                    "DIR/episodes.csv, DIR/curves.csv (mean, bootstrap 95%% CI, Pareto front) "
+                    "DIR/episodes.csv, DIR/curves.csv (mean, bootstrap 95% CI, Pareto front) "
                     "and DIR/curves.png.")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="output folder for episodes.csv, curves.csv and the plots")
     p.add_argument("--episodes", type=int, default=5,
                    help="procedural operators per point (default %(default)s)")
     p.add_argument("--split", default="test", choices=("validation", "test"),
@@ -161,17 +167,19 @@ def register(groups) -> None:
     p.add_argument("--motion", nargs="+", help="recorded clips (specs, files, folders, globs), "
                    "one episode each per point")
     p.add_argument("--policy", nargs="+", help="PPO policy folders (one point each)")
-    p.add_argument("--controllers", help="comma-separated controller names (default sweep) or "
+    p.add_argument("--controllers", help="comma-separated controller names (each sweeps its knob) or "
                    "specs such as fixed_speed:0.5 (default: full_speed,fixed_speed,ssm,"
                    "forecast_yield)")
     p.add_argument("--seconds", type=float, default=60.0, help="episode length (default 60 s)")
     p.add_argument("--workers", type=int, default=1, help="episode processes (default 1)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--forecaster", help="forecaster of the default forecast_yield sweep: a name "
+    p.add_argument("--seed", type=int, default=0,
+                   help="index of the first operator of the split and first reset seed "
+                        "(default 0)")
+    p.add_argument("--forecaster", help="forecaster of the forecast_yield sweep: a name "
                    "or a checkpoint path (default sesgcn)")
     p.add_argument("--replot", action="store_true",
                    help="only redo curves.csv and curves.png from DIR/episodes.csv")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_eval_curves)
 
     from agents.demo import DEFAULT_CONTROLLERS, DemoConfig

@@ -136,26 +136,31 @@ def _bench(args) -> int:
 
 def register(groups) -> None:
     """Add this package's commands to the ``chico-hrc`` parser groups."""
-    fmt = argparse.ArgumentDefaultsHelpFormatter
     p = groups["forecaster"].add_parser(
-        "train", formatter_class=fmt,
+        "train",
         help="teacher-student training of SeS-GCN on motion specs",
         description="Train the dense teacher, derive masks |tanh(W)| > 0.03, train the sparse "
                     "student; writes teacher.pt, student.pt, log.csv, last.pt (resume) to --out.")
     p.add_argument("--data", nargs="+", required=True, metavar="SPEC",
-                   help="motion specs or folders (hrc_env.motion), e.g. ../shared/motion "
-                        "procedural:hammer:0")
+                   help="motion specs, files or folders (hrc_env.motion), e.g. "
+                        "procedural:hammer:0 DATA/motion")
     p.add_argument("--val", nargs="+", default=None, metavar="SPEC",
                    help="validation clips (default: CHICO subjects S00/S04 and the recorded "
-                        "validation clips of FACTS.md among --data)")
+                        "validation clips of forecaster.data's split among --data)")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--arch", default="sesgcn", choices=registry.LEARNT)
-    p.add_argument("--teacher-epochs", type=int, default=None, help="default 25")
-    p.add_argument("--student-epochs", type=int, default=None, help="default 20")
-    p.add_argument("--batch", type=int, default=None, help="default 64")
-    p.add_argument("--lr", type=float, default=None, help="both phases (default 0.1)")
-    p.add_argument("--teacher-lr", type=float, default=None)
-    p.add_argument("--student-lr", type=float, default=None)
+    p.add_argument("--arch", default="sesgcn", choices=registry.LEARNT,
+                   help="network: sesgcn (SeS-GCN) or sts (STS-GCN ablation) (default sesgcn)")
+    p.add_argument("--teacher-epochs", type=int, default=None,
+                   help="epochs of the dense teacher (default 25)")
+    p.add_argument("--student-epochs", type=int, default=None,
+                   help="epochs of the sparse student (default 20)")
+    p.add_argument("--batch", type=int, default=None, help="batch size (default 64)")
+    p.add_argument("--lr", type=float, default=None,
+                   help="learning rate of both phases (default 0.1)")
+    p.add_argument("--teacher-lr", type=float, default=None,
+                   help="learning rate of the teacher (default: --lr)")
+    p.add_argument("--student-lr", type=float, default=None,
+                   help="learning rate of the student (default: --lr)")
     p.add_argument("--absolute", action="store_true",
                    help="forecast absolute body-frame poses (official) instead of displacements")
     p.add_argument("--pose-input", action="store_true",
@@ -166,24 +171,28 @@ def register(groups) -> None:
                    help="no weight decay on the graph matrices A and T in PHASE (teacher, "
                         "student or both, the default): an undecayed teacher keeps its deep "
                         "layers alive for the masks")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of initialisation and batch order (default 0)")
+    p.add_argument("--device", default="cpu", help="torch device, e.g. cuda (default cpu)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     p.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
                    help="wall-clock budget of the whole run: loading the clips and both phases "
-                        "(half each by default)")
+                        "(half each unless --teacher-share says otherwise; default: no budget, the "
+                        "epochs decide)")
     p.add_argument("--teacher-share", type=_unit_interval(zero_allowed=False), default=0.5,
                    metavar="FRACTION",
                    help="fraction of --time-budget given to the teacher (the student gets the "
-                        "rest, including any time the teacher leaves unused)")
+                        "rest, including any time the teacher leaves unused; default 0.5)")
     p.add_argument("--distill", type=_unit_interval(zero_allowed=True), default=0.0,
                    metavar="WEIGHT",
                    help="weight in [0, 1) of the teacher's forecast as a second target of the "
-                        "student (0: the official recipe, the teacher only gives the masks)")
+                        "student (default 0: the official recipe, the teacher only gives the "
+                        "masks)")
     p.add_argument("--stride", type=int, default=1,
-                   help="frames between training window starts (validation uses 1)")
+                   help="frames between training window starts (validation uses 1; default 1)")
     p.add_argument("--source-stride", nargs="+", metavar="SOURCE=N",
-                   help="per-source training stride, e.g. procedural=6")
+                   help="per-source training stride, e.g. procedural=6 (default: --stride for "
+                        "every source)")
     p.add_argument("--milestones", type=float, nargs="+", default=None, metavar="FRACTION",
                    help="progress fractions of each phase where lr is multiplied by 0.1 "
                         "(default: the official 10/60 25/60 30/60 40/60)")
@@ -192,30 +201,34 @@ def register(groups) -> None:
     p.set_defaults(func=_guard(_train))
 
     p = groups["forecaster"].add_parser(
-        "eval", formatter_class=fmt,
+        "eval",
         help="MPJPE at 400 ms / 1000 ms of a checkpoint and the baselines",
         description="MPJPE per clip (or action) and per source for the model, zero velocity and "
                     "constant velocity; prints a table, writes JSON and a per-joint plot.")
     p.add_argument("--checkpoint", default=None, help="checkpoint (default: the shipped student)")
-    p.add_argument("--data", nargs="+", required=True, metavar="SPEC")
+    p.add_argument("--data", nargs="+", required=True, metavar="SPEC",
+                   help="motion specs, files or folders to evaluate on")
     p.add_argument("--split", default="all", choices=["all", "train", "val", "test"],
-                   help="keep only clips of this role in the default split")
-    p.add_argument("--group", default="clip", choices=["clip", "action"])
-    p.add_argument("--stride", type=int, default=1)
-    p.add_argument("--json", default=None, help="write results JSON here")
+                   help="keep only clips of this role in forecaster.data's split (default all)")
+    p.add_argument("--group", default="clip", choices=["clip", "action"],
+                   help="rows of the table: one per clip or per action (default clip)")
+    p.add_argument("--stride", type=int, default=1,
+                   help="frames between evaluation windows (default 1)")
+    p.add_argument("--json", default=None, help="write results JSON here (default: none)")
     p.add_argument("--plot", default=None, help="per-joint PNG (default: next to --json)")
     p.add_argument("--eager", action="store_true", help="evaluate the eager torch model")
     p.add_argument("--fit-linear", nargs="*", default=None, metavar="SPEC",
                    help="also report a ridge-regression baseline fitted on the training-split "
                         "clips of these specs (none given: of --data), windows every 2 frames")
     p.add_argument("--ridge", type=float, default=1.0,
-                   help="ridge penalty of --fit-linear (inputs in metres)")
+                   help="ridge penalty of --fit-linear (inputs in metres; default 1.0)")
     p.set_defaults(func=_guard(_eval))
 
     p = groups["bench"].add_parser(
-        "forecaster", formatter_class=fmt,
+        "forecaster",
         help="forecaster latency: eager torch vs the exported path, batch 1 and 64",
         description="Median latency on one CPU thread; prints JSON.")
     p.add_argument("--checkpoint", default=None, help="checkpoint (default: the shipped student)")
-    p.add_argument("--repeats", type=int, default=200)
+    p.add_argument("--repeats", type=int, default=200,
+                   help="timed calls per configuration (default 200)")
     p.set_defaults(func=_guard(_bench))

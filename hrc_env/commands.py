@@ -95,10 +95,11 @@ def register(groups) -> None:
     p.add_argument("--safety", default="none", choices=["none", "ssm", "forecast"],
                    help="safety layer to benchmark (default none)")
     p.add_argument("--forecaster", default="sesgcn",
-                   help="forecaster for --safety forecast (default sesgcn)")
+                   help="forecaster for --safety forecast: a name of forecaster.registry or a "
+                        "checkpoint path (default sesgcn)")
     p.add_argument("--motion", default="procedural:span_light:0",
                    help="operator motion spec (default procedural:span_light:0)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="reset seed (default 0)")
     p.add_argument("--warmup", type=int, default=50,
                    help="untimed steps first (kernel compilation, ONNX allocations; default 50)")
     p.set_defaults(func=_bench_env_command)
