@@ -60,8 +60,10 @@ def register(groups) -> None:
     bench.add_argument("--geometry", nargs="+", choices=("robot", "chico"),
                        default=["robot", "chico"],
                        help="robot capsule presets to time (default: both)")
-    bench.add_argument("--repeats", type=int, default=2000, help="calls per timing block (default 2000)")
-    bench.add_argument("--blocks", type=int, default=5, help="timing blocks, the median is reported (default 5)")
+    bench.add_argument("--repeats", type=int, default=2000,
+                       help="calls per timing block (default 2000)")
+    bench.add_argument("--blocks", type=int, default=5,
+                       help="timing blocks, the median is reported (default 5)")
     bench.set_defaults(func=bench_detector_command)
 
 
