@@ -61,6 +61,8 @@ class EvalReport:
 
 
 def _predict(model, past: np.ndarray, chunk: int) -> np.ndarray:
+    past = past.view()  # the windows are shared by every model: none may edit them
+    past.setflags(write=False)
     return np.concatenate([np.asarray(model.predict(past[i:i + chunk]))
                            for i in range(0, len(past), chunk)])
 

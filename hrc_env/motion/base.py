@@ -28,6 +28,10 @@ class Motion:
         action: the task the operator performs, if known (CHICO action stem or clip label).
         robot_points: ``(T, 9, 3)`` metres, CHICO's recorded robot chain base -> flange, if any.
         metadata: free-form provenance (file, subject, placement transform, gap report...).
+
+    ``positions``, ``valid`` and ``robot_points`` are read-only views (the arrays passed in stay
+    writable for their owner): the env and forecasters can share them without copying, and
+    nothing downstream can edit a motion in place.
     """
 
     positions: np.ndarray
@@ -66,9 +70,16 @@ class Motion:
                 raise MotionError(
                     f"robot_points must have shape ({pos.shape[0]}, 9, 3), got {rp.shape}"
                 )
-            object.__setattr__(self, "robot_points", rp)
-        object.__setattr__(self, "positions", pos)
-        object.__setattr__(self, "valid", valid)
+            object.__setattr__(self, "robot_points", read_only(rp))
+        object.__setattr__(self, "positions", read_only(pos))
+        object.__setattr__(self, "valid", read_only(valid))
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # Unpickled and deep-copied arrays come back writable; keep them read-only.
+        for name, value in state.items():
+            if isinstance(value, np.ndarray) and name in ("positions", "valid", "robot_points"):
+                value = read_only(value)
+            object.__setattr__(self, name, value)
 
     @property
     def num_frames(self) -> int:
@@ -93,3 +104,10 @@ class Motion:
         rp = None if self.robot_points is None else self.robot_points @ r.T + t
         return Motion(self.positions @ r.T + t, self.valid, self.fps, self.source, self.action,
                       rp, dict(self.metadata))
+
+
+def read_only(array) -> np.ndarray:
+    """A non-writable view of ``array`` (the caller's array keeps its own flags)."""
+    view = np.asarray(array).view()
+    view.setflags(write=False)
+    return view

@@ -32,6 +32,7 @@ import numpy as np
 from hrc_env.errors import ConfigError, MotionError, choices
 from hrc_env.geometry import capsule_axes, closest_capsule_pairs
 from hrc_env.motion import Motion, expand, load
+from hrc_env.motion.base import read_only
 from hrc_env.robot import CHICO_LINK_RADIUS, GEOMETRIES, Iiwa14
 from hrc_env.safety.detector import (
     CHICO_CHAIN_POINTS,
@@ -331,7 +332,7 @@ def _forecast(model, past: np.ndarray, horizon: int, batch: int) -> np.ndarray:
     """Batched forecasts ``(W, horizon, 15, 3)``; ForecastError on a malformed output."""
     parts = []
     for lo in range(0, past.shape[0], batch):
-        chunk = past[lo:lo + batch]
+        chunk = read_only(past[lo:lo + batch])  # one model cannot edit the next one's input
         name = getattr(model, "name", type(model).__name__)
         parts.append(validate_forecast_batch(model.predict(chunk), chunk.shape[0], horizon, name))
     return np.concatenate(parts, axis=0)
@@ -341,6 +342,7 @@ def _latency_ms(model, past: np.ndarray, repeats: int) -> float:
     """Median wall time of one batch-1 forecast, ms."""
     if model is None:
         return 0.0
+    past = read_only(past)
     model.predict(past[:1])  # warm-up (lazy sessions, caches)
     times = []
     for i in range(repeats):

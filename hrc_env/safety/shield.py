@@ -250,7 +250,8 @@ class ForecastShield:
     becomes a stop (and the reason), never an exception.
 
     Args:
-        forecaster: object with ``predict(past (B, 10, 15, 3)) -> (B, H, 15, 3)``.
+        forecaster: object with ``predict(past (B, 10, 15, 3)) -> (B, H, 15, 3)``; ``past`` is
+            a read-only copy.
         detector: the collision detector (its config sets H).
         shield: the hysteresis; default :class:`Shield` with default config.
     """
@@ -295,8 +296,11 @@ class ForecastShield:
                               f"observes {OBSERVED_FRAMES}")
         if (plan_q is None) == (capsules is None):
             raise ConfigError("pass exactly one of plan_q and capsules")
+        # A read-only copy: a model that edits its input cannot shift the stored motion.
+        window = past[None, -OBSERVED_FRAMES:].copy()
+        window.setflags(write=False)
         try:
-            raw = self.forecaster.predict(past[None, -OBSERVED_FRAMES:])
+            raw = self.forecaster.predict(window)
         except Exception as err:  # noqa: BLE001 - a failing model must stop the robot
             raw, failure = None, f"forecaster raised {type(err).__name__}: {err}"
         checked = (checked_forecast(raw, self.detector.config.horizon) if raw is not None

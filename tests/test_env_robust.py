@@ -1,0 +1,57 @@
+"""Hostile or unusual inputs to the env: forecasters that edit their input, motions at other
+frame rates, actions that are not numbers, headless rendering, copying and pickling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hrc_env.env import ChicoHRCEnv
+from hrc_env.motion import Motion, load
+from hrc_env.skeleton import NUM_JOINTS
+
+FAST = "procedural:span_light:1"
+HORIZON = 25
+
+
+class EditsItsInput:
+    """A forecaster that writes into the history it is given, even unlocking it first."""
+
+    def __init__(self, unlock: bool) -> None:
+        self.unlock = unlock
+        self.refused = 0
+
+    def predict(self, past):
+        try:
+            if self.unlock:
+                past.setflags(write=True)
+            past += 1.0
+        except ValueError:  # a read-only array
+            self.refused += 1
+        return np.repeat(np.asarray(past)[:, -1:] - 1.0, HORIZON, axis=1)
+
+
+@pytest.mark.parametrize("unlock", [False, True])
+def test_a_forecaster_editing_its_input_leaves_the_motion_unchanged(unlock):
+    model = EditsItsInput(unlock)
+    env = ChicoHRCEnv(motion=FAST, safety="forecast", forecaster=model)
+    env.reset(seed=0)
+    before = env.motion.positions.copy()
+    for _ in range(20):
+        env.step(np.array([1.0], np.float32))
+    np.testing.assert_array_equal(env.motion.positions, before)
+    # The model saw a read-only array (the probe at construction was writable).
+    assert model.refused == (0 if unlock else 20)
+
+
+def test_motion_arrays_are_read_only_views():
+    positions = load("procedural:hammer:0").positions[:12].copy()
+    valid = np.ones((12, NUM_JOINTS), bool)
+    motion = Motion(positions, valid, source="test")
+    with pytest.raises(ValueError):
+        motion.positions[0, 0, 0] = 5.0
+    with pytest.raises(ValueError):
+        motion.valid[0, 0] = False
+    positions[0, 0, 0] += 0.0  # the caller's arrays stay writable
+    assert positions.flags.writeable and valid.flags.writeable
+    assert not motion.slice(2, 5).positions.flags.writeable
