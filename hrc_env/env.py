@@ -86,7 +86,9 @@ class ChicoHRCEnv(gym.Env):
 
     ## Starting State
     The robot rests at the cycle's home configuration; the operator motion starts at its 10th
-    frame so that a full 0.4 s history exists. Motion and procedural seeds come from the reset
+    frame so that a full 0.4 s history exists. A :class:`~hrc_env.motion.Motion` at another frame
+    rate than the env's 25 fps is linearly resampled to it at reset (a frame is valid where both
+    source frames around it are), so it plays at its recorded speed. Motion and procedural seeds come from the reset
     seed, so ``reset(seed=s)`` is deterministic.
 
     ## Episode End
@@ -192,7 +194,9 @@ class ChicoHRCEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = options or {}
-        self.motion = self._draw_motion(options.get("motion"))
+        # One env step is one frame: a motion at another rate is resampled to the env's.
+        motion = self._draw_motion(options.get("motion"))
+        self.motion = motion.resampled(1.0 / self.config.frame_dt)
         if self.motion.num_frames < self.config.history + 1:
             raise _too_short(self.motion, self.config.history)
         self._t = self.config.history - 1

@@ -55,3 +55,38 @@ def test_motion_arrays_are_read_only_views():
     positions[0, 0, 0] += 0.0  # the caller's arrays stay writable
     assert positions.flags.writeable and valid.flags.writeable
     assert not motion.slice(2, 5).positions.flags.writeable
+
+
+def _moving_operator(fps: float, seconds: float,
+                     invalid_frame: int) -> tuple[Motion, np.ndarray, np.ndarray]:
+    """A rigid operator walking at a constant velocity, sampled at ``fps`` (exact under linear
+    interpolation), with joint 3 invalid in one frame; returns the motion, its first pose and
+    the velocity (m/s)."""
+    base = load("procedural:hammer:0").positions[0]
+    velocity = np.array([0.05, -0.02, 0.0])
+    times = np.arange(int(round(seconds * fps))) / fps
+    positions = base[None] + times[:, None, None] * velocity
+    valid = np.ones(positions.shape[:2], bool)
+    valid[invalid_frame, 3] = False
+    return Motion(positions, valid, fps=fps, source=f"walk@{fps}"), base, velocity
+
+
+@pytest.mark.parametrize(("fps", "invalid_frame", "invalid_after"), [
+    (100.0, 12, [3]),    # 0.12 s: exactly env frame 3
+    (30.0, 13, [11]),    # 0.433 s: between env frames 10 (0.40 s, on source frame 12) and 11
+])
+def test_a_motion_at_another_frame_rate_plays_at_its_recorded_speed(fps, invalid_frame,
+                                                                    invalid_after):
+    motion, base, velocity = _moving_operator(fps, 2.0, invalid_frame)
+    env = ChicoHRCEnv(motion=motion)
+    env.reset(seed=0)
+    dt = env.config.frame_dt
+    assert env.motion.fps == pytest.approx(1.0 / dt)
+    assert env.motion.num_frames == int(np.floor(1.96 / dt + 1e-6)) + 1
+    for _ in range(15):
+        t = env.unwrapped._t * dt
+        np.testing.assert_allclose(env.operator_now(), base + t * velocity, atol=1e-12)
+        env.step(np.array([0.0], np.float32))
+    # An invalid source frame invalidates the env frames interpolated from it, and only those.
+    assert np.flatnonzero(~env.motion.valid[:, 3]).tolist() == invalid_after
+    assert env.motion.metadata["resampled_from_fps"] == fps

@@ -23,7 +23,8 @@ class Motion:
             that the source does not record hold filled-in values (see ``valid``), never NaN.
         valid: ``(T, 15)`` bool, True where the position was measured (or generated) rather than
             filled in; metrics and training losses ignore invalid entries.
-        fps: frames per second (25 for every loader's output).
+        fps: frames per second (25 for every loader's output; the env resamples a motion at
+            another rate to its own, see :meth:`resampled`).
         source: the spec string it was loaded from, e.g. ``"procedural:hammer:0"``.
         action: the task the operator performs, if known (CHICO action stem or clip label).
         robot_points: ``(T, 9, 3)`` metres, CHICO's recorded robot chain base -> flange, if any.
@@ -96,6 +97,25 @@ class Motion:
         rp = None if self.robot_points is None else self.robot_points[sl]
         return Motion(self.positions[sl], self.valid[sl], self.fps, self.source, self.action,
                       rp, dict(self.metadata))
+
+    def resampled(self, fps: float) -> "Motion":
+        """This motion at ``fps`` frames per second (itself when already there): positions and
+        robot points linearly interpolated at ``t = k / fps`` over the motion's span, a frame
+        valid where both source frames it lies between are (see
+        :func:`hrc_env.motion.processing.resample`). ``metadata["resampled_from_fps"]`` keeps
+        the original rate."""
+        from hrc_env.motion.processing import resample
+
+        fps = float(fps)
+        if abs(self.fps - fps) <= 1e-9 * fps:
+            return self
+        positions, valid = resample(self.positions, self.valid, self.fps, fps)
+        rp = None
+        if self.robot_points is not None:
+            rp, _ = resample(self.robot_points, None, self.fps, fps)
+        meta = dict(self.metadata)
+        meta.setdefault("resampled_from_fps", float(self.fps))
+        return Motion(positions, valid, fps, self.source, self.action, rp, meta)
 
     def transformed(self, rotation: np.ndarray, translation: np.ndarray) -> "Motion":
         """Rigidly moved copy: ``p' = R p + t`` for joints and robot points."""
