@@ -2,12 +2,18 @@
 
 ``gym.make("CHICO-HRC-v0", **kwargs)`` maps keyword arguments onto :class:`EnvConfig` fields
 (see :meth:`EnvConfig.from_kwargs`); the nested configs of the scene, planner, task and safety
-layer are passed as their own dataclasses.
+layer are passed as their own dataclasses or as dicts of their fields. Every field is checked at
+construction (:func:`check_fields`): a wrong type, a non-finite float or an unknown key is a
+:class:`~hrc_env.errors.ConfigError` naming the field and the value, never a ``TypeError`` at
+the first step.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import importlib
+import numbers
+import re
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -43,6 +49,118 @@ DEFAULT_MOTIONS: tuple[str, ...] = (
 )
 
 
+# ---------------------------------------------------------------------- field checks
+def _is_real(value: Any) -> bool:
+    """A real number that is not a bool (``True`` is an int in Python, never a weight here)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+
+
+def _check_value(kind: str, value: Any, where: str) -> None:
+    """Check ``value`` against an annotation string of a config field (``float``, ``int``,
+    ``bool``, ``str``, ``X | None``, ``tuple[float, ...]``, ``tuple[float, float]``, ...);
+    annotations outside that grammar are not checked."""
+    kind = kind.replace(" ", "")
+    if kind.endswith("|None"):
+        if value is None:
+            return
+        kind = kind[: -len("|None")]
+    if kind == "float":
+        if not _is_real(value) or not np.isfinite(float(value)):
+            raise ConfigError(f"{where} must be a finite real number, got {value!r}")
+    elif kind == "int":
+        if not _is_int(value):
+            raise ConfigError(f"{where} must be an integer, got {value!r}")
+    elif kind == "bool":
+        if not isinstance(value, (bool, np.bool_)):
+            raise ConfigError(f"{where} must be True or False, got {value!r}")
+    elif kind == "str":
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} must be a string, got {value!r}")
+    elif (match := re.fullmatch(r"tuple\[(.*)\]", kind)) is not None:
+        items = _split_top(match.group(1))
+        if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)):
+            raise ConfigError(f"{where} must be a sequence, got {value!r}")
+        if len(items) == 2 and items[1] == "...":
+            items = [items[0]] * len(value)
+        elif len(value) != len(items):
+            raise ConfigError(f"{where} must have {len(items)} entries, got {value!r}")
+        for k, (item, entry) in enumerate(zip(items, value, strict=True)):
+            _check_value(item, entry, f"{where}[{k}]")
+
+
+def _split_top(args: str) -> list[str]:
+    """Split ``"a,tuple[b,c],..."`` at the commas outside brackets."""
+    parts, depth, start = [], 0, 0
+    for i, ch in enumerate(args):
+        depth += {"[": 1, "]": -1}.get(ch, 0)
+        if ch == "," and depth == 0:
+            parts.append(args[start:i])
+            start = i + 1
+    parts.append(args[start:])
+    return parts
+
+
+def check_fields(config: Any) -> None:
+    """Raise :class:`ConfigError` naming the field and value when a dataclass field of
+    ``config`` does not match its annotation: floats must be finite real numbers (ints are
+    fine, bools and strings are not), ints integers (numpy ints too; ``10.5`` and ``True`` are
+    not), bools bools, strings strings, tuples of those element by element."""
+    owner = type(config).__name__
+    for f in fields(config):
+        kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", "")
+        _check_value(kind, getattr(config, f.name), f"{owner}.{f.name}")
+
+
+def _tuples(value: Any) -> Any:
+    """Lists (as JSON gives them) -> tuples, recursively, for the tuple fields of a frozen
+    config."""
+    if isinstance(value, list):
+        return tuple(_tuples(v) for v in value)
+    return value
+
+
+def as_config(cls: type, value: Any, where: str) -> Any:
+    """``value`` as a ``cls`` dataclass: an instance is kept, a dict builds one (unknown keys
+    are a clear error), anything else is refused. The fields are then checked
+    (:func:`check_fields`)."""
+    if isinstance(value, Mapping):
+        names = {f.name for f in fields(cls)}
+        unknown = set(value) - names
+        if unknown:
+            raise ConfigError(f"{where}: unknown {cls.__name__} field(s) "
+                              f"{choices(map(str, unknown))}; valid: {choices(names)}")
+        kinds = {f.name: str(f.type) for f in fields(cls)}
+        kwargs = {k: _tuples(v) if kinds[k].startswith("tuple") else v for k, v in value.items()}
+        for k, v in kwargs.items():  # before the class's own checks, which assume the types
+            _check_value(kinds[k], v, f"{where}.{k}")
+        try:
+            value = cls(**kwargs)
+        except (TypeError, ValueError) as exc:
+            if isinstance(exc, ConfigError):
+                raise
+            raise ConfigError(f"{where}: {cls.__name__}({value!r}) failed: {exc}") from None
+    if not isinstance(value, cls):
+        raise ConfigError(f"{where} must be a {cls.__name__} or a dict of its fields, got "
+                          f"{type(value).__name__} {value!r}")
+    check_fields(value)
+    return value
+
+
+#: The nested configs of :class:`EnvConfig`: field -> (module, class), imported only when set.
+NESTED_CONFIGS: dict[str, tuple[str, str]] = {
+    "scene": ("hrc_env.scene", "SceneConfig"),
+    "task": ("hrc_env.task", "TaskConfig"),
+    "planner": ("hrc_env.planner", "PlannerConfig"),
+    "detector": ("hrc_env.safety.detector", "DetectorConfig"),
+    "shield": ("hrc_env.safety.shield", "ShieldConfig"),
+    "ssm": ("hrc_env.safety.ssm", "SSMConfig"),
+}
+
+
 @dataclass
 class RewardConfig:
     """Reward and cost terms. The reward is ``progress - time_penalty - cost_weight * cost``."""
@@ -63,6 +181,12 @@ class RewardConfig:
     contact with a stopped robot; the operator walking into the parked arm is then free, which
     keeps a learner's cost to what its speed choices can change). ``cost_contact`` and
     ``cost_near`` in ``info`` stay the raw indicators."""
+
+    def __post_init__(self) -> None:
+        check_fields(self)  # finite real weights: a NaN would make every reward NaN
+        for name in ("near_contact_distance", "near_contact_cost"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"RewardConfig.{name} must be >= 0, got {getattr(self, name)!r}")
 
 
 @dataclass
@@ -90,9 +214,12 @@ class EnvConfig:
     protective_stop_s: float = 1.0
     """After a contact the robot halts this long before resuming (CHICO: 1 s)."""
     workcell: Workcell = field(default_factory=Workcell)
+    """The cell's geometry (a :class:`Workcell` or a dict of its fields)."""
     reward: RewardConfig = field(default_factory=RewardConfig)
+    """Reward and cost terms (a :class:`RewardConfig` or a dict of its fields)."""
     scene: Any = None
-    """:class:`hrc_env.scene.SceneConfig` or None for its defaults."""
+    """:class:`hrc_env.scene.SceneConfig` (or a dict of its fields), None for its defaults.
+    The same holds for the five nested configs below."""
     task: Any = None
     """:class:`hrc_env.task.TaskConfig` or None for its defaults."""
     planner: Any = None
@@ -105,6 +232,20 @@ class EnvConfig:
     """:class:`hrc_env.safety.ssm.SSMConfig` or None for its defaults."""
 
     def __post_init__(self) -> None:
+        """Check every field's type, finiteness and range; dicts for ``workcell``, ``reward``
+        and the nested configs are turned into their dataclasses."""
+        check_fields(self)
+        for name in ("substeps", "history", "horizon"):  # numpy ints -> int
+            setattr(self, name, int(getattr(self, name)))
+        for name in ("frame_dt", "protective_stop_s"):
+            setattr(self, name, float(getattr(self, name)))
+        self.workcell = as_config(Workcell, self.workcell, "EnvConfig.workcell")
+        self.reward = as_config(RewardConfig, self.reward, "EnvConfig.reward")
+        for name, (module, cls_name) in NESTED_CONFIGS.items():
+            value = getattr(self, name)
+            if value is not None:
+                cls = getattr(importlib.import_module(module), cls_name)
+                setattr(self, name, as_config(cls, value, f"EnvConfig.{name}"))
         if self.safety not in SAFETY_MODES:
             raise ConfigError(
                 f"unknown safety mode {self.safety!r}; valid: {choices(SAFETY_MODES)}"
@@ -113,19 +254,20 @@ class EnvConfig:
             check_forecaster_name(self.forecaster)
         if not isinstance(self.forecaster, str) and not hasattr(self.forecaster, "predict"):
             raise ConfigError("forecaster must be a name or an object with a predict(past) method")
-        if not (isinstance(self.substeps, int) and self.substeps >= 1):
+        if self.substeps < 1:
             raise ConfigError(f"substeps must be a positive integer, got {self.substeps!r}")
-        if not (np.isfinite(self.frame_dt) and self.frame_dt > 0):
+        if self.frame_dt <= 0:
             raise ConfigError(f"frame_dt must be a positive number, got {self.frame_dt!r}")
         if self.frame_dt / self.substeps > 0.002 + 1e-12:
             raise ConfigError(
                 f"physics must run at >= 500 Hz: frame_dt / substeps = "
                 f"{self.frame_dt / self.substeps:.4f} s; raise substeps"
             )
-        if not (np.isfinite(self.protective_stop_s) and self.protective_stop_s >= 0):
+        if self.protective_stop_s < 0:
             raise ConfigError(f"protective_stop_s must be >= 0, got {self.protective_stop_s!r}")
         if self.history < 2 or self.horizon < 1:
-            raise ConfigError("history must be >= 2 and horizon >= 1 frames")
+            raise ConfigError(f"history must be >= 2 and horizon >= 1 frames, got history="
+                              f"{self.history}, horizon={self.horizon}")
         self.motion = _as_motion_list(self.motion)
 
     @classmethod
