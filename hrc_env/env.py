@@ -7,6 +7,7 @@ together and speaks Gymnasium.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -15,7 +16,7 @@ from gymnasium import spaces
 
 from hrc_env import motion as motion_sources
 from hrc_env.config import EnvConfig
-from hrc_env.errors import MotionError
+from hrc_env.errors import ActionError, MotionError
 from hrc_env.geometry import min_capsule_distance
 from hrc_env.profiling import StageClock
 from hrc_env.robot import JOINT_RANGE, MAX_VELOCITY, Iiwa14
@@ -51,8 +52,10 @@ class ChicoHRCEnv(gym.Env):
     |---|---|---|---|---|
     | 0 | speed command for the cycle: -1 = jerk-limited stop, 1 = full speed; linear between (speed scale ``(a + 1) / 2`` of the nominal velocity limits) | -1 | 1 | - |
 
-    Out-of-range actions are clipped; a NaN action is treated as a stop and flagged in
-    ``info["invalid_action"]``.
+    Out-of-range actions are clipped; a NaN (or infinite) action is treated as a stop and
+    flagged in ``info["invalid_action"]``. An action that is not one real number (a string, a
+    complex number, a bool, an object, several values) raises
+    :class:`~hrc_env.errors.ActionError` (a ``ValueError``).
 
     ## Observation Space
     ``Box(low, high, (n,), float32)`` with physical bounds: n = 469 for ``safety="none"``/``"ssm"`` and 1596 for
@@ -114,7 +117,7 @@ class ChicoHRCEnv(gym.Env):
     | safety_mode | shield's mode this step: "nominal", "slow" or "stop" |
     | reward_progress, reward_time, reward_cost | the reward terms |
     | planner_status | "ok" or the ruckig error the planner fell back from |
-    | invalid_action | True if the action was NaN |
+    | invalid_action | True if the action was NaN or infinite (the robot then stops) |
     | motion | spec of the operator motion, frame | its current frame index |
 
     ## Arguments
@@ -412,14 +415,40 @@ def _too_short(motion, history: int) -> MotionError:
     )
 
 
+#: numpy dtype kinds that are real numbers: float, signed and unsigned int (not bool, complex,
+#: strings or objects).
+_REAL_KINDS = frozenset("fiu")
+
+
 def _speed_from_action(action) -> tuple[float, bool]:
-    """Map an action in [-1, 1] to a speed scale in [0, 1]; NaN means stop."""
-    a = np.asarray(action, dtype=np.float64).reshape(-1)
-    if a.size != 1:
-        raise ValueError(f"action must have shape (1,), got {np.shape(action)}")
-    if not np.isfinite(a[0]):
+    """Map an action in [-1, 1] to a speed scale in [0, 1]; NaN (or inf) means stop.
+
+    Raises:
+        ActionError: the action is not one real number (strings, complex numbers, bools,
+            objects or more than one value are refused rather than coerced).
+    """
+    if type(action) is not np.ndarray:  # the fast path is a float array (what SB3 sends)
+        if type(action) is float or type(action) is int:
+            action = np.float64(action)
+        try:
+            action = np.asarray(action)
+        except Exception as err:  # noqa: BLE001 - an arbitrary object the user passed
+            raise ActionError(f"action must be one real number, got {type(action).__name__}: "
+                              f"{err}") from None
+    if action.dtype.kind not in _REAL_KINDS:
+        raise ActionError(f"action must be a real number, got dtype {action.dtype} "
+                          f"({_short_repr(action)})")
+    if action.size != 1:
+        raise ActionError(f"action must have shape (1,), got {action.shape}")
+    value = float(action.item())
+    if not math.isfinite(value):
         return 0.0, True
-    return float(np.clip((a[0] + 1.0) / 2.0, 0.0, 1.0)), False
+    return min(max((value + 1.0) / 2.0, 0.0), 1.0), False
+
+
+def _short_repr(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _make_safety(cfg: EnvConfig, robot: Iiwa14):

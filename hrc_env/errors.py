@@ -23,6 +23,11 @@ class PlannerError(HRCError, RuntimeError):
     """The trajectory generator rejected an input (the env turns this into a safe stop)."""
 
 
+class ActionError(HRCError, ValueError):
+    """An env action is not one real number (a string, a complex number, an object, a wrong
+    shape); NaN is not an error: it stops the robot and is flagged in ``info``."""
+
+
 class ForecastError(HRCError, ValueError):
     """A forecaster returned output of the wrong shape or with non-finite values."""
 

@@ -90,3 +90,39 @@ def test_a_motion_at_another_frame_rate_plays_at_its_recorded_speed(fps, invalid
     # An invalid source frame invalidates the env frames interpolated from it, and only those.
     assert np.flatnonzero(~env.motion.valid[:, 3]).tolist() == invalid_after
     assert env.motion.metadata["resampled_from_fps"] == fps
+
+
+@pytest.mark.parametrize(("action", "words"), [
+    ("0.5", ["real number", "<U3"]),
+    (np.array(["0.5"]), ["real number", "<U3"]),
+    (1 + 2j, ["real number", "complex"]),
+    (np.array([0.5 + 0j]), ["real number", "complex"]),
+    (object(), ["real number", "object"]),
+    ([None], ["real number", "object"]),
+    (np.array([True]), ["real number", "bool"]),
+    (np.zeros(2, np.float32), ["shape (1,)", "(2,)"]),
+    (np.zeros((1, 2)), ["shape (1,)", "(1, 2)"]),
+])
+def test_actions_that_are_not_one_real_number_are_refused(action, words):
+    from hrc_env.errors import ActionError, HRCError
+
+    env = ChicoHRCEnv(motion=FAST)
+    env.reset(seed=0)
+    with pytest.raises(ActionError) as err:
+        env.step(action)
+    assert isinstance(err.value, HRCError) and isinstance(err.value, ValueError)
+    for w in words:
+        assert w in str(err.value), (w, str(err.value))
+
+
+@pytest.mark.parametrize(("action", "speed", "invalid"), [
+    (np.array([1.0], np.float32), 1.0, False), (0.0, 0.5, False), ([-1], 0.0, False),
+    (np.int64(3), 1.0, False), (np.array([[0.5]]), 0.75, False),
+    (float("nan"), 0.0, True), (np.array([-np.inf]), 0.0, True),
+])
+def test_real_actions_map_to_speed_and_nan_stops(action, speed, invalid):
+    env = ChicoHRCEnv(motion=FAST)
+    env.reset(seed=0)
+    *_, info = env.step(action)
+    assert info["speed_command"] == pytest.approx(speed)
+    assert info["invalid_action"] is invalid
