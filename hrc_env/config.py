@@ -270,6 +270,12 @@ class EnvConfig:
                               f"{self.history}, horizon={self.horizon}")
         self.motion = _as_motion_list(self.motion)
 
+    @property
+    def min_motion_frames(self) -> int:
+        """Frames (at the env's rate) a motion needs: the history and one step; the env refuses
+        shorter motions and ``chico-hrc data inspect`` flags them."""
+        return self.history + 1
+
     @classmethod
     def from_kwargs(cls, **kwargs: Any) -> "EnvConfig":
         """Build from ``gym.make`` keyword arguments; unknown names are a clear error."""

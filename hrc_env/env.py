@@ -200,7 +200,7 @@ class ChicoHRCEnv(gym.Env):
         # One env step is one frame: a motion at another rate is resampled to the env's.
         motion = self._draw_motion(options.get("motion"))
         self.motion = motion.resampled(1.0 / self.config.frame_dt)
-        if self.motion.num_frames < self.config.history + 1:
+        if self.motion.num_frames < self.config.min_motion_frames:
             raise _too_short(self.motion, self.config.history)
         self._t = self.config.history - 1
         self.program.reset()

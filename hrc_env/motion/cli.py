@@ -13,7 +13,8 @@ def register(groups) -> None:
         help="validate motion files and print frames, coverage, bone lengths, wrist speeds",
         description="Load every motion PATH names (a .pkl/.bvh/.csv file, a CHICO root, a "
                     "folder, a glob or a spec such as chico:ROOT/S02/hammer) and summarise it. "
-                    "Exits 1 if any file fails to load.",
+                    "Exits 1 if any file fails to load or holds an implausible body (bones, "
+                    "size or speeds outside human ranges) or a clip too short for the env.",
     )
     parser.add_argument("path", help="file, folder, glob or motion spec")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead")
@@ -44,9 +45,14 @@ def format_report(report) -> str:
     r = report.wrist_to_robot_base
     lines.append("  wrist to robot base m " + ("-" if r is None else
                                               f"min {r.min:.2f} p5 {r.p5:.2f} p50 {r.p50:.2f}"))
+    from hrc_env.motion.inspect import SPEED_WINDOW_S
+
+    lines.append(f"  body extent m {_fmt(report.body_extent, '.2f')}; fastest joint over "
+                 f"{SPEED_WINDOW_S:g} s m/s {_fmt(report.max_sustained_speed, '.2f')}")
     if report.synthetic_joints or report.long_gaps:
         lines.append(f"  synthetic joints {', '.join(report.synthetic_joints) or '-'}; "
                      f"long gaps {report.long_gaps}")
+    lines += [f"  ERROR {p}" for p in report.problems]
     return "\n".join(lines)
 
 
@@ -62,5 +68,5 @@ def inspect_command(args: argparse.Namespace) -> int:
         for spec, message in result.errors:
             print(f"{spec}\n  ERROR {message}")
         print(f"{len(result.reports)} motions, {result.total_duration:.1f} s, "
-              f"{len(result.errors)} errors")
+              f"{result.error_count} errors")
     return 0 if result.ok else 1

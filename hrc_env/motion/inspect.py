@@ -7,6 +7,12 @@ skeleton, so a large spread flags a bad mapping or tracking), and wrist speed pe
 (plausible human hands stay under about 3 m/s), and how close the wrists come to the workcell's
 robot base (where the placement put the operator relative to the robot). Files that fail to
 load are listed with their error instead of stopping the run.
+
+Each motion is also checked for plausibility (:func:`plausibility_problems`); a problem counts
+as an error, like a file that fails to load: a bone longer than :data:`MAX_BONE_LENGTH`, a body
+larger than :data:`MAX_BODY_EXTENT` or smaller than :data:`MIN_BODY_EXTENT` (wrong units), a
+joint faster than :data:`MAX_SUSTAINED_SPEED` over :data:`SPEED_WINDOW_S`, or a clip shorter
+than the env accepts (``EnvConfig().min_motion_frames``).
 """
 
 from __future__ import annotations
@@ -27,6 +33,29 @@ from hrc_env.workcell import DEFAULT_WORKCELL, Workcell
 WRIST_JOINTS: tuple[str, ...] = ("r_wrist", "l_wrist")
 SPEED_PERCENTILES = (50.0, 99.0)
 REACH_PERCENTILES = (5.0, 50.0)
+
+# Plausibility limits of a human body (metres, seconds). They sit well outside what the recorded
+# data shows and far inside what a wrong unit or a broken mapping produces (mm read as m: x1000).
+# Measured on the 52 clips of ../shared/motion (CMU BVH, Vicon CSV) and the procedural actions:
+# longest mean bone 0.46 m (0.53 m in a single frame), body extent (median per clip)
+# 0.72-1.54 m, fastest joint over 0.2 s 5.0 m/s (a stepping ankle in CMU 62_13; 7.6 m/s frame
+# to frame, a Vicon
+# tracking jump), shortest clip 118 frames.
+#: Longest mean bone length: the longest CHICO bone is the thigh or the spine segment (about
+#: 0.45-0.5 m for a tall adult; the data's longest is about 0.5 m).
+MAX_BONE_LENGTH = 0.7
+#: Largest body extent (median over frames of the largest distance between two valid joints:
+#: head to ankle, or ankle to a raised wrist); a 2.1 m person reaching up spans about 2.4 m.
+MAX_BODY_EXTENT = 2.5
+#: Smallest body extent: even the upper body alone (head to hip, shoulder to shoulder) spans
+#: more than 0.3 m; a body read in the wrong unit (m as mm) spans millimetres.
+MIN_BODY_EXTENT = 0.3
+#: Fastest joint speed sustained over SPEED_WINDOW_S (m/s): a fast punch or throw peaks at
+#: around 10 m/s at the hand for a few tens of ms; averaged over 0.2 s it stays well below.
+MAX_SUSTAINED_SPEED = 10.0
+#: Window over which MAX_SUSTAINED_SPEED is measured (s): a one-frame tracking jump that
+#: returns does not count, a body that really moves that fast does.
+SPEED_WINDOW_S = 0.2
 
 
 @dataclass(frozen=True)
@@ -78,6 +107,12 @@ class MotionReport:
     long_gaps: int
     has_robot: bool
     load_seconds: float | None
+    body_extent: float | None = None
+    """Median over frames of the largest distance between two valid joints (m)."""
+    max_sustained_speed: float | None = None
+    """Fastest joint displacement over SPEED_WINDOW_S, divided by it (m/s)."""
+    problems: tuple[str, ...] = ()
+    """Why the motion is implausible or unusable in the env (empty when it is fine)."""
 
     @property
     def max_bone_relative_std(self) -> float | None:
@@ -101,8 +136,18 @@ class InspectResult:
     """(spec, error message) of each motion that failed to load."""
 
     @property
+    def implausible(self) -> tuple[MotionReport, ...]:
+        """The loaded motions with plausibility problems."""
+        return tuple(r for r in self.reports if r.problems)
+
+    @property
+    def error_count(self) -> int:
+        """Files that failed to load plus motions with problems."""
+        return len(self.errors) + len(self.implausible)
+
+    @property
     def ok(self) -> bool:
-        return not self.errors
+        return self.error_count == 0
 
     @property
     def total_duration(self) -> float:
@@ -114,6 +159,7 @@ class InspectResult:
             "ok": self.ok,
             "motions": len(self.reports),
             "total_duration": self.total_duration,
+            "error_count": self.error_count,
             "reports": [r.as_dict() for r in self.reports],
             "errors": [{"spec": s, "error": e} for s, e in self.errors],
         }
@@ -146,6 +192,56 @@ def joint_speeds(motion: Motion, joints: tuple[str, ...] = WRIST_JOINTS) -> np.n
     return speed[ok]
 
 
+def sustained_speeds(motion: Motion, window_s: float = SPEED_WINDOW_S) -> np.ndarray:
+    """Speeds (m/s) of every joint over ``window_s`` (displacement between frames ``t`` and
+    ``t + k``, both valid, divided by ``k / fps``), flattened; empty for shorter clips."""
+    k = max(1, int(round(window_s * motion.fps)))
+    if motion.num_frames <= k:
+        return np.zeros(0)
+    pos, valid = motion.positions, motion.valid
+    speed = np.linalg.norm(pos[k:] - pos[:-k], axis=-1) * (motion.fps / k)
+    return speed[valid[k:] & valid[:-k]]
+
+
+def body_extents(motion: Motion) -> np.ndarray:
+    """``(T,)`` largest distance between two valid joints in each frame (m; 0 with fewer than
+    two valid joints)."""
+    pos = motion.positions
+    gaps = np.linalg.norm(pos[:, :, None] - pos[:, None, :], axis=-1)  # (T, J, J)
+    both = motion.valid[:, :, None] & motion.valid[:, None, :]
+    return np.where(both, gaps, 0.0).max(axis=(1, 2))
+
+
+def env_min_frames() -> tuple[int, float]:
+    """The shortest motion the env with default settings accepts: (frames, at fps)."""
+    from hrc_env.config import EnvConfig
+
+    cfg = EnvConfig()
+    return cfg.min_motion_frames, 1.0 / cfg.frame_dt
+
+
+def plausibility_problems(motion: Motion, bones: tuple[BoneStats, ...], extent: float | None,
+                          speed: float | None) -> tuple[str, ...]:
+    """Reasons a motion is not a plausible human body, or too short for the env."""
+    problems = []
+    long = [b for b in bones if b.mean is not None and b.mean > MAX_BONE_LENGTH]
+    if long:
+        worst = max(long, key=lambda b: b.mean)
+        problems.append(f"{len(long)} bones longer than {MAX_BONE_LENGTH} m (longest "
+                        f"{worst.name} {worst.mean:.4g} m): coordinates not in metres?")
+    if extent is not None and not MIN_BODY_EXTENT <= extent <= MAX_BODY_EXTENT:
+        problems.append(f"body extent {extent:.4g} m outside {MIN_BODY_EXTENT}-"
+                        f"{MAX_BODY_EXTENT} m: coordinates not in metres?")
+    if speed is not None and speed > MAX_SUSTAINED_SPEED:
+        problems.append(f"a joint moves at {speed:.4g} m/s over {SPEED_WINDOW_S} s (limit "
+                        f"{MAX_SUSTAINED_SPEED} m/s): wrong frame rate or tracking jumps?")
+    need, env_fps = env_min_frames()
+    frames = motion.resampled(env_fps).num_frames
+    if frames < need:
+        problems.append(f"{frames} frames at {env_fps:g} fps; the env needs at least {need}")
+    return tuple(problems)
+
+
 def wrist_reach(motion: Motion, workcell: Workcell = DEFAULT_WORKCELL) -> ReachStats | None:
     """How close the valid wrists come to ``workcell.robot_base``."""
     idx = [JOINT_INDEX[j] for j in WRIST_JOINTS]
@@ -168,6 +264,11 @@ def inspect_motion(motion: Motion, load_seconds: float | None = None,
     meta = motion.metadata
     gaps = meta.get("gaps") or {}
     coverage = motion.valid.mean(axis=0)
+    bones = _bone_stats(motion)
+    extents = body_extents(motion)[motion.valid.sum(axis=1) >= 2]
+    extent = float(np.median(extents)) if extents.size else None
+    sustained = sustained_speeds(motion)
+    fastest = float(sustained.max()) if sustained.size else None
     return MotionReport(
         spec=motion.source,
         frames=motion.num_frames,
@@ -175,13 +276,16 @@ def inspect_motion(motion: Motion, load_seconds: float | None = None,
         fps=float(motion.fps),
         source_fps=meta.get("source_fps"),
         joint_coverage={n: float(c) for n, c in zip(JOINT_NAMES, coverage, strict=True)},
-        bones=_bone_stats(motion),
+        bones=bones,
         wrist_speed=wrist,
         wrist_to_robot_base=wrist_reach(motion, workcell),
         synthetic_joints=tuple(meta.get("synthetic_joints", ())),
         long_gaps=len(gaps.get("long_gaps", ())),
         has_robot=motion.robot_points is not None,
         load_seconds=load_seconds,
+        body_extent=extent,
+        max_sustained_speed=fastest,
+        problems=plausibility_problems(motion, bones, extent, fastest),
     )
 
 
