@@ -39,8 +39,7 @@ REACH_PERCENTILES = (5.0, 50.0)
 # Measured on the 52 clips of ../shared/motion (CMU BVH, Vicon CSV) and the procedural actions:
 # longest mean bone 0.46 m (0.53 m in a single frame), body extent (median per clip)
 # 0.72-1.54 m, fastest joint over 0.2 s 5.0 m/s (a stepping ankle in CMU 62_13; 7.6 m/s frame
-# to frame, a Vicon
-# tracking jump), shortest clip 118 frames.
+# to frame, a Vicon tracking jump), shortest clip 118 frames.
 #: Longest mean bone length: the longest CHICO bone is the thigh or the spine segment (about
 #: 0.45-0.5 m for a tall adult; the data's longest is about 0.5 m).
 MAX_BONE_LENGTH = 0.7
