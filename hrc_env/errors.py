@@ -32,6 +32,10 @@ class ForecastError(HRCError, ValueError):
     """A forecaster returned output of the wrong shape or with non-finite values."""
 
 
+class RenderError(HRCError, RuntimeError):
+    """No OpenGL backend can render (headless, without a working EGL or OSMesa)."""
+
+
 def choices(options) -> str:
     """Format a collection of valid options for an error message."""
     return ", ".join(repr(o) for o in sorted(options))

@@ -32,6 +32,7 @@ import mujoco
 import numpy as np
 
 from hrc_env.errors import ConfigError, MotionError, choices
+from hrc_env.gl import ensure_gl_backend
 from hrc_env.robot import (
     HOME_Q,
     JOINT_NAMES,
@@ -565,6 +566,7 @@ class Scene:
             current = self._renderer
             if current is None or (current.height, current.width) != (height, width):
                 self.close()
+                ensure_gl_backend()  # headless without MUJOCO_GL: EGL, else OSMesa
                 self._renderer = mujoco.Renderer(self.model, height, width)
             renderer = self._renderer
         self.update_kinematics()

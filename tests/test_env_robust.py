@@ -126,3 +126,75 @@ def test_real_actions_map_to_speed_and_nan_stops(action, speed, invalid):
     *_, info = env.step(action)
     assert info["speed_command"] == pytest.approx(speed)
     assert info["invalid_action"] is invalid
+
+
+# ---------------------------------------------------------------------- headless rendering
+def _headless_env() -> dict:
+    import os
+
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY", "PYOPENGL_PLATFORM")}
+    return env
+
+
+def test_render_works_headless_without_mujoco_gl():
+    import subprocess
+    import sys
+
+    code = (
+        "import mujoco, gymnasium as gym, hrc_env, os\n"  # mujoco imported first, on purpose
+        f"env = gym.make('CHICO-HRC-v0', motion='{FAST}', render_mode='rgb_array',\n"
+        "               scene={'render_width': 64, 'render_height': 48})\n"
+        "env.reset(seed=0)\n"
+        "frame = env.render()\n"
+        "print(frame.shape, frame.dtype, int(frame.std() > 0), os.environ['MUJOCO_GL'])\n")
+    out = subprocess.run([sys.executable, "-c", code], env=_headless_env(), capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    shape, dtype, varied, backend = out.stdout.strip().splitlines()[-1].rsplit(" ", 3)
+    assert (shape, dtype, varied) == ("(48, 64, 3)", "uint8", "1")
+    assert backend in ("egl", "osmesa")
+    assert out.stderr.count(f"rendering with MUJOCO_GL={backend}") == 1
+
+
+@pytest.fixture
+def gl(monkeypatch):
+    """hrc_env.gl with its decision reset, no display, no MUJOCO_GL, and the backends it
+    switches to recorded in ``gl_used`` instead of switched to."""
+    from hrc_env import gl
+
+    monkeypatch.setattr(gl, "_choice", gl._UNDECIDED)
+    for name in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY"):
+        monkeypatch.delenv(name, raising=False)
+    used: list[str] = []
+    monkeypatch.setattr(gl, "use_backend", used.append)
+    return gl, used
+
+
+def test_a_users_mujoco_gl_or_display_is_left_alone(gl, monkeypatch):
+    gl, used = gl
+    tried: list[str] = []
+    monkeypatch.setattr(gl, "backend_works", lambda b: tried.append(b) or True)
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    assert gl.ensure_gl_backend() is None
+    monkeypatch.setattr(gl, "_choice", gl._UNDECIDED)
+    monkeypatch.delenv("MUJOCO_GL")
+    monkeypatch.setenv("DISPLAY", ":0")
+    assert gl.ensure_gl_backend() is None
+    assert tried == [] and used == []
+
+
+def test_egl_first_then_osmesa_then_a_clear_error(gl, monkeypatch):
+    from hrc_env.errors import RenderError
+
+    gl, used = gl
+    tried: list[str] = []
+    monkeypatch.setattr(gl, "backend_works", lambda b: tried.append(b) or b == "osmesa")
+    with pytest.warns(UserWarning, match="rendering with MUJOCO_GL=osmesa"):
+        assert gl.ensure_gl_backend() == "osmesa"
+    assert tried == ["egl", "osmesa"] and used == ["osmesa"]
+    assert gl.ensure_gl_backend() == "osmesa" and len(tried) == 2  # decided once
+    monkeypatch.setattr(gl, "_choice", gl._UNDECIDED)
+    monkeypatch.setattr(gl, "backend_works", lambda b: False)
+    with pytest.raises(RenderError, match="no display.*egl, osmesa.*MUJOCO_GL"):
+        gl.ensure_gl_backend()
