@@ -371,6 +371,17 @@ class FastForecaster(BodyFrameForecaster):
         self._world = onnx_session(folded, threads, world=True) if backend == "onnx" else None
         self._body = None  # body-frame session, built on first predict_body
 
+    def __getstate__(self) -> dict:
+        # ONNX Runtime sessions do not pickle: they are rebuilt from the folded model.
+        state = self.__dict__.copy()
+        state["_world"] = state["_body"] = None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if self.backend == "onnx":
+            self._world = onnx_session(self.folded, self.threads, world=True)
+
     def predict(self, past) -> np.ndarray:
         """``(B, T_in, V, 3)`` observed world poses (m) -> ``(B, T_out, V, 3)`` forecast (m)."""
         if self._world is None:

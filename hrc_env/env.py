@@ -158,6 +158,12 @@ class ChicoHRCEnv(gym.Env):
         self._motion_cache: dict[str, motion_sources.Motion] = {}
         self.motion: motion_sources.Motion | None = None
 
+    def __getstate__(self) -> dict:
+        # Pickling and deep copies carry the whole simulation state; the viewer window stays.
+        state = self.__dict__.copy()
+        state["_viewer"] = None
+        return state
+
     # ------------------------------------------------------------------ spaces
     def _build_spaces(self) -> None:
         cfg = self.config

@@ -21,11 +21,16 @@ Every ruckig call is checked. A failure (``RuckigError``, or a result other than
 falls back to a stop with the protective limits, or, if even that fails, to holding the current
 position at zero velocity; it is recorded in :attr:`Planner.status`, and the planner stays stopped
 until the next command change. No exception leaves :meth:`advance` or :meth:`preview`.
+
+A planner pickles and deep-copies (with an env mid-episode): ruckig's objects do not, so each
+trajectory keeps the inputs it was computed from and is recomputed on unpickling (ruckig is
+deterministic: the copy follows exactly the same timeline).
 """
 
 from __future__ import annotations
 
 import enum
+import functools
 import math
 import re
 from collections.abc import Sequence
@@ -201,6 +206,29 @@ class PlannerStatus:
     """Seconds of protective hold still to run after standstill (0 when none)."""
 
 
+class _Trajectory(ruckig.Trajectory):
+    """A ruckig trajectory that remembers its inputs (``recipe``: planner config, kind, state,
+    target, speed scale), so that pickling and deep copies recompute it instead of failing."""
+
+    recipe: tuple
+
+    def __reduce__(self):
+        return _rebuild_trajectory, self.recipe
+
+
+@functools.lru_cache(maxsize=8)
+def _solver(config: "PlannerConfig") -> "Planner":
+    """A scratch planner for recomputing trajectories of ``config`` (unpickling only)."""
+    return Planner(config)
+
+
+def _rebuild_trajectory(config, kind, state, target, scale) -> _Trajectory:
+    traj = _solver(config)._solve(kind, state, target, scale)
+    if isinstance(traj, str):  # cannot happen for inputs that solved before
+        raise PlannerError(f"cannot recompute a pickled trajectory: {traj}")
+    return traj
+
+
 @dataclass
 class _Cursor:
     """Where a timeline stands: the executed one, or a copy walked ahead by preview()."""
@@ -243,15 +271,31 @@ class Planner:
         self._dt = cfg.control_period
         self._range = np.asarray(cfg.joint_range)
         self._nominal_v = cfg.nominal_velocity
-        self._otg = ruckig.Ruckig(N_JOINTS)
-        self._inp_goal = self._input(ruckig.ControlInterface.Position, ruckig.Synchronization.Time,
-                                     cfg.max_acceleration, cfg.max_jerk)
-        self._inp_stop = self._input(ruckig.ControlInterface.Velocity, ruckig.Synchronization.Time,
-                                     cfg.max_acceleration, cfg.max_jerk)
-        self._inp_pstop = self._input(ruckig.ControlInterface.Velocity, ruckig.Synchronization.No,
-                                      cfg.stop_acceleration, cfg.stop_jerk)
+        self._make_solvers()
         self._cache: dict[tuple, ruckig.Trajectory | str] = {}
         self.reset(np.zeros(N_JOINTS) if q0 is None else q0)
+
+    def _make_solvers(self) -> None:
+        """The ruckig generator and one input per trajectory kind (not picklable: rebuilt)."""
+        cfg = self.config
+        self._otg = ruckig.Ruckig(N_JOINTS)
+        self._inputs = {
+            "goal": self._input(ruckig.ControlInterface.Position, ruckig.Synchronization.Time,
+                                cfg.max_acceleration, cfg.max_jerk),
+            "stop": self._input(ruckig.ControlInterface.Velocity, ruckig.Synchronization.Time,
+                                cfg.max_acceleration, cfg.max_jerk),
+            "pstop": self._input(ruckig.ControlInterface.Velocity, ruckig.Synchronization.No,
+                                 cfg.stop_acceleration, cfg.stop_jerk),
+        }
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        del state["_otg"], state["_inputs"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._make_solvers()
 
     def _input(self, interface, sync, acc, jerk) -> ruckig.InputParameter:
         inp = ruckig.InputParameter(N_JOINTS)
@@ -515,9 +559,26 @@ class Planner:
             return c.traj.at_time(c.t)
         return c.q, _ZERO, _ZERO
 
-    def _calculate(self, c: _Cursor, inp: ruckig.InputParameter) -> ruckig.Trajectory | str:
-        """Run ruckig; return the trajectory, or a message saying why it failed."""
-        traj = ruckig.Trajectory(N_JOINTS)
+    def _calculate(self, c: _Cursor, kind: str, state, target=None,
+                   scale: float = 1.0) -> ruckig.Trajectory | str:
+        """:meth:`_solve`, counting the replans of cursor ``c``."""
+        traj = self._solve(kind, state, target, scale)
+        if not isinstance(traj, str):
+            c.replans += 1
+        return traj
+
+    def _solve(self, kind: str, state, target=None, scale: float = 1.0) -> _Trajectory | str:
+        """Run ruckig from ``state`` (q, qd, qdd): to rest at ``target`` with the velocity
+        limits scaled by ``scale`` (kind "goal"), or to zero velocity with the nominal ("stop")
+        or protective ("pstop") limits. Returns the trajectory, or a message saying why it
+        failed."""
+        inp = self._inputs[kind]
+        inp.current_position, inp.current_velocity, inp.current_acceleration = state
+        if kind == "goal":
+            inp.target_position = target
+            inp.max_velocity = (scale * self._nominal_v).tolist()
+        traj = _Trajectory(N_JOINTS)
+        traj.recipe = (self.config, kind, state, target, scale)
         try:
             result = self._otg.calculate(inp, traj)
         except ruckig.RuckigError as err:
@@ -530,7 +591,6 @@ class Planner:
             return f"ruckig: result {value} ({_RESULT_NAMES.get(value, 'unknown')})"
         if result != ruckig.Result.Working or not math.isfinite(traj.duration):
             return f"ruckig: calculate returned {result}, duration {traj.duration}"
-        c.replans += 1
         return traj
 
     def _plan_goal(self, c: _Cursor, state, goal: Goal, scale: float,
@@ -540,11 +600,7 @@ class Planner:
         key = (tuple(state[0]), goal.q, scale)
         if at_rest and key in self._cache:
             return self._cache[key]
-        inp = self._inp_goal
-        inp.current_position, inp.current_velocity, inp.current_acceleration = state
-        inp.target_position = goal.q
-        inp.max_velocity = (scale * self._nominal_v).tolist()
-        traj = self._calculate(c, inp)
+        traj = self._calculate(c, "goal", state, goal.q, scale)
         if at_rest:
             if len(self._cache) >= self._CACHE_SIZE:
                 self._cache.clear()
@@ -553,9 +609,7 @@ class Planner:
 
     def _stop(self, c: _Cursor, state, protective: bool) -> None:
         """Plan a jerk-limited stop from the moving ``state`` (protective: fastest per joint)."""
-        inp = self._inp_pstop if protective else self._inp_stop
-        inp.current_position, inp.current_velocity, inp.current_acceleration = state
-        traj = self._calculate(c, inp)
+        traj = self._calculate(c, "pstop" if protective else "stop", state)
         if isinstance(traj, str):
             self._fault(c, state, traj, moving=True)
         else:
@@ -570,9 +624,7 @@ class Planner:
         c.traj, c.t, c.kind = None, 0.0, ""
         c.q = tuple(float(v) for v in state[0])
         if moving:
-            inp = self._inp_pstop
-            inp.current_position, inp.current_velocity, inp.current_acceleration = state
-            traj = self._calculate(c, inp)
+            traj = self._calculate(c, "pstop", state)
             if isinstance(traj, str):
                 c.errors += 1
                 c.last_error = f"{message}; fallback stop failed too, holding: {traj}"

@@ -210,13 +210,19 @@ class Scene:
                     " or use meshes='primitives'"
                 )
         self.uses_meshes = mesh_dir is not None
-        self.spec = self._build_spec(mesh_dir)
-        self.model = self.spec.compile()
+        # The spec is not kept: an MjSpec does not pickle, and the compiled model is all the
+        # scene needs (so a Scene, and an env, can be pickled and deep-copied).
+        self.model = self._build_spec(mesh_dir).compile()
         self.data = mujoco.MjData(self.model)
         self._bind_names()
         self._tune_servos()
         self._renderer: mujoco.Renderer | None = None
         self.reset()
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_renderer"] = None  # a GL context does not pickle; the copy makes its own
+        return state
 
     # ------------------------------------------------------------------ building
     def _build_spec(self, mesh_dir: Path | None) -> mujoco.MjSpec:

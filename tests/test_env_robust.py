@@ -198,3 +198,57 @@ def test_egl_first_then_osmesa_then_a_clear_error(gl, monkeypatch):
     monkeypatch.setattr(gl, "backend_works", lambda b: False)
     with pytest.raises(RenderError, match="no display.*egl, osmesa.*MUJOCO_GL"):
         gl.ensure_gl_backend()
+
+
+# ---------------------------------------------------------------------- copying and pickling
+def _steps(env, actions):
+    return [env.step(a) for a in actions]
+
+
+@pytest.mark.parametrize("safety", ["forecast", "ssm"])
+def test_deepcopy_and_pickle_mid_episode_continue_identically(safety):
+    import copy
+    import pickle
+
+    import gymnasium as gym
+
+    env = gym.make("CHICO-HRC-v0", motion="procedural:hammer:3", safety=safety,
+                   render_mode="rgb_array", scene={"render_width": 64, "render_height": 48})
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    _steps(env, rng.uniform(-1, 1, (40, 1)).astype(np.float32))
+    env.render()  # a live GL context must not stop the copy
+    twin = copy.deepcopy(env)
+    thawed = pickle.loads(pickle.dumps(env))
+    actions = rng.uniform(-1, 1, (60, 1)).astype(np.float32)
+    runs = [_steps(e, actions) for e in (env, twin, thawed)]
+    for other in runs[1:]:
+        for (obs, reward, _, trunc, info), (obs2, reward2, _, trunc2, info2) in zip(
+                runs[0], other, strict=True):
+            np.testing.assert_array_equal(obs, obs2)
+            assert (reward, trunc) == (reward2, trunc2)
+            assert info == info2
+    frames = [e.render() for e in (env, twin, thawed)]
+    np.testing.assert_array_equal(frames[0], frames[1])
+    np.testing.assert_array_equal(frames[0], frames[2])
+    # the copies are independent: stepping one leaves the others where they were
+    t = env.unwrapped._t
+    twin.step(np.array([1.0], np.float32))
+    assert env.unwrapped._t == t and twin.unwrapped._t == t + 1
+
+
+def test_a_pickled_planner_recomputes_its_trajectories():
+    import pickle
+
+    from hrc_env.planner import Planner
+
+    planner = Planner(q0=[0.0] * 7)
+    planner.push_goal([0.5] * 7, dwell=0.2)
+    planner.push_goal([0.0] * 7, dwell=0.2)
+    planner.advance(150)
+    copy = pickle.loads(pickle.dumps(planner))
+    for p in (planner, copy):
+        p.set_speed_scale(0.4)
+    np.testing.assert_array_equal(planner.advance(400).q, copy.advance(400).q)
+    np.testing.assert_array_equal(planner.preview([0.1, 0.5], 0.0), copy.preview([0.1, 0.5], 0.0))
+    assert planner.status == copy.status
