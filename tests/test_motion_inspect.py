@@ -120,21 +120,21 @@ def test_cli_on_real_clips(shared_motion, capsys):
     assert "r_knee" in report["synthetic_joints"]
 
 
-def test_plausible_bodies_have_no_problems():
-    report = inspect_motion(_walking(50, 1.0))
+def test_plausible_bodies_have_no_problems(t_pose):
+    report = inspect_motion(_walking(t_pose, 50, 1.0))
     assert report.problems == ()
-    # the widest pair: right wrist to left ankle
-    assert report.body_extent == pytest.approx(np.linalg.norm(_POSE[11] - _POSE[6]), rel=1e-9)
+    # the widest pair: the two wrists of the T-pose
+    assert report.body_extent == pytest.approx(np.linalg.norm(t_pose[11] - t_pose[14]), rel=1e-9)
     assert report.max_sustained_speed == pytest.approx(1.0)
     # a one-frame tracking jump that returns is not a sustained speed
-    pos = _walking(50, 1.0).positions.copy()
+    pos = _walking(t_pose, 50, 1.0).positions.copy()
     pos[20, JOINT_INDEX["r_wrist"]] += (0.0, 0.0, 0.6)
     jumpy = inspect_motion(Motion(pos, np.ones((50, 15), bool), 25.0, "test:jump"))
     assert jumpy.wrist_speed.max > 14 and jumpy.problems == ()
 
 
-def test_coordinates_scaled_by_a_million_are_an_error():
-    m = _walking(50, 1.0)
+def test_coordinates_scaled_by_a_million_are_an_error(t_pose):
+    m = _walking(t_pose, 50, 1.0)
     report = inspect_motion(Motion(m.positions * 1e6, m.valid, 25.0, "test:km"))
     text = " | ".join(report.problems)
     assert "bones longer than 0.7 m" in text and "body extent" in text and "m/s" in text
@@ -143,21 +143,21 @@ def test_coordinates_scaled_by_a_million_are_an_error():
     assert any("body extent" in p for p in tiny.problems)
 
 
-def test_too_fast_and_too_short_clips_are_errors():
+def test_too_fast_and_too_short_clips_are_errors(t_pose):
     from hrc_env.config import EnvConfig
 
-    fast = inspect_motion(_walking(50, 15.0))
+    fast = inspect_motion(_walking(t_pose, 50, 15.0))
     assert len(fast.problems) == 1 and "15 m/s" in fast.problems[0]
     need = EnvConfig().min_motion_frames
-    short = inspect_motion(_walking(5))
+    short = inspect_motion(_walking(t_pose, 5))
     assert short.problems == (f"5 frames at 25 fps; the env needs at least {need}",)
-    assert inspect_motion(_walking(need)).problems == ()
-    assert inspect_motion(_walking(need - 1)).problems != ()
+    assert inspect_motion(_walking(t_pose, need)).problems == ()
+    assert inspect_motion(_walking(t_pose, need - 1)).problems != ()
 
 
-def test_cli_counts_implausible_clips_as_errors(tmp_path, capsys):
-    _chico_file(tmp_path / "ok" / "hammer.pkl")
-    _chico_file(tmp_path / "short" / "hammer.pkl", frames=5)
+def test_cli_counts_implausible_clips_as_errors(tmp_path, capsys, t_pose):
+    _chico_file(t_pose, tmp_path / "ok" / "hammer.pkl")
+    _chico_file(t_pose, tmp_path / "short" / "hammer.pkl", frames=5)
     assert main(["data", "inspect", str(tmp_path / "ok")]) == 0
     capsys.readouterr()
     assert main(["data", "inspect", str(tmp_path / "short")]) == 1
@@ -170,9 +170,9 @@ def test_cli_counts_implausible_clips_as_errors(tmp_path, capsys):
     assert [bool(r["problems"]) for r in data["reports"]] == [False, True]
 
 
-def test_cli_flags_a_scaled_chico_file(tmp_path, capsys):
+def test_cli_flags_a_scaled_chico_file(tmp_path, capsys, t_pose):
     path = tmp_path / "S02" / "hammer.pkl"
-    _chico_file(path)
+    _chico_file(t_pose, path)
     frames = pickle.loads(path.read_bytes())
     scaled = [[(np.asarray(h) * 1e6).tolist(), r] for h, r in frames]
     path.write_bytes(pickle.dumps(scaled))
