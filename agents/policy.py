@@ -1,19 +1,30 @@
 """A trained policy on disk: SB3 model, VecNormalize statistics and metadata in one folder.
 
 SB3 does not save ``VecNormalize`` statistics with the model, and a model fed unnormalised
-observations acts wrongly without any error. So a policy folder always holds the three files
-below, :func:`save_policy` writes them together and :func:`load_policy` restores them in one call
-and checks that they agree with each other and, on request, with the env they will act in::
+observations acts wrongly without any error. So a policy folder always holds the files below,
+:func:`save_policy` writes them together and :func:`load_policy` restores them in one call and
+checks that they agree with each other and, on request, with the env they will act in::
 
-    DIR/model.zip          the SB3 PPO model
-    DIR/vecnormalize.pkl   observation (and reward) normalisation statistics
+    DIR/model.zip          the SB3 PPO model (weights; its pickled fields are never read)
+    DIR/vecnormalize.npz   observation (and reward) normalisation statistics, plain arrays
+    DIR/spaces.npz         the model's observation and action space bounds, plain arrays
     DIR/policy.json        env id and kwargs, observation layout, training facts
+
+Nothing in a policy folder can run code when loaded. SB3's own formats pickle: ``VecNormalize``
+is saved whole with :mod:`pickle`, and ``model.zip`` keeps every attribute JSON cannot hold
+(spaces, schedules, the policy class) as a base64 cloudpickle under ``":serialized:"``. Here
+the statistics are written as arrays and read with ``allow_pickle=False``; the model is read
+with :func:`load_ppo`, which supplies a safe stand-in for every serialized field so SB3 never
+unpickles one (its weight files SB3 reads with ``torch.load(weights_only=True)``).
 """
 
 from __future__ import annotations
 
+import inspect
+import io
 import json
-import pickle
+import math
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,10 +34,18 @@ import numpy as np
 from hrc_env.errors import ConfigError
 
 MODEL_FILE = "model.zip"
-NORMALIZE_FILE = "vecnormalize.pkl"
+NORMALIZE_FILE = "vecnormalize.npz"
+SPACES_FILE = "spaces.npz"
 METADATA_FILE = "policy.json"
-#: Version of the ``policy.json`` layout; a folder written by another version is refused.
-FORMAT_VERSION = 1
+#: The pickled statistics of format 1 folders: refused, never opened.
+LEGACY_NORMALIZE_FILE = "vecnormalize.pkl"
+#: Version of the folder layout; a folder written by another version is refused.
+FORMAT_VERSION = 2
+#: Policy classes a model may name (SB3 aliases); the class itself is never read from the zip.
+POLICY_CLASSES = ("MlpPolicy",)
+LEGACY_HINT = ("it was written by an older chico-hrc that pickled its VecNormalize statistics, "
+               "and a pickle can run code, so it is not read; retrain it, or if you made it "
+               "yourself, convert it with 'python -m agents.policy convert-trusted DIR'")
 
 
 class PolicyError(ConfigError):
@@ -48,30 +67,41 @@ class PolicyMetadata:
     """Whether observations go through the saved VecNormalize statistics."""
     train: dict[str, Any] = field(default_factory=dict)
     """Training facts for the record (timesteps, seed, cost weight, ...)."""
+    policy_class: str = "MlpPolicy"
+    """SB3 policy alias the model was built with (one of :data:`POLICY_CLASSES`)."""
 
     def to_json(self) -> dict[str, Any]:
         return {
             "format": FORMAT_VERSION, "env_id": self.env_id, "env_kwargs": self.env_kwargs,
             "observation_shape": list(self.observation_shape),
             "observation_structure": {k: list(v) for k, v in self.observation_structure.items()},
-            "normalize": self.normalize, "train": self.train,
+            "normalize": self.normalize, "policy_class": self.policy_class, "train": self.train,
         }
 
     @classmethod
     def from_json(cls, data: dict[str, Any], source: Path) -> "PolicyMetadata":
+        if not isinstance(data, dict):
+            raise PolicyError(f"{source}: expected a JSON object, got {type(data).__name__}")
+        if data.get("format") == 1:
+            raise PolicyError(f"{source.parent}: policy format 1; {LEGACY_HINT}")
         if data.get("format") != FORMAT_VERSION:
             raise PolicyError(f"{source}: policy format {data.get('format')!r} is not "
                               f"{FORMAT_VERSION}; retrain or use a matching chico-hrc version")
         try:
-            return cls(
+            meta = cls(
                 env_id=str(data["env_id"]), env_kwargs=dict(data["env_kwargs"]),
                 observation_shape=tuple(int(n) for n in data["observation_shape"]),
                 observation_structure={k: (int(v[0]), int(v[1]))
                                        for k, v in data["observation_structure"].items()},
                 normalize=bool(data.get("normalize", True)), train=dict(data.get("train", {})),
+                policy_class=str(data.get("policy_class", "MlpPolicy")),
             )
-        except (KeyError, TypeError, ValueError, IndexError) as exc:
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
             raise PolicyError(f"{source}: malformed policy metadata ({exc!r})") from exc
+        if meta.policy_class not in POLICY_CLASSES:
+            raise PolicyError(f"{source}: policy class {meta.policy_class!r} is not one of "
+                              f"{', '.join(POLICY_CLASSES)}")
+        return meta
 
 
 #: Modules whose dataclass configs may appear in saved env kwargs (decoding imports them).
@@ -170,73 +200,348 @@ class Policy:
                               f"differing slices {diff}")
 
 
+# ---------------------------------------------------------------------- plain-array files
+#: Scalar entries of a VecNormalize statistics file, beside the obs/ret running moments.
+NORMALIZE_SCALARS = ("clip_obs", "clip_reward", "gamma", "epsilon", "norm_obs", "norm_reward")
+NORMALIZE_KEYS = ("obs_mean", "obs_var", "obs_count", "ret_mean", "ret_var", "ret_count",
+                  *NORMALIZE_SCALARS)
+SPACE_KEYS = ("observation_low", "observation_high", "action_low", "action_high")
+
+
+def regular_file(file: Path, what: str) -> Path:
+    """``file`` if it is a regular file; a pipe or device is refused before anything opens it."""
+    import stat
+
+    try:
+        mode = file.stat().st_mode
+    except FileNotFoundError:
+        raise PolicyError(f"{file.parent}: {file.name} is missing ({what})") from None
+    except OSError as exc:
+        raise PolicyError(f"cannot read {file} ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(mode):
+        raise PolicyError(f"{file} is not a regular file ({what}); refusing to read it")
+    return file
+
+
+def _read_npz(file: Path, keys: tuple[str, ...], what: str) -> dict[str, np.ndarray]:
+    """The arrays ``keys`` of an ``.npz`` read without pickle; anything else is a PolicyError."""
+    regular_file(file, what)
+    try:
+        with np.load(file, allow_pickle=False) as archive:
+            missing = [k for k in keys if k not in archive.files]
+            if missing:
+                raise PolicyError(f"{file}: missing array(s) {', '.join(missing)} ({what})")
+            arrays = {k: archive[k] for k in keys}
+    except PolicyError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - numpy raises many types for a broken archive
+        raise PolicyError(f"{file}: not a plain-array .npz file ({what}): {exc}") from None
+    for key, value in arrays.items():
+        if value.dtype.kind not in "biuf":
+            raise PolicyError(f"{file}: array {key!r} has dtype {value.dtype}, not numbers")
+    return arrays
+
+
+def normalizer_arrays(vec_normalize) -> dict[str, np.ndarray]:
+    """The statistics and settings of an SB3 ``VecNormalize`` as plain arrays."""
+    obs_rms = getattr(vec_normalize, "obs_rms", None)
+    if isinstance(obs_rms, dict):
+        raise PolicyError("VecNormalize of a Dict observation space cannot be saved")
+    shape = vec_normalize.observation_space.shape
+    return {
+        "obs_mean": np.asarray(obs_rms.mean if obs_rms is not None else np.zeros(shape)),
+        "obs_var": np.asarray(obs_rms.var if obs_rms is not None else np.ones(shape)),
+        "obs_count": np.asarray(obs_rms.count if obs_rms is not None else 0.0, np.float64),
+        "ret_mean": np.asarray(vec_normalize.ret_rms.mean, np.float64),
+        "ret_var": np.asarray(vec_normalize.ret_rms.var, np.float64),
+        "ret_count": np.asarray(vec_normalize.ret_rms.count, np.float64),
+        **{k: np.asarray(getattr(vec_normalize, k)) for k in NORMALIZE_SCALARS},
+    }
+
+
+def save_normalizer(file: str | Path, vec_normalize) -> Path:
+    """Write ``vec_normalize``'s statistics to ``file`` (an ``.npz`` of plain arrays)."""
+    file = Path(file)
+    with open(file, "wb") as fh:  # a file object: numpy would otherwise append ".npz"
+        np.savez(fh, **normalizer_arrays(vec_normalize))
+    return file
+
+
+def read_normalizer(file: str | Path, observation_shape: tuple[int, ...]) -> dict[str, np.ndarray]:
+    """Validated statistics from ``file`` (:func:`save_normalizer`) for observations of
+    ``observation_shape``."""
+    file = Path(file)
+    arrays = _read_npz(file, NORMALIZE_KEYS, "VecNormalize statistics")
+    mean_shape = tuple(arrays["obs_mean"].shape)
+    if mean_shape != tuple(observation_shape) or arrays["obs_var"].shape != mean_shape:
+        raise PolicyError(f"{file}: VecNormalize statistics are for observations of shape "
+                          f"{mean_shape}, the model expects {tuple(observation_shape)}")
+    for key in NORMALIZE_KEYS:
+        if key not in ("obs_mean", "obs_var") and arrays[key].shape != ():
+            raise PolicyError(f"{file}: {key!r} must be a single number, got shape "
+                              f"{arrays[key].shape}")
+        if not np.all(np.isfinite(arrays[key])):
+            raise PolicyError(f"{file}: {key!r} holds non-finite values")
+    if (arrays["obs_var"] < 0).any() or arrays["ret_var"] < 0 or arrays["epsilon"] <= 0:
+        raise PolicyError(f"{file}: negative variance or non-positive epsilon")
+    return arrays
+
+
+def build_normalizer(arrays: dict[str, np.ndarray], observation_space, action_space, venv=None,
+                     training: bool = False):
+    """An SB3 ``VecNormalize`` rebuilt from :func:`read_normalizer` arrays.
+
+    With ``venv`` it wraps that env (to continue training); without, it only normalises
+    (``normalize_obs``), as ``VecNormalize.load`` leaves it before ``set_venv``.
+    """
+    from stable_baselines3.common.running_mean_std import RunningMeanStd
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    def rms(prefix: str, shape) -> RunningMeanStd:
+        moments = RunningMeanStd(shape=shape)
+        moments.mean = np.array(arrays[f"{prefix}_mean"], np.float64)
+        moments.var = np.array(arrays[f"{prefix}_var"], np.float64)
+        moments.count = float(arrays[f"{prefix}_count"])
+        return moments
+
+    settings = {"norm_obs": bool(arrays["norm_obs"]), "norm_reward": bool(arrays["norm_reward"]),
+                "clip_obs": float(arrays["clip_obs"]), "clip_reward": float(arrays["clip_reward"]),
+                "gamma": float(arrays["gamma"]), "epsilon": float(arrays["epsilon"])}
+    if venv is not None:
+        normalizer = VecNormalize(venv, training=training, **settings)
+    else:
+        normalizer = VecNormalize.__new__(VecNormalize)
+        normalizer.__setstate__({
+            "observation_space": observation_space, "action_space": action_space,
+            "num_envs": 1, "render_mode": None, "metadata": {}, "norm_obs_keys": None,
+            "training": training, "old_obs": np.array([]), "old_reward": np.array([]),
+            **settings,
+        })
+    normalizer.obs_rms = rms("obs", observation_space.shape)
+    normalizer.ret_rms = rms("ret", ())
+    return normalizer
+
+
+def save_spaces(file: str | Path, observation_space, action_space) -> Path:
+    """Write the bounds (and dtypes) of two ``Box`` spaces to ``file`` as plain arrays."""
+    from gymnasium import spaces
+
+    for space in (observation_space, action_space):
+        if not isinstance(space, spaces.Box):
+            raise PolicyError(f"only Box spaces can be saved with a policy, got {space}")
+    file = Path(file)
+    with open(file, "wb") as fh:
+        np.savez(fh, observation_low=observation_space.low, observation_high=observation_space.high,
+                 action_low=action_space.low, action_high=action_space.high)
+    return file
+
+
+def read_spaces(file: str | Path):
+    """``(observation_space, action_space)`` rebuilt from :func:`save_spaces` arrays."""
+    from gymnasium import spaces
+
+    file = Path(file)
+    arrays = _read_npz(file, SPACE_KEYS, "observation and action spaces")
+    out = []
+    for name in ("observation", "action"):
+        low, high = arrays[f"{name}_low"], arrays[f"{name}_high"]
+        if low.shape != high.shape or low.dtype != high.dtype or low.ndim != 1:
+            raise PolicyError(f"{file}: {name} bounds must be two vectors of one shape and "
+                              f"dtype, got {low.shape} {low.dtype} and {high.shape} {high.dtype}")
+        if np.isnan(low).any() or np.isnan(high).any() or (low > high).any():
+            raise PolicyError(f"{file}: {name} bounds are NaN or low > high")
+        out.append(spaces.Box(low, high, dtype=low.dtype))
+    return tuple(out)
+
+
+# ---------------------------------------------------------------------- the SB3 model
+#: ``model.zip`` fields SB3 may store pickled that the loaded model can do without (state of
+#: an interrupted rollout, episode buffers, class choices with a default): set to None.
+NONE_FIELDS = ("_last_obs", "_last_episode_starts", "_last_original_obs", "ep_info_buffer",
+               "ep_success_buffer", "rollout_buffer_class", "action_noise", "env",
+               "_vec_normalize_env", "_logger", "_custom_logger")
+#: Training settings that may be stored pickled (schedules); replaced by the caller's values
+#: or PPO's defaults.
+SCHEDULE_FIELDS = ("learning_rate", "lr_schedule", "clip_range", "clip_range_vf")
+
+
+def _schedule(value):
+    """SB3's float-or-schedule wrapper (``FloatSchedule`` in SB3 >= 2.6)."""
+    try:
+        from stable_baselines3.common.utils import FloatSchedule
+    except ImportError:  # older SB3
+        from stable_baselines3.common.utils import get_schedule_fn as FloatSchedule
+    return FloatSchedule(value)
+
+
+def serialized_fields(file: str | Path, raw: bytes | None = None) -> tuple[dict, list[str]]:
+    """The ``data`` JSON of an SB3 ``model.zip`` and the keys SB3 would unpickle from it."""
+    file = Path(file)
+    try:
+        with zipfile.ZipFile(io.BytesIO(raw if raw is not None else file.read_bytes())) as zf:
+            data = json.loads(zf.read("data").decode("utf-8"))
+    except (zipfile.BadZipFile, KeyError, UnicodeDecodeError, json.JSONDecodeError,
+            RecursionError, EOFError, ValueError) as exc:
+        raise PolicyError(f"{file}: not an SB3 model archive ({type(exc).__name__}: "
+                          f"{exc})") from None
+    if not isinstance(data, dict):
+        raise PolicyError(f"{file}: the model's 'data' entry is not a JSON object")
+    keys = [k for k, v in data.items() if isinstance(v, dict) and ":serialized:" in v]
+    return data, keys
+
+
+def load_ppo(file: str | Path, observation_space, action_space, policy_class: str = "MlpPolicy",
+             env=None, settings: dict[str, Any] | None = None):
+    """An SB3 PPO model from ``file`` with nothing unpickled.
+
+    SB3 unpickles every ``":serialized:"`` field of the zip's ``data`` JSON unless
+    ``custom_objects`` names it. This passes a stand-in for each one found (and always for the
+    policy class and the spaces): the spaces given, the policy class by its alias, PPO's
+    defaults or ``settings`` (e.g. the run's ``learning_rate`` and ``clip_range``) for the
+    schedules, and None for rollout state. A serialized field with no known stand-in is
+    refused. The bytes are read once, so the checked archive is the one SB3 loads.
+
+    Raises:
+        PolicyError: the file is not an SB3 archive, has an unknown pickled field, or SB3
+            cannot rebuild the model from it.
+    """
+    from stable_baselines3 import PPO
+
+    file = regular_file(Path(file), "the SB3 model")
+    if policy_class not in POLICY_CLASSES:
+        raise PolicyError(f"policy class {policy_class!r} is not one of "
+                          f"{', '.join(POLICY_CLASSES)}")
+    raw = file.read_bytes()
+    data, pickled = serialized_fields(file, raw)
+    defaults = {k: p.default for k, p in inspect.signature(PPO.__init__).parameters.items()}
+    chosen = {k: (settings or {}).get(k, defaults.get(k)) for k in SCHEDULE_FIELDS}
+    for key in SCHEDULE_FIELDS:  # a plain number stored in the zip is the run's own value
+        value = data.get(key)
+        if key not in (settings or {}) and isinstance(value, (int, float)) \
+                and not isinstance(value, bool) and math.isfinite(value):
+            chosen[key] = value
+    chosen["lr_schedule"] = _schedule(chosen["learning_rate"])
+    custom = {"policy_class": PPO.policy_aliases[policy_class],
+              "observation_space": observation_space, "action_space": action_space}
+    custom.update({k: chosen[k] for k in SCHEDULE_FIELDS if k in (settings or {})})
+    for key in pickled:
+        if key in custom:
+            continue
+        if key in SCHEDULE_FIELDS:
+            custom[key] = chosen[key]
+        elif key in NONE_FIELDS:
+            custom[key] = None
+        else:
+            raise PolicyError(f"{file}: field {key!r} holds a pickled "
+                              f"{str(data[key].get(':type:', 'object'))[:80]}; chico-hrc never "
+                              f"unpickles model files and has no safe stand-in for it")
+    try:
+        return PPO.load(io.BytesIO(raw), env=env, device="cpu", custom_objects=custom)
+    except Exception as exc:  # noqa: BLE001 - SB3 raises many types for a broken zip
+        raise PolicyError(f"{file}: cannot load the SB3 model ({type(exc).__name__}: "
+                          f"{exc})") from None
+
+
+# ---------------------------------------------------------------------- policy folders
 def save_policy(path: str | Path, model, vec_normalize, metadata: PolicyMetadata) -> Path:
-    """Write model, VecNormalize statistics (if any) and metadata into folder ``path``."""
+    """Write model, spaces, VecNormalize statistics (if any) and metadata into folder ``path``."""
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
     model.save(path / MODEL_FILE)
+    save_spaces(path / SPACES_FILE, model.observation_space, model.action_space)
     if vec_normalize is not None:
-        vec_normalize.save(str(path / NORMALIZE_FILE))
+        save_normalizer(path / NORMALIZE_FILE, vec_normalize)
+    (path / LEGACY_NORMALIZE_FILE).unlink(missing_ok=True)  # a stale pickle beside it
     meta = PolicyMetadata(**{**metadata.__dict__, "normalize": vec_normalize is not None})
     (path / METADATA_FILE).write_text(json.dumps(meta.to_json(), indent=2) + "\n")
     return path
 
 
-def _load_normalizer(file: Path, metadata: PolicyMetadata):
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    if not file.is_file():
-        raise PolicyError(f"{file.parent}: {NORMALIZE_FILE} is missing; the policy was trained "
-                          f"on normalised observations and cannot act without its statistics")
-    try:
-        with open(file, "rb") as fh:
-            normalizer = pickle.load(fh)  # SB3's own format (VecNormalize.save); trusted input
-    except Exception as exc:  # noqa: BLE001 - any unpickling failure means a broken file
-        raise PolicyError(f"{file}: cannot read VecNormalize statistics ({exc!r})") from exc
-    if not isinstance(normalizer, VecNormalize):
-        raise PolicyError(f"{file} holds a {type(normalizer).__name__}, not VecNormalize "
-                          f"statistics")
-    mean_shape = tuple(np.shape(normalizer.obs_rms.mean))
-    if mean_shape != metadata.observation_shape:
-        raise PolicyError(f"{file}: VecNormalize statistics are for observations of shape "
-                          f"{mean_shape}, the model expects {metadata.observation_shape}")
-    normalizer.training = False
-    normalizer.norm_reward = False
-    return normalizer
-
-
 def load_policy(path: str | Path, env=None) -> Policy:
     """Restore model, VecNormalize statistics and metadata from ``path``; check ``env`` if given.
+
+    Nothing is unpickled (see the module docstring), so a folder from anyone is safe to load.
 
     Raises:
         PolicyError: a file is missing or unreadable, the statistics or the model do not match
             the recorded observation shape, or ``env``'s observations differ from the policy's.
     """
-    from stable_baselines3 import PPO
-
     path = Path(path)
     if not path.is_dir():
         raise PolicyError(f"policy folder {str(path)!r} does not exist")
-    missing = [f for f in (MODEL_FILE, METADATA_FILE) if not (path / f).is_file()]
+    if (path / LEGACY_NORMALIZE_FILE).exists() and not (path / NORMALIZE_FILE).exists():
+        raise PolicyError(f"{path} holds {LEGACY_NORMALIZE_FILE}: {LEGACY_HINT}")
+    missing = [f for f in (MODEL_FILE, METADATA_FILE) if not (path / f).exists()]
     if missing:
         raise PolicyError(f"policy folder {str(path)!r} lacks {', '.join(missing)}; a policy "
-                          f"folder holds {MODEL_FILE}, {NORMALIZE_FILE} and {METADATA_FILE} "
-                          f"(written by 'chico-hrc train ppo')")
+                          f"folder holds {MODEL_FILE}, {SPACES_FILE}, {NORMALIZE_FILE} and "
+                          f"{METADATA_FILE} (written by 'chico-hrc train ppo')")
     try:
-        data = json.loads((path / METADATA_FILE).read_text())
-    except json.JSONDecodeError as exc:
+        data = json.loads(regular_file(path / METADATA_FILE, "policy metadata").read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise PolicyError(f"{path / METADATA_FILE}: not valid JSON ({exc})") from exc
     metadata = PolicyMetadata.from_json(data, path / METADATA_FILE)
-    normalizer = _load_normalizer(path / NORMALIZE_FILE, metadata) if metadata.normalize else None
-    try:
-        model = PPO.load(path / MODEL_FILE, device="cpu")
-    except Exception as exc:  # noqa: BLE001 - SB3 raises many types for a broken zip
-        raise PolicyError(f"{path / MODEL_FILE}: cannot load the SB3 model ({exc!r})") from exc
-    model_shape = tuple(model.observation_space.shape)
-    if model_shape != metadata.observation_shape:
-        raise PolicyError(f"{path}: the model takes observations of shape {model_shape} but "
-                          f"{METADATA_FILE} records {metadata.observation_shape}")
+    observation_space, action_space = read_spaces(path / SPACES_FILE)
+    if tuple(observation_space.shape) != metadata.observation_shape:
+        raise PolicyError(f"{path}: {SPACES_FILE} has observations of shape "
+                          f"{observation_space.shape} but {METADATA_FILE} records "
+                          f"{metadata.observation_shape}")
+    normalizer = None
+    if metadata.normalize:
+        if not (path / NORMALIZE_FILE).exists():
+            raise PolicyError(f"{path}: {NORMALIZE_FILE} is missing; the policy was trained "
+                              f"on normalised observations and cannot act without its "
+                              f"statistics")
+        arrays = read_normalizer(path / NORMALIZE_FILE, metadata.observation_shape)
+        normalizer = build_normalizer(arrays, observation_space, action_space)
+    model = load_ppo(path / MODEL_FILE, observation_space, action_space, metadata.policy_class)
     policy = Policy(model, normalizer, metadata, path)
     if env is not None:
         policy.check_env(env)
     return policy
+
+
+def convert_trusted(path: str | Path) -> Path:
+    """Rewrite a format-1 folder (pickled statistics) in the current format.
+
+    This UNPICKLES the folder's ``vecnormalize.pkl`` and ``model.zip``: a pickle can run any
+    code, so use it only on folders you made yourself. Nothing else in chico-hrc does this.
+    """
+    import pickle
+
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    path = Path(path)
+    data = json.loads((path / METADATA_FILE).read_text())
+    if data.get("format") != 1:
+        raise PolicyError(f"{path}: format {data.get('format')!r} needs no conversion")
+    model = PPO.load(path / MODEL_FILE, device="cpu")
+    normalizer = None
+    if data.get("normalize", True):
+        with open(path / LEGACY_NORMALIZE_FILE, "rb") as fh:
+            normalizer = pickle.load(fh)  # noqa: S301 - explicit, documented trusted conversion
+        if not isinstance(normalizer, VecNormalize):
+            raise PolicyError(f"{path / LEGACY_NORMALIZE_FILE} is not VecNormalize statistics")
+    data["format"] = FORMAT_VERSION
+    metadata = PolicyMetadata.from_json(data, path / METADATA_FILE)
+    return save_policy(path, model, normalizer, metadata)
+
+
+def _main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(
+        prog="python -m agents.policy",
+        description="Convert a policy folder of an older chico-hrc (pickled VecNormalize "
+                    "statistics) to plain arrays. This unpickles the folder: only for folders "
+                    "you made yourself.")
+    parser.add_argument("command", choices=["convert-trusted"])
+    parser.add_argument("folder")
+    args = parser.parse_args(argv)
+    print(convert_trusted(args.folder))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main())

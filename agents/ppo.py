@@ -7,8 +7,8 @@ validation and per-episode safety metrics, and writes a policy folder that
 rl-baselines3-zoo style YAML file (``agents/hyperparams/ppo.yml``), so the zoo trains the same
 setup. The run folder::
 
-    OUT/model.zip, vecnormalize.pkl, policy.json   the final policy (agents.policy)
-    OUT/checkpoints/ppo_N_steps.zip (+ ppo_vecnormalize_N_steps.pkl)   for --resume
+    OUT/model.zip, spaces.npz, vecnormalize.npz, policy.json   the final policy (agents.policy)
+    OUT/checkpoints/ppo_N_steps.zip (+ ppo_vecnormalize_N_steps.npz)   for --resume
     OUT/monitor/*.monitor.csv    one row per episode: reward, length, cost, collisions, ...
     OUT/logs/progress.csv, OUT/logs/events.*   SB3 logger (CSV and TensorBoard; a resume
                                  from step N logs into OUT/logs_resume_N)
@@ -33,7 +33,16 @@ from typing import Any
 import yaml
 
 from agents.lagrange import LagrangeConfig, load_lagrange_state
-from agents.policy import PolicyMetadata, encode_kwargs, save_policy
+from agents.policy import (
+    POLICY_CLASSES,
+    PolicyMetadata,
+    build_normalizer,
+    encode_kwargs,
+    load_ppo,
+    read_normalizer,
+    save_normalizer,
+    save_policy,
+)
 from agents.wrappers import MONITOR_KEYWORDS, CostPenalty, ProceduralSplit
 from hrc_env import ENV_ID
 from hrc_env.errors import ConfigError, choices
@@ -151,6 +160,10 @@ def load_hyperparams(path: str | Path | None = None, env_id: str = ENV_ID) -> Hy
     for key in ("learning_rate", "clip_range"):
         if isinstance(ppo_kwargs.get(key), str):
             ppo_kwargs[key] = _schedule(ppo_kwargs[key], path)
+    policy = str(entry.get("policy", "MlpPolicy"))
+    if policy not in POLICY_CLASSES:
+        raise ConfigError(f"{path}: policy {policy!r} is not one of {choices(POLICY_CLASSES)} "
+                          f"(the env's observations are one vector)")
     normalize = entry.get("normalize", False)
     if normalize is True:
         normalize = {}
@@ -161,7 +174,7 @@ def load_hyperparams(path: str | Path | None = None, env_id: str = ENV_ID) -> Hy
                           f"arguments, got {normalize!r}")
     try:
         return Hyperparams(
-            policy=str(entry.get("policy", "MlpPolicy")),
+            policy=policy,
             n_timesteps=int(float(entry.get("n_timesteps", 1_000_000))),
             n_envs=int(entry.get("n_envs", 1)), normalize=normalize,
             env_kwargs=dict(entry.get("env_kwargs") or {}),
@@ -276,12 +289,12 @@ def _indexed(i: int, env_kwargs, wrappers, monitor_dir, episode_steps, torch_thr
 
 
 def latest_checkpoint(out: str | Path) -> tuple[int, Path, Path] | None:
-    """Newest ``(steps, model.zip, vecnormalize.pkl)`` in ``out/checkpoints`` with both files."""
+    """Newest ``(steps, model.zip, vecnormalize.npz)`` in ``out/checkpoints`` with both files."""
     folder = Path(out) / "checkpoints"
     found = []
     for model in folder.glob(f"{CHECKPOINT_PREFIX}_*_steps.zip"):
         match = re.fullmatch(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip", model.name)
-        stats = folder / f"{CHECKPOINT_PREFIX}_vecnormalize_{match.group(1)}_steps.pkl" \
+        stats = folder / f"{CHECKPOINT_PREFIX}_vecnormalize_{match.group(1)}_steps.npz" \
             if match else None
         if match and stats.is_file():
             found.append((int(match.group(1)), model, stats))
@@ -312,7 +325,7 @@ def train(cfg: TrainConfig, callbacks: tuple = ()) -> TrainResult:
     """
     import torch
     from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+    from stable_baselines3.common.callbacks import EvalCallback
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -341,8 +354,12 @@ def train(cfg: TrainConfig, callbacks: tuple = ()) -> TrainResult:
                                 append=checkpoint is not None)
     venv = _vec_env(cfg, n_envs, factory)
     if checkpoint is not None:
-        venv = VecNormalize.load(str(checkpoint[2]), venv) if hp.normalize is not None else venv
-        model = PPO.load(checkpoint[1], env=venv, device="cpu")
+        if hp.normalize is not None:
+            stats = read_normalizer(checkpoint[2], venv.observation_space.shape)
+            venv = build_normalizer(stats, venv.observation_space, venv.action_space, venv,
+                                    training=True)
+        model = load_ppo(checkpoint[1], venv.observation_space, venv.action_space, hp.policy,
+                         env=venv, settings=_schedules(hp))
     else:
         if hp.normalize is not None:
             gamma = hp.ppo_kwargs.get("gamma", 0.99)
@@ -355,9 +372,8 @@ def train(cfg: TrainConfig, callbacks: tuple = ()) -> TrainResult:
 
     frame_dt = float(venv.get_attr("config", indices=0)[0].frame_dt)
     metrics = EpisodeMetricsCallback(MONITOR_KEYWORDS, frame_dt)
-    chain = [metrics, CheckpointCallback(max(cfg.checkpoint_freq // n_envs, 1),
-                                         str(out / "checkpoints"), CHECKPOINT_PREFIX,
-                                         save_vecnormalize=True)]
+    chain = [metrics, _checkpoint_callback(max(cfg.checkpoint_freq // n_envs, 1),
+                                           out / "checkpoints")]
     if cfg.lagrangian:
         state = load_lagrange_state(out / LAGRANGE_FILE) if checkpoint is not None else None
         chain.append(LagrangianCallback(cfg.lagrange, out / LAGRANGE_FILE, state))
@@ -388,6 +404,7 @@ def train(cfg: TrainConfig, callbacks: tuple = ()) -> TrainResult:
                                                  if k != "motion"}),  # motion: the eval's
         observation_shape=tuple(venv.observation_space.shape),
         observation_structure={k: (s.start, s.stop) for k, s in structure.items()},
+        policy_class=hp.policy,
         train={"timesteps": int(model.num_timesteps), "seed": cfg.seed, "n_envs": n_envs,
                "cost_weight": weight, "lagrangian": cfg.lagrangian,
                "episode_steps": cfg.episode_steps, "motion": list(cfg.motion or ()),
@@ -428,8 +445,31 @@ def _save_checkpoint(model, out: Path) -> Path:
     model.save(path)
     vec = model.get_vec_normalize_env()
     if vec is not None:
-        vec.save(str(folder / f"{CHECKPOINT_PREFIX}_vecnormalize_{n}_steps.pkl"))
+        save_normalizer(folder / f"{CHECKPOINT_PREFIX}_vecnormalize_{n}_steps.npz", vec)
     return path
+
+
+def _schedules(hp: Hyperparams) -> dict[str, Any]:
+    """The run's learning-rate and clip settings, which a resumed model gets back (the zip
+    stores schedules as pickles, which are not read)."""
+    return {k: hp.ppo_kwargs[k] for k in ("learning_rate", "clip_range", "clip_range_vf")
+            if k in hp.ppo_kwargs}
+
+
+def _checkpoint_callback(save_freq: int, folder: Path):
+    """SB3's CheckpointCallback, with the VecNormalize statistics saved as plain arrays
+    (:func:`agents.policy.save_normalizer`) instead of SB3's pickle."""
+    from stable_baselines3.common.callbacks import CheckpointCallback
+
+    class ArrayCheckpoint(CheckpointCallback):
+        def _on_step(self) -> bool:
+            keep_going = super()._on_step()
+            vec = self.model.get_vec_normalize_env()
+            if self.n_calls % self.save_freq == 0 and vec is not None:
+                save_normalizer(self._checkpoint_path("vecnormalize_", extension="npz"), vec)
+            return keep_going
+
+    return ArrayCheckpoint(save_freq, str(folder), CHECKPOINT_PREFIX, save_vecnormalize=False)
 
 
 def _write_json(path: Path, data: dict) -> None:

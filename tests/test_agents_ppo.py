@@ -3,8 +3,11 @@ bad policy folders; interrupt and resume; the Lagrangian multiplier; the zoo YAM
 
 from __future__ import annotations
 
+import base64
+import json
 import pickle
 import shutil
+import zipfile
 
 import gymnasium as gym
 import numpy as np
@@ -15,7 +18,7 @@ import yaml
 import hrc_env  # noqa: F401
 from agents.controllers import from_spec
 from agents.lagrange import LagrangeConfig
-from agents.policy import PolicyError, load_policy
+from agents.policy import PolicyError, load_policy, read_normalizer, save_normalizer
 from agents.ppo import (
     TrainConfig,
     default_hyperparams_path,
@@ -77,7 +80,7 @@ def test_bad_hyperparams(tmp_path):
 def test_train_writes_a_complete_run(trained):
     out = trained.out
     assert trained.timesteps >= 256 and trained.steps_per_s > 0
-    for f in ("model.zip", "vecnormalize.pkl", "policy.json", "train_summary.json",
+    for f in ("model.zip", "vecnormalize.npz", "spaces.npz", "policy.json", "train_summary.json",
               "eval/evaluations.npz", "logs/progress.csv"):
         assert (out / f).is_file(), f
     assert list((out / "logs").glob("events.out.tfevents.*"))
@@ -93,12 +96,14 @@ def test_policy_reloads_with_its_normalisation_and_acts(trained):
     env = gym.make("CHICO-HRC-v0", motion="procedural:lift:5", max_episode_steps=20,
                    **from_spec(f"ppo:{trained.out}").env_kwargs())
     policy = load_policy(trained.out, env)
-    with open(trained.out / "vecnormalize.pkl", "rb") as fh:
-        saved = pickle.load(fh)
-    np.testing.assert_array_equal(policy.normalizer.obs_rms.mean, saved.obs_rms.mean)
-    assert saved.obs_rms.count > 256  # statistics were really collected
+    saved = read_normalizer(trained.out / "vecnormalize.npz", env.observation_space.shape)
+    np.testing.assert_array_equal(policy.normalizer.obs_rms.mean, saved["obs_mean"])
+    assert saved["obs_count"] > 256  # statistics were really collected
     obs, info = env.reset(seed=0)
-    raw = policy.model.predict(saved.normalize_obs(obs), deterministic=True)[0]
+    clip = float(saved["clip_obs"])
+    normalised = np.clip((obs - saved["obs_mean"]) / np.sqrt(saved["obs_var"] + saved["epsilon"]),
+                         -clip, clip).astype(np.float32)
+    raw = policy.model.predict(normalised, deterministic=True)[0]
     np.testing.assert_array_equal(policy.act(obs, info), raw)
     controller = from_spec(f"ppo:{trained.out}")
     controller.check_env(env)
@@ -119,8 +124,8 @@ def _copy(trained, tmp_path):
 
 def test_missing_vecnormalize_is_a_clear_error(trained, tmp_path):
     dst = _copy(trained, tmp_path)
-    (dst / "vecnormalize.pkl").unlink()
-    with pytest.raises(PolicyError, match="vecnormalize.pkl is missing"):
+    (dst / "vecnormalize.npz").unlink()
+    with pytest.raises(PolicyError, match="vecnormalize.npz is missing"):
         load_policy(dst)
 
 
@@ -131,12 +136,12 @@ def test_mismatched_vecnormalize_is_a_clear_error(trained, tmp_path):
     # statistics of another run: an env without forecast observations
     other = VecNormalize(DummyVecEnv([lambda: gym.make("CHICO-HRC-v0", safety="none")]))
     n = other.observation_space.shape[0]
-    other.save(str(dst / "vecnormalize.pkl"))
+    save_normalizer(dst / "vecnormalize.npz", other)
     other.close()
     with pytest.raises(PolicyError, match=rf"shape \({n},\).*expects \(1596,\)"):
         load_policy(dst)
-    (dst / "vecnormalize.pkl").write_bytes(b"not a pickle")
-    with pytest.raises(PolicyError, match="cannot read VecNormalize"):
+    (dst / "vecnormalize.npz").write_bytes(b"not an archive")
+    with pytest.raises(PolicyError, match="not a plain-array .npz"):
         load_policy(dst)
 
 
@@ -257,3 +262,112 @@ def test_unshielded_policy_remembers_its_shield(tmp_path, tiny_yaml):
         assert info["safety_mode"] == "nominal"  # observed forecast, never acted upon
         alarms += info["forecast_alarm"]
     assert alarms > 0  # this operator touches the robot: a shield would have intervened
+
+
+# ---------------------------------------------------------------------- trust: nothing runs
+class _Payload:
+    """Unpickling this creates ``marker``: the proof that a loader ran code from a file."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def _with_data(src, dst, edit):
+    """Copy SB3 zip ``src`` to ``dst`` with its ``data`` JSON passed through ``edit``."""
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            body = zin.read(item.filename)
+            if item.filename == "data":
+                body = json.dumps(edit(json.loads(body))).encode()
+            zout.writestr(item, body)
+
+
+def _serialized(obj) -> dict:
+    return {":type:": "<class 'object'>",
+            ":serialized:": base64.b64encode(pickle.dumps(obj)).decode()}
+
+
+def test_a_hostile_vecnormalize_pickle_is_refused_unopened(trained, tmp_path):
+    marker = tmp_path / "ran"
+    dst = _copy(trained, tmp_path)
+    (dst / "vecnormalize.npz").unlink()
+    (dst / "vecnormalize.pkl").write_bytes(pickle.dumps(_Payload(marker)))
+    with pytest.raises(PolicyError, match="pickle can run code.*convert-trusted"):
+        load_policy(dst)
+    (dst / "vecnormalize.pkl").unlink()
+    meta = json.loads((dst / "policy.json").read_text())
+    (dst / "policy.json").write_text(json.dumps({**meta, "format": 1}))
+    with pytest.raises(PolicyError, match="policy format 1.*retrain it"):
+        load_policy(dst)
+    assert not marker.exists()
+    pickle.loads(pickle.dumps(_Payload(marker)))  # the payload is live: it does create it
+    assert marker.exists()
+
+
+def test_an_npz_holding_pickled_objects_is_refused(trained, tmp_path):
+    marker = tmp_path / "ran"
+    dst = _copy(trained, tmp_path)
+    arrays = dict(np.load(dst / "vecnormalize.npz"))
+    arrays["obs_mean"] = np.array([_Payload(marker)], dtype=object)
+    np.savez(dst / "vecnormalize.npz", **arrays)
+    with pytest.raises(PolicyError, match="not a plain-array .npz"):
+        load_policy(dst)
+    spaces = dict(np.load(dst / "spaces.npz"))
+    spaces["action_low"] = np.array([_Payload(marker)], dtype=object)
+    np.savez(dst / "spaces.npz", **spaces)
+    with pytest.raises(PolicyError, match="not a plain-array .npz"):
+        load_policy(dst)
+    assert not marker.exists()
+
+
+def test_pickled_fields_of_model_zip_are_never_unpickled(trained, tmp_path):
+    marker = tmp_path / "ran"
+    dst = _copy(trained, tmp_path)
+    model = dst / "model.zip"
+    original = tmp_path / "original.zip"
+    shutil.copy(model, original)
+    # every field SB3 stores pickled, replaced by the payload: the loader overrides them all
+    _with_data(original, model, lambda d: {k: _serialized(_Payload(marker))
+                                           if isinstance(v, dict) and ":serialized:" in v else v
+                                           for k, v in d.items()})
+    policy = load_policy(dst)
+    assert not marker.exists()
+    obs = np.zeros(policy.metadata.observation_shape, np.float32)
+    assert policy.predict(obs).shape == (1,)
+    # a pickled field the loader has no stand-in for is refused, not run
+    _with_data(original, model, lambda d: {**d, "gamma": _serialized(_Payload(marker))})
+    with pytest.raises(PolicyError, match="'gamma' holds a pickled.*never unpickles"):
+        load_policy(dst)
+    assert not marker.exists()
+    model.write_bytes(b"PK\x03\x04 not really a zip")
+    with pytest.raises(PolicyError, match="not an SB3 model archive"):
+        load_policy(dst)
+
+
+def test_saved_policy_acts_like_the_trained_model(tmp_path, tiny_yaml):
+    """Round trip: the loaded folder gives the in-memory model's actions on real observations."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Keep(BaseCallback):
+        def _on_step(self):
+            return True
+
+    keep = Keep()
+    result = train(_cfg(tmp_path / "run", tiny_yaml, eval_freq=0), callbacks=(keep,))
+    model, vec = keep.model, keep.model.get_vec_normalize_env()
+    policy = load_policy(result.out)
+    env = gym.make("CHICO-HRC-v0", motion="procedural:lift:5", **policy.env_kwargs())
+    obs, _ = env.reset(seed=3)
+    batch = [obs]
+    for _ in range(30):
+        obs, *_ = env.step(np.array([0.3], np.float32))
+        batch.append(obs)
+    batch = np.asarray(batch, np.float32)
+    expected = model.predict(vec.normalize_obs(batch), deterministic=True)[0]
+    np.testing.assert_array_equal(policy.predict(batch), expected)
+    assert len(np.unique(expected)) > 1  # a real policy, not a constant output
+    np.testing.assert_array_equal(policy.normalizer.obs_rms.var, vec.obs_rms.var)
+    assert policy.normalizer.clip_obs == vec.clip_obs and policy.normalizer.epsilon == vec.epsilon
