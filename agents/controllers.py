@@ -154,7 +154,7 @@ class PPOController(Controller):
     """A trained PPO policy (folder from ``chico-hrc train ppo``), loaded on first use."""
 
     path: str = ""
-    """Policy folder holding model.zip, vecnormalize.pkl and policy.json."""
+    """Policy folder holding model.zip, spaces.npz, vecnormalize.npz and policy.json."""
     name: ClassVar[str] = "ppo"
     _policy: list = field(default_factory=list, init=False, repr=False, compare=False)
 
