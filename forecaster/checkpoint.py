@@ -3,6 +3,7 @@ reads, carrying the model configuration (joint layout, frame counts, body-frame 
 
 from __future__ import annotations
 
+import stat
 from pathlib import Path
 
 import torch
@@ -42,8 +43,16 @@ def save(path: str | Path, net: GCNForecasterNet, extra: dict | None = None) -> 
 def read(path: str | Path) -> dict:
     """Load a checkpoint dict safely (no pickled code) and check its format."""
     path = Path(path)
-    if not path.is_file():
-        raise ForecasterError(f"checkpoint {str(path)!r} does not exist")
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        raise ForecasterError(f"checkpoint {str(path)!r} does not exist") from None
+    except OSError as exc:
+        raise ForecasterError(f"cannot read checkpoint {str(path)!r}: "
+                              f"{exc.strerror or exc}") from None
+    if not stat.S_ISREG(mode):  # a pipe would block torch.load forever, a device never end
+        raise ForecasterError(f"checkpoint {str(path)!r} is not a regular file (a pipe, device "
+                              f"or folder); refusing to read it")
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises several types for corrupt / unsafe files

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import glob
 import os
+import stat
 from collections.abc import Callable
 from importlib import import_module
 from pathlib import Path
@@ -23,7 +24,7 @@ from pathlib import Path
 from hrc_env.errors import MotionError, choices
 from hrc_env.motion.base import CHICO_FPS, Motion
 
-__all__ = ["Motion", "CHICO_FPS", "expand", "load", "register_source", "sources",
+__all__ = ["Motion", "CHICO_FPS", "expand", "load", "regular_file", "register_source", "sources",
            "split_options"]
 
 Loader = Callable[[str], Motion]
@@ -92,6 +93,38 @@ def split_options(argument: str, allowed: tuple[str, ...]) -> tuple[str, dict[st
     return path, options
 
 
+def _file_kind(mode: int) -> str:
+    if stat.S_ISFIFO(mode):
+        return "a named pipe"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "a folder" if stat.S_ISDIR(mode) else "not a regular file"
+
+
+def regular_file(path: str | os.PathLike, what: str = "motion file") -> Path:
+    """``path`` as a Path if it names a regular file (links followed).
+
+    A named pipe, device or socket is refused from its ``stat`` alone, before anything opens
+    it: reading a pipe blocks until some writer appears, a device may never end.
+
+    Raises:
+        MotionError: ``path`` does not exist, cannot be examined, or is not a regular file.
+    """
+    p = Path(path)
+    try:
+        mode = p.stat().st_mode
+    except FileNotFoundError:
+        raise MotionError(f"{what} {str(p)!r} does not exist") from None
+    except OSError as exc:
+        raise MotionError(f"cannot read {what} {str(p)!r}: {exc.strerror or exc}") from None
+    if not stat.S_ISREG(mode):
+        raise MotionError(f"{what} {str(p)!r} is {_file_kind(mode)}, not a regular file; "
+                          f"refusing to read it")
+    return p
+
+
 def _file_spec(path: str) -> str | None:
     source = FILE_SOURCES.get(Path(path).suffix.lower())
     return None if source is None else f"{source}:{path}"
@@ -143,6 +176,8 @@ def expand(spec_or_dir: str) -> list[str]:
     name, sep, argument = spec_or_dir.partition(":")
     if sep and name in sources():
         return _expand_spec(name, argument, spec_or_dir)
+    if os.path.exists(spec_or_dir) and not os.path.isdir(spec_or_dir):
+        regular_file(spec_or_dir)  # a pipe or device: refused here, never opened
     if os.path.isfile(spec_or_dir):
         spec = _file_spec(spec_or_dir)
         if spec is None:

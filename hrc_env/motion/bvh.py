@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from hrc_env.errors import MotionError, choices
-from hrc_env.motion import register_source
+from hrc_env.motion import register_source, regular_file
 from hrc_env.motion.base import CHICO_FPS, Motion
 from hrc_env.motion.placement import PlacementConfig, compute_placement, placed_loader
 from hrc_env.motion.processing import resample
@@ -184,7 +184,7 @@ def parse_bvh(path: str | Path) -> BvhClip:
     """Read a BVH file (hierarchy + motion block) with numpy; checks counts and values."""
     name = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8", errors="strict")
+        text = regular_file(path, "BVH file").read_text(encoding="utf-8", errors="strict")
     except FileNotFoundError:
         raise MotionError(f"BVH file {name!r} does not exist") from None
     except (OSError, UnicodeDecodeError) as exc:

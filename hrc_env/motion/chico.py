@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from hrc_env.errors import ConfigError, MotionError, choices
-from hrc_env.motion import register_source, split_options
+from hrc_env.motion import register_source, regular_file, split_options
 from hrc_env.motion.base import CHICO_FPS, Motion
 from hrc_env.motion.placement import PlacementConfig, compute_placement
 from hrc_env.skeleton import NUM_JOINTS
@@ -122,8 +122,7 @@ def _resolve(path: str) -> tuple[Path, str, str]:
     """File, subject and stem of a spec argument; checks the layout form's names."""
     p = Path(path)
     if p.suffix == ".pkl":
-        if not p.is_file():
-            raise MotionError(f"CHICO file {path!r} does not exist")
+        regular_file(p, "CHICO file")
         subject = p.parent.name if p.parent.name in SUBJECTS else ""
         return p, subject, p.stem
     subject, stem = p.parent.name, p.name
@@ -134,6 +133,8 @@ def _resolve(path: str) -> tuple[Path, str, str]:
         raise MotionError(f"unknown CHICO action {stem!r} in {path!r}; valid: "
                           f"{choices(FILE_STEMS)}")
     file = p.with_name(stem + ".pkl")
+    if os.path.lexists(file):
+        regular_file(file, "CHICO file")  # a pipe or device is refused, not opened
     if not file.is_file():
         folder = file.parent
         present = sorted(f.stem for f in folder.glob("*.pkl")) if folder.is_dir() else []

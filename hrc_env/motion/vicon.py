@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from hrc_env.errors import MotionError, choices
-from hrc_env.motion import register_source
+from hrc_env.motion import register_source, regular_file
 from hrc_env.motion.base import CHICO_FPS, Motion
 from hrc_env.motion.placement import PlacementConfig, compute_placement, placed_loader
 from hrc_env.motion.processing import SyntheticLegs, fill_gaps, resample, synthesize_legs
@@ -134,7 +134,7 @@ def parse_vicon_csv(path: str | Path) -> ViconTable:
     """Read a Vicon Tracker objects CSV into a :class:`ViconTable` (numpy parsing, no row loop)."""
     name = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8-sig")
+        text = regular_file(path, "Vicon file").read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise MotionError(f"Vicon file {name!r} does not exist") from None
     except (OSError, UnicodeDecodeError) as exc:
