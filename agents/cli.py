@@ -33,7 +33,9 @@ def _controller_list(text: str) -> tuple[str, ...]:
 def _train_ppo(args: argparse.Namespace) -> int:
     from agents.lagrange import LagrangeConfig
     from agents.ppo import TrainConfig, train
+    from hrc_env.cli import output_dir
 
+    output_dir(args.out)  # an unwritable folder fails now, not after training
     cfg = TrainConfig(
         out=args.out, timesteps=args.timesteps, n_envs=args.n_envs, cost_weight=args.cost_weight,
         seed=args.seed, config=args.config, resume=args.resume, lagrangian=args.lagrangian,
@@ -60,7 +62,9 @@ def _train_ppo(args: argparse.Namespace) -> int:
 
 def _eval_curves(args: argparse.Namespace) -> int:
     from agents.curves import Y_METRICS, CurveConfig, plot_curves, run_curves, summarise
+    from hrc_env.cli import output_dir
 
+    output_dir(args.out)
     if args.replot:
         summarise(args.out)
         for y in Y_METRICS:
@@ -84,7 +88,9 @@ def _demo(args: argparse.Namespace) -> int:
     if not os.environ.get("DISPLAY"):  # headless: MuJoCo's EGL backend (must precede its import)
         os.environ.setdefault("MUJOCO_GL", "egl")
     from agents.demo import DemoConfig, run_demo
+    from hrc_env.cli import output_dir
 
+    output_dir(args.out)  # before the episode is simulated
     controllers = _controller_list(args.compare) if args.compare else (args.controller,)
     result = run_demo(DemoConfig(out=args.out, controllers=controllers, motion=args.motion,
                                  seconds=args.seconds, seed=args.seed,

@@ -267,12 +267,15 @@ def save_normalizer(file: str | Path, vec_normalize) -> Path:
     return file
 
 
-def read_normalizer(file: str | Path, observation_shape: tuple[int, ...]) -> dict[str, np.ndarray]:
+def read_normalizer(file: str | Path,
+                    observation_shape: tuple[int, ...] | None) -> dict[str, np.ndarray]:
     """Validated statistics from ``file`` (:func:`save_normalizer`) for observations of
-    ``observation_shape``."""
+    ``observation_shape`` (None: any one shape)."""
     file = Path(file)
     arrays = _read_npz(file, NORMALIZE_KEYS, "VecNormalize statistics")
     mean_shape = tuple(arrays["obs_mean"].shape)
+    if observation_shape is None:
+        observation_shape = mean_shape
     if mean_shape != tuple(observation_shape) or arrays["obs_var"].shape != mean_shape:
         raise PolicyError(f"{file}: VecNormalize statistics are for observations of shape "
                           f"{mean_shape}, the model expects {tuple(observation_shape)}")
@@ -388,6 +391,34 @@ def serialized_fields(file: str | Path, raw: bytes | None = None) -> tuple[dict,
         raise PolicyError(f"{file}: the model's 'data' entry is not a JSON object")
     keys = [k for k, v in data.items() if isinstance(v, dict) and ":serialized:" in v]
     return data, keys
+
+
+#: ``data`` entries every SB3 PPO model has (and other algorithms lack together).
+PPO_KEYS = ("n_steps", "n_epochs", "batch_size", "gae_lambda", "clip_range")
+
+
+def check_ppo_archive(file: str | Path) -> None:
+    """Check that ``file`` is a complete SB3 PPO archive without building the model: its
+    ``data`` JSON parses and names PPO's settings, and its weights load (``weights_only``).
+
+    Raises:
+        PolicyError: what is wrong with the file.
+    """
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    file = regular_file(Path(file), "the SB3 model")
+    raw = file.read_bytes()
+    data, _ = serialized_fields(file, raw)
+    missing = [k for k in PPO_KEYS if k not in data]
+    if missing:
+        raise PolicyError(f"{file}: not a PPO model (its data lacks {', '.join(missing)})")
+    try:
+        _, params, _ = load_from_zip_file(io.BytesIO(raw), load_data=False, device="cpu")
+    except Exception as exc:  # noqa: BLE001 - torch and zipfile raise many types
+        raise PolicyError(f"{file}: the model's weights cannot be read ({type(exc).__name__}: "
+                          f"{exc})") from None
+    if "policy" not in params:
+        raise PolicyError(f"{file}: the archive holds no policy weights (policy.pth)")
 
 
 def load_ppo(file: str | Path, observation_space, action_space, policy_class: str = "MlpPolicy",

@@ -35,8 +35,10 @@ import yaml
 from agents.lagrange import LagrangeConfig, load_lagrange_state
 from agents.policy import (
     POLICY_CLASSES,
+    PolicyError,
     PolicyMetadata,
     build_normalizer,
+    check_ppo_archive,
     encode_kwargs,
     load_ppo,
     read_normalizer,
@@ -341,31 +343,37 @@ def train(cfg: TrainConfig, callbacks: tuple = ()) -> TrainResult:
     if cfg.resume and checkpoint is None:
         raise ConfigError(f"nothing to resume: no {CHECKPOINT_PREFIX}_N_steps.zip with its "
                           f"VecNormalize file in {out / 'checkpoints'}")
+    if checkpoint is not None:
+        _check_checkpoint(checkpoint, hp)  # before anything in the run folder is written
     for sub in ("checkpoints", "monitor", "logs", "eval"):
         (out / sub).mkdir(parents=True, exist_ok=True)
-    _write_json(out / "train_config.json", {
-        "train": asdict(cfg), "env_kwargs": env_kwargs, "env_wrapper": wrappers,
-        "hyperparams": {**asdict(hp), "ppo_kwargs": {k: repr(v) if callable(v) else v
-                                                     for k, v in hp.ppo_kwargs.items()}},
-    })
     factory = functools.partial(_indexed, env_kwargs=env_kwargs, wrappers=tuple(wrappers),
                                 monitor_dir=str(out / "monitor"),
                                 episode_steps=cfg.episode_steps, torch_threads=cfg.torch_threads,
                                 append=checkpoint is not None)
     venv = _vec_env(cfg, n_envs, factory)
     if checkpoint is not None:
-        if hp.normalize is not None:
-            stats = read_normalizer(checkpoint[2], venv.observation_space.shape)
-            venv = build_normalizer(stats, venv.observation_space, venv.action_space, venv,
-                                    training=True)
-        model = load_ppo(checkpoint[1], venv.observation_space, venv.action_space, hp.policy,
-                         env=venv, settings=_schedules(hp))
+        try:
+            if hp.normalize is not None:
+                stats = read_normalizer(checkpoint[2], venv.observation_space.shape)
+                venv = build_normalizer(stats, venv.observation_space, venv.action_space, venv,
+                                        training=True)
+            model = load_ppo(checkpoint[1], venv.observation_space, venv.action_space,
+                             hp.policy, env=venv, settings=_schedules(hp))
+        except PolicyError as exc:
+            venv.close()
+            raise PolicyError(f"cannot resume from {checkpoint[1].name}: {exc}") from None
     else:
         if hp.normalize is not None:
             gamma = hp.ppo_kwargs.get("gamma", 0.99)
             venv = VecNormalize(venv, **{"gamma": gamma, **hp.normalize})
         model = PPO(hp.policy, venv, seed=cfg.seed, device="cpu", verbose=cfg.verbose,
                     **hp.ppo_kwargs)
+    _write_json(out / "train_config.json", {
+        "train": asdict(cfg), "env_kwargs": env_kwargs, "env_wrapper": wrappers,
+        "hyperparams": {**asdict(hp), "ppo_kwargs": {k: repr(v) if callable(v) else v
+                                                     for k, v in hp.ppo_kwargs.items()}},
+    })
     formats = ["csv", "tensorboard"] + (["stdout"] if cfg.verbose else [])
     logs = out / "logs" if checkpoint is None else out / f"logs_resume_{checkpoint[0]}"
     model.set_logger(configure(str(logs), formats))  # a resume keeps the earlier progress.csv
@@ -447,6 +455,19 @@ def _save_checkpoint(model, out: Path) -> Path:
     if vec is not None:
         save_normalizer(folder / f"{CHECKPOINT_PREFIX}_vecnormalize_{n}_steps.npz", vec)
     return path
+
+
+def _check_checkpoint(checkpoint: tuple[int, Path, Path], hp: Hyperparams) -> None:
+    """Raise PolicyError unless the resume checkpoint's model and statistics both load."""
+    steps, model, stats = checkpoint
+    hint = (f"; delete {model.name} and {stats.name} from {model.parent} to resume from the "
+            f"previous checkpoint, or train into a new --out")
+    try:
+        check_ppo_archive(model)
+        if hp.normalize is not None:
+            read_normalizer(stats, None)
+    except PolicyError as exc:
+        raise PolicyError(f"cannot resume from step {steps}: {exc}{hint}") from None
 
 
 def _schedules(hp: Hyperparams) -> dict[str, Any]:

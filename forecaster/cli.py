@@ -46,7 +46,9 @@ def _unit_interval(zero_allowed: bool):
 
 def _train(args) -> int:
     from forecaster.train import TrainConfig, phase_config, train_from_specs
+    from hrc_env.cli import output_dir
 
+    output_dir(args.out)  # before minutes of clip loading and training
     base = TrainConfig()
     milestones = None if args.milestones is None else tuple(sorted(args.milestones))
     config = TrainConfig(

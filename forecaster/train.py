@@ -274,6 +274,35 @@ class _Run:
         return {"val": best, "epochs": epoch, "elapsed": elapsed}
 
 
+#: Entries of a ``last.pt`` training state beside the checkpoint's own.
+STATE_KEYS = ("phase", "epoch", "elapsed", "best", "optimizer", "generator", "rng",
+              "train_config")
+
+
+def resume_state(out: Path, config: TrainConfig) -> dict | None:
+    """The training state ``out/last.pt`` to resume from (None if there is none), checked.
+
+    It is read and checked before a run writes anything, so a broken or foreign file stops
+    the run with a clear error and leaves the folder as it was.
+    """
+    path = Path(out) / "last.pt"
+    if not path.exists():
+        return None
+    state = checkpoint.read(path)
+    missing = [k for k in STATE_KEYS if k not in state]
+    if missing or state["phase"] not in ("teacher", "student") \
+            or not isinstance(state["train_config"], dict):
+        raise ForecasterError(f"{str(path)!r} is a checkpoint but not a training state "
+                              f"(missing {', '.join(missing) or 'a valid phase'}); remove it or "
+                              f"pass --no-resume")
+    if state["train_config"].get("arch") != config.arch:
+        raise ForecasterError(f"{path} belongs to a {state['train_config'].get('arch')!r} run; "
+                              f"use another --out or the same architecture")
+    if state["phase"] == "student":
+        checkpoint.read(Path(out) / "teacher.pt")  # the finished teacher the student needs
+    return state
+
+
 def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
           config: TrainConfig = TrainConfig(), resume: bool = True,
           setup_s: float = 0.0) -> TrainResult:
@@ -294,6 +323,7 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
         raise ForecasterError(f"mirror_joints has {len(config.mirror_joints)} entries for "
                               f"{train_windows.past.shape[2]} joints")
     out = Path(out_dir)
+    state = resume_state(out, config) if resume else None  # before anything is written
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(config.threads)
     run = _Run(out, config)
@@ -304,10 +334,6 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
     net_config = GCNConfig.for_arch(config.arch, predict_offsets=config.predict_offsets,
                                     displacement_input=config.displacement_input)
 
-    state = checkpoint.read(run.last_path) if resume and run.last_path.exists() else None
-    if state is not None and state.get("train_config", {}).get("arch") != config.arch:
-        raise ForecasterError(f"{run.last_path} belongs to a {state['train_config']['arch']!r} "
-                              f"run; use another --out or the same architecture")
     gen = torch.Generator().manual_seed(config.seed)
 
     # Teacher (skipped when a previous run already finished it).
@@ -369,6 +395,8 @@ def train_from_specs(data: list[str], out_dir: str | Path, val: list[str] | None
     """
     from forecaster.data import expand_specs, load_motions, make_windows, split_specs
 
+    if resume:
+        resume_state(Path(out_dir), config)  # fail before minutes of clip loading
     specs = expand_specs(data)
     if val is None:
         groups = split_specs(specs)

@@ -9,8 +9,11 @@ functions that the tests call too. Heavy imports (torch, SB3) happen inside the 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+import tempfile
 from importlib import import_module
+from pathlib import Path
 
 #: Modules that add commands; each has ``register(groups: dict[str, argparse._SubParsersAction])``.
 COMMAND_MODULES = (
@@ -46,7 +49,48 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def output_dir(path: str, option: str = "--out") -> Path:
+    """The folder ``path``, created if needed and checked writable with a probe file, so a
+    command fails in its first second rather than after minutes of simulation or training.
+
+    Raises:
+        ConfigError: ``path`` is an existing file, cannot be created, or cannot be written.
+    """
+    from hrc_env.errors import ConfigError
+
+    folder = Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise ConfigError(f"{option} {path!r} is an existing file; it must name a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder, prefix=".chico-hrc-probe-"):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"{option} {path!r} is not a writable folder "
+                          f"({exc.strerror or exc})") from None
+    return folder
+
+
+def _os_message(exc: OSError) -> str:
+    """``"PATH: reason"`` for an OSError, one line."""
+    if exc.filename is not None and exc.strerror:
+        return f"{exc.filename}: {exc.strerror}"
+    return str(exc) or type(exc).__name__
+
+
+def _quiet_stdout() -> None:
+    """After a broken pipe: point stdout at devnull so the interpreter's final flush does not
+    fail again (the recipe of Python's ``signal`` documentation)."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):  # stdout without a file descriptor
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one command. Exit status: 0 done, 1 an OS error (unreadable file, full disk, closed
+    pipe), 2 bad input; either way the reason is one line on stderr, never a traceback."""
     parser = build_parser()
     args = parser.parse_args(argv)
     from forecaster.errors import ForecasterError
@@ -54,9 +98,16 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         result = args.func(args)
+        sys.stdout.flush()  # a closed pipe (``| head``) surfaces here, not at exit
+    except BrokenPipeError:
+        _quiet_stdout()
+        return 1
     except (HRCError, ForecasterError) as exc:  # bad input: one clear line, no traceback
         print(f"chico-hrc: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        print(f"chico-hrc: error: {_os_message(exc)}", file=sys.stderr)
+        return 1
     return int(result or 0)
 
 

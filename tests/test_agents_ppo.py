@@ -371,3 +371,23 @@ def test_saved_policy_acts_like_the_trained_model(tmp_path, tiny_yaml):
     assert len(np.unique(expected)) > 1  # a real policy, not a constant output
     np.testing.assert_array_equal(policy.normalizer.obs_rms.var, vec.obs_rms.var)
     assert policy.normalizer.clip_obs == vec.clip_obs and policy.normalizer.epsilon == vec.epsilon
+
+
+def test_resume_from_a_truncated_checkpoint_writes_nothing(trained, tmp_path, tiny_yaml):
+    out = tmp_path / "run"
+    shutil.copytree(trained.out, out)
+    steps, model, _ = latest_checkpoint(out)
+    model.write_bytes(model.read_bytes()[: model.stat().st_size // 2])
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    with pytest.raises(PolicyError, match=rf"cannot resume from step {steps}: .*not an SB3 model "
+                                          r"archive.*delete"):
+        train(_cfg(out, tiny_yaml, resume=True, timesteps=512))
+    after = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert after == before  # train_config.json and everything else untouched
+    np.savez(model.with_name(model.name.replace("ppo_", "ppo_vecnormalize_").replace(".zip",
+                                                                                     ".npz")),
+             nothing=np.zeros(1))
+    shutil.copy(trained.out / "model.zip", model)  # a sound model, broken statistics
+    with pytest.raises(PolicyError, match="missing array"):
+        train(_cfg(out, tiny_yaml, resume=True, timesteps=512))
+    assert (out / "train_config.json").read_bytes() == before[out / "train_config.json"]

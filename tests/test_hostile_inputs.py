@@ -86,3 +86,120 @@ def test_forecaster_checkpoint_refuses_a_pipe(tmp_path):
     error = _finishes(lambda: forecaster.load(str(fifo)), [fifo])
     assert isinstance(error, ForecasterError), error
     assert "not a regular file" in str(error)
+
+
+# ---------------------------------------------------------------------- CLI: errors, --out
+def test_a_closed_stdout_pipe_is_a_quiet_exit_1():
+    """``chico-hrc data inspect ... | head -1``: the reader is gone before the output is."""
+    import subprocess
+    import sys
+
+    code = "import sys; from hrc_env.cli import main; sys.exit(main(sys.argv[1:]))"
+    proc = subprocess.Popen([sys.executable, "-c", code, "data", "inspect",
+                             "procedural:hammer:0"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    proc.stdout.close()  # like head exiting: every write to the pipe now fails
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1, err.decode()
+    assert b"Traceback" not in err and b"BrokenPipe" not in err and b"Exception" not in err
+
+
+def test_an_os_error_is_one_line_with_status_1(monkeypatch, capsys):
+    import hrc_env.motion.cli as motion_cli
+
+    def denied(args):
+        raise PermissionError(13, "Permission denied", "/data/S02/hammer.pkl")
+
+    monkeypatch.setattr(motion_cli, "inspect_command", denied)
+    assert main(["data", "inspect", "anything"]) == 1
+    err = capsys.readouterr().err
+    assert err == "chico-hrc: error: /data/S02/hammer.pkl: Permission denied\n"
+
+
+def _no_work(monkeypatch):
+    """Make the expensive part of each command fail the test if it is ever reached."""
+    import agents.curves
+    import agents.demo
+    import agents.ppo
+    import forecaster.train
+
+    def reached(*args, **kwargs):
+        raise AssertionError("the command started working before checking --out")
+
+    for module, name in ((agents.demo, "run_demo"), (agents.ppo, "train"),
+                         (agents.curves, "run_curves"), (forecaster.train, "train_from_specs")):
+        monkeypatch.setattr(module, name, reached)
+
+
+COMMANDS = {
+    "demo": ["demo"],
+    "train ppo": ["train", "ppo"],
+    "eval curves": ["eval", "curves"],
+    "forecaster train": ["forecaster", "train", "--data", "procedural:hammer:0"],
+}
+
+
+@pytest.mark.parametrize("command", list(COMMANDS))
+def test_out_naming_a_file_is_a_clear_error(command, tmp_path, monkeypatch, capsys):
+    _no_work(monkeypatch)
+    file = tmp_path / "results.txt"
+    file.write_text("keep me")
+    assert main([*COMMANDS[command], "--out", str(file)]) == 2
+    err = capsys.readouterr().err
+    assert "is an existing file; it must name a folder" in err and err.count("\n") == 1
+    assert file.read_text() == "keep me"
+
+
+@pytest.mark.parametrize("command", list(COMMANDS))
+def test_unwritable_out_fails_before_any_work(command, tmp_path, monkeypatch, capsys):
+    _no_work(monkeypatch)
+    (tmp_path / "file").write_text("")
+    out = tmp_path / "file" / "run"  # below a file: cannot be created, even by root
+    assert main([*COMMANDS[command], "--out", str(out)]) == 2
+    assert "is not a writable folder (Not a directory)" in capsys.readouterr().err
+
+
+def test_a_read_only_out_folder_is_refused(tmp_path, monkeypatch, capsys):
+    from hrc_env.cli import output_dir
+    from hrc_env.errors import ConfigError
+
+    out = tmp_path / "ro"
+    out.mkdir()
+    out.chmod(0o500)
+    try:
+        if os.access(out, os.W_OK):  # root ignores permissions
+            pytest.skip("running with permission to write anywhere")
+        with pytest.raises(ConfigError, match="not a writable folder"):
+            output_dir(str(out))
+    finally:
+        out.chmod(0o700)
+
+
+@pytest.mark.parametrize("content", [b""])
+def test_forecaster_resume_checks_last_pt_before_writing(content, tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "last.pt").write_bytes(content)
+    (out / "config.json").write_text("ORIGINAL")
+    code = main(["forecaster", "train", "--data", "procedural:hammer:0", "--val",
+                 "procedural:hammer:1", "--out", str(out), "--no-progress"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "last.pt" in err and err.count("\n") == 1
+    assert (out / "config.json").read_text() == "ORIGINAL"
+    assert sorted(p.name for p in out.iterdir()) == ["config.json", "last.pt"]
+
+
+def test_forecaster_resume_refuses_a_checkpoint_that_is_no_training_state(tmp_path, capsys):
+    import shutil
+
+    from forecaster.pretrained import shipped_path
+
+    out = tmp_path / "run"
+    out.mkdir()
+    shutil.copy(shipped_path(), out / "last.pt")  # a model, not a training state
+    code = main(["forecaster", "train", "--data", "procedural:hammer:0", "--val",
+                 "procedural:hammer:1", "--out", str(out), "--no-progress"])
+    assert code == 2
+    assert "not a training state" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == ["last.pt"]
