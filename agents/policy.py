@@ -406,6 +406,8 @@ def check_ppo_archive(file: str | Path) -> None:
     """
     from stable_baselines3.common.save_util import load_from_zip_file
 
+    from forecaster.checkpoint import load_failure
+
     file = regular_file(Path(file), "the SB3 model")
     raw = file.read_bytes()
     data, _ = serialized_fields(file, raw)
@@ -415,8 +417,8 @@ def check_ppo_archive(file: str | Path) -> None:
     try:
         _, params, _ = load_from_zip_file(io.BytesIO(raw), load_data=False, device="cpu")
     except Exception as exc:  # noqa: BLE001 - torch and zipfile raise many types
-        raise PolicyError(f"{file}: the model's weights cannot be read ({type(exc).__name__}: "
-                          f"{exc})") from None
+        raise PolicyError(f"{file}: the model's weights cannot be read "
+                          f"({load_failure(exc)})") from None
     if "policy" not in params:
         raise PolicyError(f"{file}: the archive holds no policy weights (policy.pth)")
 
@@ -437,6 +439,8 @@ def load_ppo(file: str | Path, observation_space, action_space, policy_class: st
             cannot rebuild the model from it.
     """
     from stable_baselines3 import PPO
+
+    from forecaster.checkpoint import load_failure
 
     file = regular_file(Path(file), "the SB3 model")
     if policy_class not in POLICY_CLASSES:
@@ -469,8 +473,7 @@ def load_ppo(file: str | Path, observation_space, action_space, policy_class: st
     try:
         return PPO.load(io.BytesIO(raw), env=env, device="cpu", custom_objects=custom)
     except Exception as exc:  # noqa: BLE001 - SB3 raises many types for a broken zip
-        raise PolicyError(f"{file}: cannot load the SB3 model ({type(exc).__name__}: "
-                          f"{exc})") from None
+        raise PolicyError(f"{file}: cannot load the SB3 model ({load_failure(exc)})") from None
 
 
 # ---------------------------------------------------------------------- policy folders

@@ -3,6 +3,7 @@ reads, carrying the model configuration (joint layout, frame counts, body-frame 
 
 from __future__ import annotations
 
+import re
 import stat
 from pathlib import Path
 
@@ -53,16 +54,43 @@ def read(path: str | Path) -> dict:
     if not stat.S_ISREG(mode):  # a pipe would block torch.load forever, a device never end
         raise ForecasterError(f"checkpoint {str(path)!r} is not a regular file (a pipe, device "
                               f"or folder); refusing to read it")
+    if path.stat().st_size == 0:
+        raise ForecasterError(f"checkpoint {str(path)!r} is an empty file")
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises several types for corrupt / unsafe files
-        raise ForecasterError(f"cannot read checkpoint {str(path)!r}: {exc}") from exc
+        raise ForecasterError(f"{str(path)!r} is not a {FORMAT} checkpoint "
+                              f"({load_failure(exc)})") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise ForecasterError(f"{str(path)!r} is not a {FORMAT} checkpoint")
     if ckpt.get("version") != VERSION:
         raise ForecasterError(f"{str(path)!r} has checkpoint version {ckpt.get('version')!r}; "
                               f"this code reads version {VERSION}")
     return ckpt
+
+
+#: Sentences of torch's refusal message that advise, rather than say what was found.
+_ADVICE = re.compile(r"weights_only|Weights only load failed|PyTorch 2\.6|trusted source|"
+                     r"file an issue|Check the documentation|arbitrary code", re.IGNORECASE)
+
+
+def load_failure(exc: BaseException) -> str:
+    """A short reason for a failed ``torch.load(weights_only=True)``, never empty.
+
+    Torch's own message for a file its safe unpickler refuses advises retrying with
+    ``weights_only=False``, which would run whatever code the file holds; only the
+    unpickler's finding is kept.
+    """
+    text = str(exc).strip()
+    if "Weights only load failed" in text:
+        sentences = re.split(r"(?<=[.:])\s+|\n\s*\n", text.replace("WeightsUnpickler error:", ""))
+        detail = " ".join(s for s in sentences if s and not _ADVICE.search(s))
+        return "refused by the safe unpickler" + (f": {detail}" if detail else "")
+    if isinstance(exc, EOFError):
+        return "truncated: the data ends early"
+    text = " ".join(text.split())
+    kind = type(exc).__name__ if type(exc).__name__ != "error" else "malformed data"  # struct
+    return f"{kind}: {text}" if text else kind
 
 
 def net_from_dict(ckpt: dict, expect_layout: PoseLayout | None = CHICO_LAYOUT,

@@ -4,6 +4,7 @@ bad policy folders; interrupt and resume; the Lagrangian multiplier; the zoo YAM
 from __future__ import annotations
 
 import base64
+import io
 import json
 import pickle
 import shutil
@@ -342,6 +343,19 @@ def test_pickled_fields_of_model_zip_are_never_unpickled(trained, tmp_path):
     with pytest.raises(PolicyError, match="'gamma' holds a pickled.*never unpickles"):
         load_policy(dst)
     assert not marker.exists()
+    # weights that are a pickle with code: SB3 reads them with weights_only, and the message
+    # says so without torch's advice to turn that off
+    with zipfile.ZipFile(original) as zin, zipfile.ZipFile(model, "w") as zout:
+        for item in zin.infolist():
+            body = zin.read(item.filename)
+            if item.filename == "policy.pth":
+                buffer = io.BytesIO()
+                torch.save({"weight": _Payload(marker)}, buffer)
+                body = buffer.getvalue()
+            zout.writestr(item, body)
+    with pytest.raises(PolicyError, match="refused by the safe unpickler") as info:
+        load_policy(dst)
+    assert "weights_only" not in str(info.value) and not marker.exists()
     model.write_bytes(b"PK\x03\x04 not really a zip")
     with pytest.raises(PolicyError, match="not an SB3 model archive"):
         load_policy(dst)

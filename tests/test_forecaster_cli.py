@@ -64,7 +64,9 @@ def test_bad_checkpoint_is_one_line_error(tmp_path, capsys):
     rc = main(["forecaster", "eval", "--checkpoint", str(tmp_path / "x.pt"), "--data",
                "procedural:hammer:0", "--stride", "50"])
     assert rc == 2
-    assert "cannot read checkpoint" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "is not a chico-hrc-forecaster checkpoint (malformed data: " in err
+    assert "weights_only" not in err
 
 
 @pytest.mark.parametrize("flag,value", [("--distill", "1.0"), ("--distill", "-0.1"),

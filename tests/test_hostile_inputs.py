@@ -175,7 +175,7 @@ def test_a_read_only_out_folder_is_refused(tmp_path, monkeypatch, capsys):
         out.chmod(0o700)
 
 
-@pytest.mark.parametrize("content", [b""])
+@pytest.mark.parametrize("content", [b"", b"garbage, not a checkpoint"])
 def test_forecaster_resume_checks_last_pt_before_writing(content, tmp_path, capsys):
     out = tmp_path / "run"
     out.mkdir()
@@ -186,6 +186,8 @@ def test_forecaster_resume_checks_last_pt_before_writing(content, tmp_path, caps
     assert code == 2
     err = capsys.readouterr().err
     assert "last.pt" in err and err.count("\n") == 1
+    assert "weights_only" not in err
+    assert ("is an empty file" if not content else "(refused by the safe unpickler") in err
     assert (out / "config.json").read_text() == "ORIGINAL"
     assert sorted(p.name for p in out.iterdir()) == ["config.json", "last.pt"]
 
@@ -203,3 +205,43 @@ def test_forecaster_resume_refuses_a_checkpoint_that_is_no_training_state(tmp_pa
     assert code == 2
     assert "not a training state" in capsys.readouterr().err
     assert sorted(p.name for p in out.iterdir()) == ["last.pt"]
+
+
+# ---------------------------------------------------------------------- messages
+class _Payload:
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def test_broken_checkpoints_say_why_without_torch_advice(tmp_path):
+    import pickle
+
+    import torch
+
+    empty, garbage, hostile = tmp_path / "empty.pt", tmp_path / "garbage.pt", tmp_path / "h.pt"
+    empty.write_bytes(b"")
+    garbage.write_bytes(b"\x80\x02 not a checkpoint at all")
+    marker = tmp_path / "ran"
+    torch.save({"format": "chico-hrc-forecaster", "payload": _Payload(marker)}, hostile)
+    truncated = tmp_path / "truncated.pt"
+    from forecaster.pretrained import shipped_path
+
+    truncated.write_bytes(shipped_path().read_bytes()[:4096])
+    messages = {}
+    for path in (empty, garbage, hostile, truncated):
+        with pytest.raises(ForecasterError) as info:
+            forecaster.load(str(path))
+        messages[path.name] = str(info.value)
+    assert messages["empty.pt"] == f"checkpoint {str(empty)!r} is an empty file"
+    for name in ("garbage.pt", "h.pt", "truncated.pt"):
+        message = messages[name]
+        assert "is not a chico-hrc-forecaster checkpoint (" in message, message
+        assert "weights_only" not in message and "trusted source" not in message, message
+        assert message.rstrip(")").rsplit("(", 1)[1].strip(), message  # a non-empty reason
+    assert "refused by the safe unpickler" in messages["h.pt"]
+    assert not marker.exists()
+    pickle.loads(pickle.dumps(_Payload(marker)))
+    assert marker.exists()  # the payload was live

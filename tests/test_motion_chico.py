@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import re
 
 import numpy as np
 import pytest
@@ -251,3 +252,16 @@ def test_expand_a_chico_root(root):
     assert expand(f"chico:{root}/S0*/polish") == [f"chico:{root}/S05/polish.pkl"]
     assert expand(f"chico:{root}/S02/hammer") == [f"chico:{root}/S02/hammer"]
     assert len(expand(f"chico:{root}")) == 5
+
+
+@pytest.mark.parametrize("bad", ["12.5", "x", None])
+def test_a_string_or_none_for_a_number_names_its_frame(tmp_path, bad):
+    frames = chico_frames(10)
+    frames[7][0][3][1] = bad  # even a numeric string: a CHICO file holds numbers
+    with pytest.raises(MotionError, match=rf"frame 7 is not .*human holds "
+                                          rf"{type(bad).__name__} {re.escape(repr(bad))}"):
+        _write_and_load(tmp_path, frames)
+    frames = chico_frames(10)
+    frames[5][1][8][0] = bad
+    with pytest.raises(MotionError, match=r"frame 5 is not .*robot holds"):
+        _write_and_load(tmp_path, frames)

@@ -149,12 +149,20 @@ def _frames_to_arrays(frames, name: str) -> tuple[np.ndarray, np.ndarray]:
         raise MotionError(f"{name}: expected a non-empty list of frames, got "
                           f"{type(frames).__name__}" + (" (empty)" if frames == [] else ""))
     try:
-        human = np.array([f[0] for f in frames], dtype=np.float64)
-        robot = np.array([f[1] for f in frames], dtype=np.float64)
+        # no dtype: numpy keeps a string or None visible (as a str/object array) instead of
+        # converting "12.5" silently or failing without saying where
+        human = np.array([f[0] for f in frames])
+        robot = np.array([f[1] for f in frames])
+        numeric = human.dtype.kind in "iuf" and robot.dtype.kind in "iuf"
     except (TypeError, ValueError, IndexError, KeyError) as exc:
-        bad = _first_bad_frame(frames)
+        bad, why = _first_bad_frame(frames)
         raise MotionError(f"{name}: frame {bad} is not [human 15x3, robot 9x3] lists of numbers "
-                          f"({exc})") from None
+                          f"({why or exc})") from None
+    if not numeric:
+        bad, why = _first_bad_frame(frames)
+        raise MotionError(f"{name}: frame {bad} is not [human 15x3, robot 9x3] lists of numbers "
+                          f"({why})")
+    human, robot = human.astype(np.float64), robot.astype(np.float64)
     for label, arr, rows in (("human", human, NUM_JOINTS), ("robot", robot, NUM_ROBOT_POINTS)):
         if arr.ndim != 3 or arr.shape[1:] != (rows, 3):
             raise MotionError(f"{name}: {label} poses must be {rows}x3 per frame, got array shape "
@@ -165,17 +173,25 @@ def _frames_to_arrays(frames, name: str) -> tuple[np.ndarray, np.ndarray]:
     return human, robot
 
 
-def _first_bad_frame(frames) -> int:
-    """Index of the first frame that does not hold a 15x3 and a 9x3 list (error path only)."""
+def _first_bad_frame(frames) -> tuple[int, str]:
+    """Index of the first frame that does not hold a 15x3 and a 9x3 list of numbers, and what
+    is wrong with it (error path only: a loop over frames)."""
     for i, f in enumerate(frames):
         try:
-            ok = (len(f) >= 2 and np.shape(f[0]) == (NUM_JOINTS, 3)
-                  and np.shape(f[1]) == (NUM_ROBOT_POINTS, 3))
-        except (TypeError, ValueError, KeyError, IndexError):
-            ok = False
-        if not ok:
-            return i
-    return -1
+            if len(f) < 2:
+                return i, f"{len(f)} entries instead of 2"
+            for label, part, rows in (("human", f[0], NUM_JOINTS),
+                                      ("robot", f[1], NUM_ROBOT_POINTS)):
+                arr = np.array(part)
+                if arr.dtype.kind not in "iuf":
+                    odd = next((v for v in np.ravel(np.array(part, dtype=object))
+                                if not isinstance(v, (int, float)) or isinstance(v, bool)), None)
+                    return i, f"{label} holds {type(odd).__name__} {odd!r}"
+                if arr.shape != (rows, 3):
+                    return i, f"{label} has shape {arr.shape}, not ({rows}, 3)"
+        except (TypeError, ValueError, KeyError, IndexError) as exc:
+            return i, f"{type(exc).__name__}: {exc}"
+    return -1, ""
 
 
 def load_chico(path: str, placement: PlacementConfig = PlacementConfig()) -> Motion:
