@@ -140,8 +140,10 @@ def test_checkpoint_from_another_configuration_is_refused(tiny_run, tmp_path):
     with pytest.raises(ForecasterError, match="not a chico-hrc-forecaster checkpoint"):
         forecaster.load(tmp_path / "foreign.pt")
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(ForecasterError, match="cannot read checkpoint"):
+    with pytest.raises(ForecasterError, match=r"not a chico-hrc-forecaster checkpoint \(refused "
+                                              r"by the safe unpickler") as info:
         forecaster.load(tmp_path / "junk.pt")
+    assert "weights_only" not in str(info.value)
     with pytest.raises(ForecasterError, match="does not exist"):
         forecaster.load(tmp_path / "missing.pt")
 
