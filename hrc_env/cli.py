@@ -18,6 +18,7 @@ COMMAND_MODULES = (
     "hrc_env.motion.cli",
     "hrc_env.safety.cli",
     "forecaster.cli",
+    "forecaster.calibration_cli",
     "agents.cli",
 )
 

@@ -1,0 +1,228 @@
+"""``chico-hrc forecaster calibrate`` and ``chico-hrc eval coverage`` (see
+:mod:`forecaster.calibration`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from forecaster.calibration import (
+    DEFAULT_ALPHA,
+    DEFAULT_ALPHAS,
+    DEFAULT_GROUPING,
+    DEFAULT_STRIDE,
+    GROUPINGS,
+    CalibrationError,
+)
+
+
+def _alpha(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {text!r}") from None
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"alpha must be in (0, 1), got {value}")
+    return value
+
+
+def _strides(args) -> dict[str, int]:
+    stride = dict(DEFAULT_STRIDE)
+    if args.stride is not None:
+        if args.stride < 1:
+            raise CalibrationError(f"--stride must be >= 1, got {args.stride}")
+        stride["default"] = args.stride
+    for item in args.source_stride or []:
+        source, sep, value = item.partition("=")
+        if not sep or not value.isdigit() or int(value) < 1:
+            raise CalibrationError(f"--source-stride wants SOURCE=N with N >= 1, got {item!r}")
+        stride[source] = int(value)
+    return stride
+
+
+def _select(specs: list[str], keep: tuple[str, ...], log) -> list[str]:
+    """Clips whose :func:`forecaster.calibration.data_role` is in ``keep`` (dropped counted)."""
+    from forecaster.calibration import data_role
+
+    roles = [data_role(s) for s in specs]
+    out = [s for s, r in zip(specs, roles, strict=True) if r in keep]
+    dropped = {r: roles.count(r) for r in ("train", "val", "test") if r not in keep}
+    dropped = {r: n for r, n in dropped.items() if n}
+    if dropped:
+        log("left out " + ", ".join(f"{n} {r}-split clip(s)" for r, n in dropped.items()))
+    return out
+
+
+def _log(message: str) -> None:
+    import sys
+
+    print(message, file=sys.stderr)
+
+
+def calibrate_command(args: argparse.Namespace) -> int:
+    from forecaster.calibration import (
+        calibrate,
+        calibration_path,
+        expand_data,
+        load_windows,
+        resolve_forecaster,
+    )
+
+    out = Path(args.out) if args.out else calibration_path(args.checkpoint)
+    if out is None or (not args.out and not str(args.checkpoint).endswith(".pt")):
+        raise CalibrationError("--out FILE.json is needed for a forecaster name (a checkpoint "
+                               "X.pt writes X.calibration.json beside it by default)")
+    if out.exists() and not args.overwrite:  # fail before the long part
+        raise CalibrationError(f"{str(out)!r} exists; pass --overwrite to replace it")
+    keep = ("val", "train") if args.allow_train else ("val",)
+    specs = _select(expand_data(args.data), keep, _log)
+    if not specs:
+        raise CalibrationError(f"no validation-split clips among {args.data} (recorded clips of "
+                               "forecaster.data.RECORDED_VALIDATION, operators:validation:N)")
+    model, label = resolve_forecaster(args.checkpoint)
+    windows = load_windows(specs, _strides(args), progress=not args.no_progress)
+    cal = calibrate(model, windows, args.alpha, args.groups, forecaster_name=label,
+                    progress=not args.no_progress, joint=not args.per_group)
+    cal.save(out, overwrite=args.overwrite)
+    counts: dict[str, int] = {}
+    for c in windows.clip:
+        source = windows.clips[c].source
+        counts[source] = counts.get(source, 0) + 1
+    radii = {g: {f"{s:g} s": round(cal.group_radius(g, a, s), 4) for s in (0.4, 1.0)}
+             for a in cal.alphas if abs(a - DEFAULT_ALPHA) < 1e-9 for g in cal.groups}
+    print(json.dumps({"out": str(out), "forecaster": label, "windows": cal.n_windows,
+                      "clips": len(windows.clips), "windows_per_source": counts,
+                      "alphas": list(cal.alphas),
+                      f"radii_m_at_alpha_{DEFAULT_ALPHA:g}": radii or None}, indent=2))
+    return 0
+
+
+def coverage_command(args: argparse.Namespace) -> int:
+    from forecaster.calibration import (
+        calibration_path,
+        coverage,
+        expand_data,
+        format_coverage,
+        leave_one_clip_out,
+        load,
+        load_windows,
+        resolve_forecaster,
+    )
+
+    cal_path = Path(args.calibration) if args.calibration else calibration_path(args.checkpoint)
+    if cal_path is None:
+        raise CalibrationError(f"no calibration file known for {args.checkpoint!r}; pass "
+                               "--calibration FILE")
+    cal = load(cal_path, horizon=25)
+    specs = expand_data(args.data)
+    if args.split != "all":
+        specs = _select(specs, (args.split,), _log)
+    if not specs:
+        raise CalibrationError(f"no {args.split}-split clips among {args.data}")
+    used = _normalised(cal.sources)
+    in_sample = [s for s in specs if _normalise(s) in used]
+    if in_sample and not args.leave_one_clip_out:
+        _log(f"note: {len(in_sample)} of the {len(specs)} clips were used for this calibration "
+             "(in-sample coverage)")
+    model, label = resolve_forecaster(args.checkpoint)
+    windows = load_windows(specs, _strides(args), progress=not args.no_progress)
+    if args.leave_one_clip_out:
+        report = leave_one_clip_out(model, windows, cal.alphas, cal.groups,
+                                    progress=not args.no_progress, forecaster_name=label,
+                                    dt=cal.dt)
+    else:
+        report = coverage(cal, model, windows, progress=not args.no_progress)
+    report.update(calibration=str(cal_path), checkpoint=label, data=list(args.data),
+                  split=args.split, in_sample_clips=len(in_sample), clips=len(specs))
+    print(format_coverage(report, args.alpha))
+    if args.json:
+        path = Path(args.json)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(report, indent=1) + "\n")
+        print(f"wrote {path}")
+    return 0
+
+
+def _normalise(spec: str) -> str:
+    """A clip spec with its file path made absolute (so relative and absolute specs match)."""
+    import os
+
+    source, sep, arg = spec.partition(":")
+    if sep and os.path.exists(arg):
+        return f"{source}:{os.path.realpath(arg)}"
+    return spec
+
+
+def _normalised(specs) -> set[str]:
+    return {_normalise(s) for s in specs}
+
+
+def _data_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", nargs="+", required=True, metavar="SPEC",
+                   help="motion specs or folders (hrc_env.motion), and operators:SPLIT:N[:START] "
+                        "for the first N procedural operators of a seed split (the ones `eval "
+                        "curves --split SPLIT` plays), e.g. ../shared/motion "
+                        "operators:validation:40")
+    p.add_argument("--stride", type=int, default=None,
+                   help=f"frames between window starts (default {DEFAULT_STRIDE['default']}; "
+                        f"procedural {DEFAULT_STRIDE['procedural']})")
+    p.add_argument("--source-stride", nargs="+", metavar="SOURCE=N",
+                   help="per-source stride, e.g. procedural=10")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def register(groups) -> None:
+    """Add the calibration commands to the ``chico-hrc`` parser groups."""
+    fmt = argparse.ArgumentDefaultsHelpFormatter
+    p = groups["forecaster"].add_parser(
+        "calibrate", formatter_class=fmt,
+        help="split-conformal forecast margins (per look-ahead frame) on validation data",
+        description="Forecast every validation window, score each by the largest joint error "
+                    "of each joint group, and write the conformal radius per alpha, group and "
+                    "frame as JSON: the margin the forecast shield adds to the operator's "
+                    "capsules. Only validation-split clips are used (test never; training "
+                    "clips with --allow-train).")
+    p.add_argument("--checkpoint", default="sesgcn",
+                   help="forecaster: a checkpoint .pt, or sesgcn (shipped student), sts, "
+                        "zero_velocity, const_velocity")
+    _data_args(p)
+    p.add_argument("--alpha", nargs="+", type=_alpha, default=list(DEFAULT_ALPHAS),
+                   metavar="A", help="miscoverage levels in (0, 1)")
+    p.add_argument("--groups", default=DEFAULT_GROUPING, choices=sorted(GROUPINGS),
+                   help="joint grouping: one radius per group and frame")
+    p.add_argument("--per-group", action="store_true",
+                   help="each group's own quantile (covers each group alone) instead of radii "
+                        "that cover all groups of a window at once")
+    p.add_argument("--out", default=None, metavar="FILE.json",
+                   help="output (default for a checkpoint X.pt: X.calibration.json beside it)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    p.add_argument("--allow-train", action="store_true",
+                   help="also use training-split clips (their errors understate the forecaster's)")
+    p.set_defaults(func=calibrate_command)
+
+    p = groups["eval"].add_parser(
+        "coverage", formatter_class=fmt,
+        help="empirical coverage of a forecast calibration per source and horizon",
+        description="Fraction of windows whose whole true pose lies within the calibrated "
+                    "radii of the forecast, per source, alpha and look-ahead frame, next to the "
+                    "target 1 - alpha. Prints 400 ms and 1000 ms; the JSON has every frame and "
+                    "each group.")
+    p.add_argument("--calibration", default=None, metavar="FILE",
+                   help="calibration JSON (default: the forecaster's shipped file, or "
+                        "X.calibration.json beside a checkpoint X.pt)")
+    p.add_argument("--checkpoint", default="sesgcn",
+                   help="forecaster: a checkpoint .pt, or sesgcn, sts, zero_velocity, "
+                        "const_velocity")
+    _data_args(p)
+    p.add_argument("--split", default="all", choices=["all", "train", "val", "test"],
+                   help="keep only clips of this role (recorded: forecaster.data.split_role; "
+                        "procedural: the seed split)")
+    p.add_argument("--alpha", nargs="+", type=_alpha, default=None, metavar="A",
+                   help="alphas to print (default: all calibrated; the JSON has all)")
+    p.add_argument("--leave-one-clip-out", action="store_true",
+                   help="honest coverage of recorded clips (no test split exists for them): "
+                        "recalibrate on --data without each vicon/bvh clip in turn (groups and "
+                        "alphas of --calibration) and measure it on that clip")
+    p.add_argument("--json", default=None, metavar="OUT", help="write the report here")
+    p.set_defaults(func=coverage_command)
