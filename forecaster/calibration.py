@@ -53,14 +53,16 @@ DEFAULT_STRIDE: dict[str, int] = {"default": 1, "procedural": 5}
 #: ``agents.wrappers.SEED_SPLITS`` split (the operators ``chico-hrc eval curves --split`` plays).
 OPERATORS_PREFIX = "operators"
 
-#: Default margin for a forecaster without calibration (m): DEFAULT_MARGIN_M plus
-#: DEFAULT_MARGIN_RATE_M_PER_S per second of look-ahead, the same for every joint (0.17 m at
-#: 40 ms, 0.35 m at 0.4 s, 0.65 m at 1 s). It is the smallest offset at that rate that bounds
-#: the zero-velocity forecaster's calibrated radius at alpha = 0.1 at every frame (validation
-#: data of the shipped files: 0.34 m at 0.4 s, 0.58 m at 1 s): a forecaster no better than
-#: holding the last pose is still covered about 90 % of the time, a better one conservatively.
-DEFAULT_MARGIN_M = 0.15
-DEFAULT_MARGIN_RATE_M_PER_S = 0.5
+#: Default margin for a forecaster without calibration (m), the same for every joint: it grows
+#: linearly from DEFAULT_MARGIN_OFFSET_M at zero look-ahead to DEFAULT_MARGIN_M at
+#: DEFAULT_MARGIN_AT_S (0.15 m + 0.5 m/s x look-ahead: 0.17 m at 40 ms, 0.35 m at 0.4 s, 0.65 m
+#: at 1 s). At that slope, 0.15 m is the smallest offset that bounds the zero-velocity
+#: forecaster's calibrated radius at alpha = 0.1 at every frame (validation data of the shipped
+#: files: 0.34 m at 0.4 s, 0.58 m at 1 s): a forecaster no better than holding the last pose is
+#: still covered about 90 % of the time, a better one conservatively.
+DEFAULT_MARGIN_M = 0.65
+DEFAULT_MARGIN_AT_S = 1.0
+DEFAULT_MARGIN_OFFSET_M = 0.15
 
 #: Shipped calibration file names in ``assets/`` per forecaster name.
 SHIPPED_FILES: dict[str, str] = {
@@ -365,13 +367,15 @@ def joint_to_limb_margins(joint_margins: np.ndarray) -> np.ndarray:
 
 
 def default_margins(horizon: int = 25, dt: float = 0.04) -> np.ndarray:
-    """``(horizon, 15)`` margins (m) for a forecaster without calibration: DEFAULT_MARGIN_M +
-    DEFAULT_MARGIN_RATE_M_PER_S x look-ahead, the same for every joint (see DEFAULT_MARGIN_M)."""
+    """``(horizon, 15)`` margins (m) for a forecaster without calibration, the same for every
+    joint: linear in look-ahead from DEFAULT_MARGIN_OFFSET_M (0 s) to DEFAULT_MARGIN_M
+    (DEFAULT_MARGIN_AT_S); see DEFAULT_MARGIN_M."""
     if horizon < 1 or not dt > 0:
         raise CalibrationError(f"default_margins needs horizon >= 1 and dt > 0, got {horizon}, "
                                f"{dt}")
     t = dt * np.arange(1, horizon + 1)
-    radius = DEFAULT_MARGIN_M + DEFAULT_MARGIN_RATE_M_PER_S * t
+    rate = (DEFAULT_MARGIN_M - DEFAULT_MARGIN_OFFSET_M) / DEFAULT_MARGIN_AT_S
+    radius = DEFAULT_MARGIN_OFFSET_M + rate * t
     return np.repeat(radius[:, None], NUM_JOINTS, axis=1)
 
 
@@ -811,10 +815,3 @@ def resolve_forecaster(name_or_path: str) -> tuple[object, str]:
         return forecaster.make(text), text
     raise CalibrationError(f"unknown forecaster {text!r}; valid: 'const_velocity', 'sesgcn', "
                            "'sts', 'zero_velocity' or a checkpoint path ending in .pt")
-
-
-def default_output(name_or_path: str) -> Path | None:
-    """Where ``calibrate`` writes by default: beside a checkpoint; None for names."""
-    text = str(name_or_path)
-    return calibration_path(text) if text.endswith(".pt") else None
-

@@ -146,7 +146,8 @@ def test_default_margins_grow_linearly():
     m = C.default_margins(25, 0.04)
     assert m.shape == (25, 15)
     t = 0.04 * np.arange(1, 26)
-    np.testing.assert_allclose(m[:, 4], C.DEFAULT_MARGIN_M + C.DEFAULT_MARGIN_RATE_M_PER_S * t)
+    np.testing.assert_allclose(m[:, 4], 0.15 + 0.5 * t)
+    assert m[24, 0] == pytest.approx(C.DEFAULT_MARGIN_M) and C.DEFAULT_MARGIN_AT_S == 1.0
     assert C.default_limb_margins(25, 0.04).shape == (25, 17)
 
 
