@@ -401,7 +401,10 @@ def calibration_path(name_or_path: str | Path) -> Path | None:
     (e.g. ``"oracle"``)."""
     text = str(name_or_path)
     if text in SHIPPED_FILES:
-        return _assets_dir() / SHIPPED_FILES[text]
+        shipped = _assets_dir() / SHIPPED_FILES[text]
+        beside = Path(__file__).resolve().parents[1] / "assets" / SHIPPED_FILES[text]
+        # a source checkout run with PYTHONPATH may see another install's assets package
+        return beside if not shipped.is_file() and beside.is_file() else shipped
     if text.endswith(".pt"):
         p = Path(text)
         return p.with_name(p.name[:-3] + SUFFIX)
@@ -799,13 +802,14 @@ def resolve_forecaster(name_or_path: str) -> tuple[object, str]:
     """``(model, label)`` for a name (sesgcn: the shipped student, sts: the shipped STS-GCN,
     zero_velocity, const_velocity) or a checkpoint path (``*.pt``)."""
     import forecaster
-    from forecaster.pretrained import shipped_path
 
     text = str(name_or_path)
     if text.endswith(".pt"):
         return forecaster.load(text), Path(text).name
     if text == "sesgcn":
-        return forecaster.load_pretrained(), shipped_path().name
+        from forecaster.pretrained import SHIPPED
+
+        return forecaster.load_pretrained(), SHIPPED
     if text == "sts":
         weights = _assets_dir() / "sts_gcn.pt"
         if not weights.is_file():

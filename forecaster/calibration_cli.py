@@ -174,9 +174,8 @@ def _data_args(p: argparse.ArgumentParser) -> None:
 
 def register(groups) -> None:
     """Add the calibration commands to the ``chico-hrc`` parser groups."""
-    fmt = argparse.ArgumentDefaultsHelpFormatter
     p = groups["forecaster"].add_parser(
-        "calibrate", formatter_class=fmt,
+        "calibrate",
         help="split-conformal forecast margins (per look-ahead frame) on validation data",
         description="Forecast every validation window, score each by the largest joint error "
                     "of each joint group, and write the conformal radius per alpha, group and "
@@ -184,13 +183,15 @@ def register(groups) -> None:
                     "capsules. Only validation-split clips are used (test never; training "
                     "clips with --allow-train).")
     p.add_argument("--checkpoint", default="sesgcn",
-                   help="forecaster: a checkpoint .pt, or sesgcn (shipped student), sts, "
-                        "zero_velocity, const_velocity")
+                   help="forecaster: a checkpoint .pt, or sesgcn (shipped student, the "
+                        "default), sts, zero_velocity, const_velocity")
     _data_args(p)
     p.add_argument("--alpha", nargs="+", type=_alpha, default=list(DEFAULT_ALPHAS),
-                   metavar="A", help="miscoverage levels in (0, 1)")
+                   metavar="A", help="miscoverage levels in (0, 1) (default: "
+                                     f"{' '.join(map(str, DEFAULT_ALPHAS))})")
     p.add_argument("--groups", default=DEFAULT_GROUPING, choices=sorted(GROUPINGS),
-                   help="joint grouping: one radius per group and frame")
+                   help=f"joint grouping: one radius per group and frame (default: "
+                        f"{DEFAULT_GROUPING})")
     p.add_argument("--per-group", action="store_true",
                    help="each group's own quantile (covers each group alone) instead of radii "
                         "that cover all groups of a window at once")
@@ -202,7 +203,7 @@ def register(groups) -> None:
     p.set_defaults(func=calibrate_command)
 
     p = groups["eval"].add_parser(
-        "coverage", formatter_class=fmt,
+        "coverage",
         help="empirical coverage of a forecast calibration per source and horizon",
         description="Fraction of windows whose whole true pose lies within the calibrated "
                     "radii of the forecast, per source, alpha and look-ahead frame, next to the "
@@ -212,12 +213,12 @@ def register(groups) -> None:
                    help="calibration JSON (default: the forecaster's shipped file, or "
                         "X.calibration.json beside a checkpoint X.pt)")
     p.add_argument("--checkpoint", default="sesgcn",
-                   help="forecaster: a checkpoint .pt, or sesgcn, sts, zero_velocity, "
-                        "const_velocity")
+                   help="forecaster: a checkpoint .pt, or sesgcn (the default), sts, "
+                        "zero_velocity, const_velocity")
     _data_args(p)
     p.add_argument("--split", default="all", choices=["all", "train", "val", "test"],
                    help="keep only clips of this role (recorded: forecaster.data.split_role; "
-                        "procedural: the seed split)")
+                        "procedural: the seed split; default: all)")
     p.add_argument("--alpha", nargs="+", type=_alpha, default=None, metavar="A",
                    help="alphas to print (default: all calibrated; the JSON has all)")
     p.add_argument("--leave-one-clip-out", action="store_true",

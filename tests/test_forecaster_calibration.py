@@ -374,3 +374,20 @@ def test_cli_refuses_test_data_and_names_without_out(tmp_path, capsys):
                "operators:validation:1", "--no-progress"])
     assert rc == 2 and "--out FILE.json is needed" in capsys.readouterr().err
     assert not (tmp_path / "x.json").exists()
+
+
+def test_cli_checkpoint_writes_its_calibration_beside_it(tmp_path, capsys):
+    pytest.importorskip("hrc_env.motion.procedural")
+    import shutil
+
+    from hrc_env.cli import main
+
+    ckpt = tmp_path / "sts.pt"
+    shutil.copy(ASSETS / "sts_gcn.pt", ckpt)
+    rc = main(["forecaster", "calibrate", "--checkpoint", str(ckpt), "--data",
+               "operators:validation:1", "--source-stride", "procedural=40", "--alpha", "0.5",
+               "--no-progress"])
+    assert rc == 0
+    assert json.loads(capsys.readouterr().out)["out"] == str(tmp_path / "sts.calibration.json")
+    cal = C.calibration_for(ckpt, horizon=25)
+    assert cal.forecaster == "sts.pt" and cal.alphas == (0.5,)
