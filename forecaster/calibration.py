@@ -693,8 +693,9 @@ def coverage(cal: Calibration, model, windows, chunk: int = 1024, progress: bool
 
     Returns:
         JSON-ready dict: ``{"forecaster", "horizon", "dt", "alphas", "groups", "sources": {source:
-        {"windows", "clips", "per_alpha": {alpha: {"target", "covered" (T,), "covered_group":
-        {group: (T,)}}}}}}``.
+        {"windows", "clips", "per_alpha": {alpha: {"target", "covered" (T,),
+        "covered_all_frames", "covered_group": {group: (T,)}}}}}}``; "covered_all_frames" is the
+        fraction of windows covered at every frame at once (the radii do not promise that).
     """
     if windows.future.shape[1] != cal.horizon:
         raise CalibrationError(f"windows forecast {windows.future.shape[1]} frames, the "
@@ -764,6 +765,7 @@ def _coverage_report(cal: Calibration, inside: np.ndarray, valid: np.ndarray, wi
             per_alpha[_alpha_key(alpha)] = {
                 "target": round(1.0 - alpha, 6),
                 "covered": [round(float(x), 5) for x in ins.all(axis=1).mean(0)],
+                "covered_all_frames": round(float(ins.all(axis=(1, 2)).mean()), 5),
                 "covered_group": per_group,
             }
         out_sources[source] = {"windows": int(sel.sum()), "clips": len(clips),
@@ -783,8 +785,9 @@ def format_coverage(report: dict, alphas: Sequence[float] | None = None,
     cols = [int(round(s / dt)) - 1 for s in seconds]
     alphas = report["alphas"] if alphas is None else list(alphas)
     head = f"{'source':<14}{'windows':>8}{'alpha':>7}{'target':>8}" + "".join(
-        f"{f'{s * 1000:.0f} ms':>9}" for s in seconds) + f"{'min':>9}"
-    lines = [f"coverage of {report['forecaster']!r} (whole body, per frame)", head]
+        f"{f'{s * 1000:.0f} ms':>9}" for s in seconds) + f"{'min':>9}{'all 25':>9}"
+    lines = [f"coverage of {report['forecaster']!r}: whole body at one frame (min: the worst "
+             "frame; all 25: at every frame of the window at once)", head]
     for source, row in report["sources"].items():
         for alpha in alphas:
             cell = row["per_alpha"].get(_alpha_key(alpha))
@@ -792,7 +795,8 @@ def format_coverage(report: dict, alphas: Sequence[float] | None = None,
                 continue
             cov = cell["covered"]
             lines.append(f"{source:<14}{row['windows']:>8}{alpha:>7g}{cell['target']:>8.3f}"
-                         + "".join(f"{cov[k]:>9.3f}" for k in cols) + f"{min(cov):>9.3f}")
+                         + "".join(f"{cov[k]:>9.3f}" for k in cols) + f"{min(cov):>9.3f}"
+                         + f"{cell['covered_all_frames']:>9.3f}")
     return "\n".join(lines)
 
 
