@@ -84,7 +84,7 @@ class CalibrationError(ForecasterError):
 
 # -- the calibration ---------------------------------------------------------------------------
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Calibration:
     """Per-frame, per-joint-group forecast error radii at several miscoverage levels.
 
@@ -120,6 +120,16 @@ class Calibration:
         object.__setattr__(self, "sources", tuple(str(s) for s in self.sources))
         _check(self, "<Calibration>")
         object.__setattr__(self, "_joint_group", _joint_group(self.groups))
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Calibration):
+            return NotImplemented
+        return (self.alphas, self.horizon, self.dt, self.groups, self.n_windows, self.sources,
+                self.forecaster) == (other.alphas, other.horizon, other.dt, other.groups,
+                                     other.n_windows, other.sources, other.forecaster) \
+            and np.array_equal(self.radii_m, other.radii_m)
+
+    __hash__ = None  # type: ignore[assignment]  # holds a dict and an array
 
     # -- margins -------------------------------------------------------------------------------
     def alpha_index(self, alpha: float) -> int:
@@ -670,6 +680,10 @@ def calibrate(model, windows_or_specs, alphas: Sequence[float] = DEFAULT_ALPHAS,
     if pred.shape != windows.future.shape:
         raise CalibrationError(f"forecaster {forecaster_name!r} returned {pred.shape}, expected "
                                f"{windows.future.shape}")
+    bad = ~np.isfinite(pred).all(axis=(1, 2, 3))
+    if bad.any():
+        raise CalibrationError(f"forecaster {forecaster_name!r} returned NaN or infinite poses "
+                               f"for {int(bad.sum())} of {len(pred)} windows")
     scores, valid = group_scores(pred, windows.future, windows.mask, groups)
     for g, name in enumerate(groups):
         if not valid[:, g].any():

@@ -157,6 +157,7 @@ def test_save_load_round_trip_and_no_silent_overwrite(tmp_path):
     cal = _calibration()
     path = cal.save(tmp_path / "c.json")
     back = C.load(path, horizon=25)
+    assert back == cal and back != _calibration(alphas=(0.3,))
     assert back.alphas == cal.alphas and back.groups == cal.groups
     np.testing.assert_allclose(back.radii_m, cal.radii_m)
     assert back.sources == cal.sources and back.forecaster == "test"
@@ -391,3 +392,14 @@ def test_cli_checkpoint_writes_its_calibration_beside_it(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["out"] == str(tmp_path / "sts.calibration.json")
     cal = C.calibration_for(ckpt, horizon=25)
     assert cal.forecaster == "sts.pt" and cal.alphas == (0.5,)
+
+
+def test_calibrate_refuses_non_finite_forecasts():
+    class Broken(ZeroVelocity):
+        def predict(self, past):
+            out = super().predict(past)
+            out[3, 5, 2, 0] = np.nan
+            return out
+
+    with pytest.raises(C.CalibrationError, match="NaN or infinite poses for 1 of 200"):
+        C.calibrate(Broken(), _windows(np.random.default_rng(5), 200), forecaster_name="b")
