@@ -98,6 +98,8 @@ class Calibration:
         n_windows: calibration windows.
         sources: clip specs the windows were cut from.
         forecaster: forecaster name or checkpoint file name.
+        checkpoint_sha256: SHA-256 of the checkpoint file calibrated ("" for the baselines);
+            :func:`calibration_for` refuses a file whose checkpoint has changed since.
     """
 
     alphas: tuple[float, ...]
@@ -108,6 +110,7 @@ class Calibration:
     n_windows: int
     sources: tuple[str, ...] = ()
     forecaster: str = ""
+    checkpoint_sha256: str = ""
     _joint_group: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -125,8 +128,9 @@ class Calibration:
         if not isinstance(other, Calibration):
             return NotImplemented
         return (self.alphas, self.horizon, self.dt, self.groups, self.n_windows, self.sources,
-                self.forecaster) == (other.alphas, other.horizon, other.dt, other.groups,
-                                     other.n_windows, other.sources, other.forecaster) \
+                self.forecaster, self.checkpoint_sha256) == (
+                    other.alphas, other.horizon, other.dt, other.groups, other.n_windows,
+                    other.sources, other.forecaster, other.checkpoint_sha256) \
             and np.array_equal(self.radii_m, other.radii_m)
 
     __hash__ = None  # type: ignore[assignment]  # holds a dict and an array
@@ -164,6 +168,7 @@ class Calibration:
     def to_json(self) -> dict:
         return {
             "format": FORMAT, "version": VERSION, "forecaster": self.forecaster,
+            "checkpoint_sha256": self.checkpoint_sha256,
             "alphas": list(self.alphas), "horizon": self.horizon, "dt": self.dt,
             "groups": [{"name": k, "joints": list(v)} for k, v in self.groups.items()],
             # rounded up to the micrometre, so a stored radius never shrinks below its score
@@ -337,6 +342,10 @@ def load(path: str | Path, horizon: int | None = None, dt: float | None = None) 
     sources = data.get("sources", [])
     if not isinstance(sources, list) or not all(isinstance(s, str) for s in sources):
         raise CalibrationError(f"calibration {where}: field 'sources' must be a list of strings")
+    sha = data.get("checkpoint_sha256", "")
+    if not isinstance(sha, str) or (sha and not _is_sha256(sha)):
+        raise CalibrationError(f"calibration {where}: field 'checkpoint_sha256' must be 64 hex "
+                               f"digits or empty, got {sha!r}")
     name = data.get("forecaster", "")
     if not isinstance(name, str):
         raise CalibrationError(f"calibration {where}: field 'forecaster' must be a string")
@@ -347,7 +356,7 @@ def load(path: str | Path, horizon: int | None = None, dt: float | None = None) 
         raise CalibrationError(f"calibration {where}: field 'dt' is {file_dt} s, expected {dt} s")
     try:
         return Calibration(tuple(alphas), file_horizon, float(file_dt), groups, radii, n_windows,
-                           tuple(sources), name)
+                           tuple(sources), name, sha)
     except CalibrationError as exc:  # name the file instead of "<Calibration>"
         raise CalibrationError(str(exc).replace("<Calibration>", where, 1)) from None
 
@@ -430,7 +439,43 @@ def calibration_for(name_or_path: str | Path, horizon: int | None = None,
     p = calibration_path(name_or_path)
     if p is None or not p.is_file():
         return None
-    return load(p, horizon=horizon, dt=dt)
+    cal = load(p, horizon=horizon, dt=dt)
+    ckpt = checkpoint_file(name_or_path)
+    if cal.checkpoint_sha256 and ckpt is not None and ckpt.is_file():
+        actual = file_sha256(ckpt)
+        if actual != cal.checkpoint_sha256:
+            raise CalibrationError(
+                f"calibration {str(p)!r}: field 'checkpoint_sha256' is "
+                f"{cal.checkpoint_sha256[:12]}..., but {str(ckpt)!r} is {actual[:12]}...: the "
+                "checkpoint changed after calibration; recalibrate it (`chico-hrc forecaster "
+                "calibrate --checkpoint ... --overwrite`)")
+    return cal
+
+
+def checkpoint_file(name_or_path: str | Path) -> Path | None:
+    """The weights file of a forecaster: the path of a checkpoint, the shipped file of
+    ``sesgcn`` / ``sts``; None for the baselines and the oracle."""
+    text = str(name_or_path)
+    if text.endswith(".pt"):
+        return Path(text)
+    if text == "sesgcn":
+        from forecaster.pretrained import shipped_path
+
+        return shipped_path()
+    if text == "sts":
+        return _assets_dir() / "sts_gcn.pt"
+    return None
+
+
+def file_sha256(path: str | Path) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _is_sha256(text: str) -> bool:
+    return len(text) == 64 and all(c in "0123456789abcdef" for c in text)
 
 
 # -- computing a calibration -------------------------------------------------------------------
@@ -638,7 +683,8 @@ def calibrate(model, windows_or_specs, alphas: Sequence[float] = DEFAULT_ALPHAS,
               groups: Mapping[str, Sequence[int]] | str = DEFAULT_GROUPING, *,
               forecaster_name: str = "", stride: int | Mapping[str, int] | None = None,
               chunk: int = 1024, allow_train: bool = False, progress: bool = False,
-              dt: float = 0.04, joint: bool = True) -> Calibration:
+              dt: float = 0.04, joint: bool = True,
+              checkpoint_sha256: str = "") -> Calibration:
     """Split-conformal radii of ``model``'s forecast error.
 
     Args:
@@ -654,6 +700,7 @@ def calibrate(model, windows_or_specs, alphas: Sequence[float] = DEFAULT_ALPHAS,
         allow_train: accept training-split clips in specs.
         progress: tqdm bars for loading and forecasting.
         dt: frame time of the windows (s).
+        checkpoint_sha256: stored, see :attr:`Calibration.checkpoint_sha256`.
         joint: radii that cover all groups of a window at once (:func:`joint_radii`, the
             default: the shield needs the whole body inside its margins); False: each group's
             own conformal radius (:func:`conformal_radii`), which covers each group alone.
@@ -693,7 +740,8 @@ def calibrate(model, windows_or_specs, alphas: Sequence[float] = DEFAULT_ALPHAS,
              else conformal_radii(scores, alphas, valid))  # (A, G, T)
     return Calibration(alphas, int(windows.future.shape[1]), float(dt),
                        {k: tuple(v) for k, v in groups.items()}, radii, len(windows),
-                       tuple(c.spec for c in windows.clips), forecaster_name)
+                       tuple(c.spec for c in windows.clips), forecaster_name,
+                       checkpoint_sha256)
 
 
 # -- coverage ----------------------------------------------------------------------------------

@@ -64,7 +64,9 @@ def calibrate_command(args: argparse.Namespace) -> int:
     from forecaster.calibration import (
         calibrate,
         calibration_path,
+        checkpoint_file,
         expand_data,
+        file_sha256,
         load_windows,
         resolve_forecaster,
     )
@@ -82,8 +84,10 @@ def calibrate_command(args: argparse.Namespace) -> int:
                                "forecaster.data.RECORDED_VALIDATION, operators:validation:N)")
     model, label = resolve_forecaster(args.checkpoint)
     windows = load_windows(specs, _strides(args), progress=not args.no_progress)
+    ckpt = checkpoint_file(args.checkpoint)
     cal = calibrate(model, windows, args.alpha, args.groups, forecaster_name=label,
-                    progress=not args.no_progress, joint=not args.per_group)
+                    progress=not args.no_progress, joint=not args.per_group,
+                    checkpoint_sha256=file_sha256(ckpt) if ckpt is not None else "")
     cal.save(out, overwrite=args.overwrite)
     counts: dict[str, int] = {}
     for c in windows.clip:

@@ -206,6 +206,7 @@ BAD = {
     "unsorted alphas": (_set("alphas", [0.1, 0.05]), "alphas"),
     "horizon not an int": (_set("horizon", "25"), "horizon"),
     "dt negative": (_set("dt", -0.04), "dt"),
+    "bad checkpoint hash": (_set("checkpoint_sha256", "abc"), "checkpoint_sha256"),
 }
 
 
@@ -258,6 +259,14 @@ def test_shipped_files_load_with_horizon_25_and_no_test_data(name):
     assert r.shape == (25, 15) and r[24].min() > r[9].max() > r[0].max() > 0
     # a smaller alpha never gives a smaller radius
     assert (np.diff(cal.radii_m, axis=0) <= 1e-12).all()
+
+
+@pytest.mark.parametrize("name, weights", [("sesgcn", "sesgcn_student.pt"),
+                                           ("sts", "sts_gcn.pt")])
+def test_shipped_files_match_the_shipped_weights(name, weights):
+    cal = C.load(ASSETS / C.SHIPPED_FILES[name])
+    assert cal.forecaster == weights
+    assert cal.checkpoint_sha256 == C.file_sha256(ASSETS / weights)
 
 
 def test_default_margin_bounds_zero_velocity_radii():
@@ -392,6 +401,10 @@ def test_cli_checkpoint_writes_its_calibration_beside_it(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["out"] == str(tmp_path / "sts.calibration.json")
     cal = C.calibration_for(ckpt, horizon=25)
     assert cal.forecaster == "sts.pt" and cal.alphas == (0.5,)
+    assert cal.checkpoint_sha256 == C.file_sha256(ckpt)
+    ckpt.write_bytes(ckpt.read_bytes() + b"retrained")  # the checkpoint changes afterwards
+    with pytest.raises(C.CalibrationError, match=r"sts\.calibration\.json.*'checkpoint_sha256'"):
+        C.calibration_for(ckpt)
 
 
 def test_calibrate_refuses_non_finite_forecasts():
