@@ -230,6 +230,24 @@ def _check(cal: Calibration, where: str) -> None:
     def bad(fieldname: str, why: str) -> CalibrationError:
         return CalibrationError(f"calibration {where}: field {fieldname!r} {why}")
 
+    _check_scalars(cal, bad)
+    _check_groups(cal.groups, bad)
+    shape = (len(cal.alphas), len(cal.groups), cal.horizon)
+    radii = cal.radii_m
+    if radii.shape != shape:
+        raise bad("radii_m", f"has shape {radii.shape}, expected (alphas, groups, horizon) = "
+                             f"{shape}")
+    if not np.isfinite(radii).all():
+        raise bad("radii_m", "has NaN or infinite radii")
+    if (radii < 0).any():
+        raise bad("radii_m", f"has negative radii (min {radii.min():.4g} m)")
+
+
+def _is_int(value, low: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= low
+
+
+def _check_scalars(cal: Calibration, bad) -> None:
     alphas = cal.alphas
     if not alphas:
         raise bad("alphas", "is empty")
@@ -237,14 +255,22 @@ def _check(cal: Calibration, where: str) -> None:
         raise bad("alphas", f"must all be in (0, 1), got {list(alphas)}")
     if list(alphas) != sorted(set(alphas)):
         raise bad("alphas", f"must be sorted ascending without repeats, got {list(alphas)}")
-    if isinstance(cal.horizon, bool) or not isinstance(cal.horizon, int) or cal.horizon < 1:
+    if not _is_int(cal.horizon, 1):
         raise bad("horizon", f"must be an integer >= 1, got {cal.horizon!r}")
     if not (isinstance(cal.dt, (int, float)) and math.isfinite(cal.dt) and cal.dt > 0):
         raise bad("dt", f"must be a number > 0, got {cal.dt!r}")
-    if not cal.groups:
+    if not _is_int(cal.n_windows, 1):
+        raise bad("n_windows", f"must be an integer >= 1, got {cal.n_windows!r}")
+    if cal.checkpoint_sha256 and not _is_sha256(cal.checkpoint_sha256):
+        raise bad("checkpoint_sha256", f"must be 64 hex digits or empty, got "
+                                       f"{cal.checkpoint_sha256!r}")
+
+
+def _check_groups(groups: Mapping[str, tuple[int, ...]], bad) -> None:
+    if not groups:
         raise bad("groups", "is empty")
     seen: dict[int, str] = {}
-    for name, joints in cal.groups.items():
+    for name, joints in groups.items():
         if not joints:
             raise bad("groups", f"group {name!r} has no joints")
         for j in joints:
@@ -257,17 +283,6 @@ def _check(cal: Calibration, where: str) -> None:
     missing = sorted(set(range(NUM_JOINTS)) - set(seen))
     if missing:
         raise bad("groups", f"joints {missing} are in no group (every joint needs a radius)")
-    shape = (len(alphas), len(cal.groups), cal.horizon)
-    radii = cal.radii_m
-    if radii.shape != shape:
-        raise bad("radii_m", f"has shape {radii.shape}, expected (alphas, groups, horizon) = "
-                             f"{shape}")
-    if not np.isfinite(radii).all():
-        raise bad("radii_m", "has NaN or infinite radii")
-    if (radii < 0).any():
-        raise bad("radii_m", f"has negative radii (min {radii.min():.4g} m)")
-    if isinstance(cal.n_windows, bool) or not isinstance(cal.n_windows, int) or cal.n_windows < 1:
-        raise bad("n_windows", f"must be an integer >= 1, got {cal.n_windows!r}")
 
 
 def _require(data: dict, key: str, where: str, kind, kind_name: str):
@@ -295,6 +310,42 @@ def load(path: str | Path, horizon: int | None = None, dt: float | None = None) 
     """
     path = Path(path)
     where = repr(str(path))
+    data = _read_object(path, where)
+    alphas = _require(data, "alphas", where, list, "a list of numbers")
+    if not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in alphas):
+        raise CalibrationError(f"calibration {where}: field 'alphas' must be a list of numbers")
+    file_horizon = _require(data, "horizon", where, int, "an integer")
+    file_dt = _require(data, "dt", where, (int, float), "a number")
+    groups = _parse_groups(_require(data, "groups", where, list, "a list of {name, joints}"),
+                           where)
+    radii_raw = _require(data, "radii_m", where, list, "a nested list of numbers")
+    try:
+        radii = np.array(radii_raw, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise CalibrationError(f"calibration {where}: field 'radii_m' must be a nested list of "
+                               "numbers of shape (alphas, groups, horizon)") from None
+    n_windows = _require(data, "n_windows", where, int, "an integer")
+    sources = data.get("sources", [])
+    if not isinstance(sources, list) or not all(isinstance(s, str) for s in sources):
+        raise CalibrationError(f"calibration {where}: field 'sources' must be a list of strings")
+    name, sha = data.get("forecaster", ""), data.get("checkpoint_sha256", "")
+    for key, value in (("forecaster", name), ("checkpoint_sha256", sha)):
+        if not isinstance(value, str):
+            raise CalibrationError(f"calibration {where}: field {key!r} must be a string")
+    if horizon is not None and file_horizon != horizon:
+        raise CalibrationError(f"calibration {where}: field 'horizon' is {file_horizon}, but the "
+                               f"forecaster forecasts {horizon} frames; recalibrate it")
+    if dt is not None and abs(float(file_dt) - float(dt)) > 1e-9:
+        raise CalibrationError(f"calibration {where}: field 'dt' is {file_dt} s, expected {dt} s")
+    try:
+        return Calibration(tuple(alphas), file_horizon, float(file_dt), groups, radii, n_windows,
+                           tuple(sources), name, sha)
+    except CalibrationError as exc:  # name the file instead of "<Calibration>"
+        raise CalibrationError(str(exc).replace("<Calibration>", where, 1)) from None
+
+
+def _read_object(path: Path, where: str) -> dict:
+    """The top-level JSON object of a calibration file (format and version checked)."""
     try:
         text = path.read_text()
     except FileNotFoundError:
@@ -310,55 +361,26 @@ def load(path: str | Path, horizon: int | None = None, dt: float | None = None) 
     if data.get("format", FORMAT) != FORMAT:
         raise CalibrationError(f"calibration {where}: field 'format' is {data['format']!r}, "
                                f"expected {FORMAT!r}")
-    if not isinstance(data.get("version", VERSION), int) or data.get("version", VERSION) > VERSION:
-        raise CalibrationError(f"calibration {where}: field 'version' is "
-                               f"{data.get('version')!r}; this chico-hrc reads version "
-                               f"{VERSION} (upgrade it)")
-    alphas = _require(data, "alphas", where, list, "a list of numbers")
-    if not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in alphas):
-        raise CalibrationError(f"calibration {where}: field 'alphas' must be a list of numbers")
-    file_horizon = _require(data, "horizon", where, int, "an integer")
-    file_dt = _require(data, "dt", where, (int, float), "a number")
-    groups_raw = _require(data, "groups", where, list, "a list of {name, joints}")
+    version = data.get("version", VERSION)
+    if not _is_int(version, 1) or version > VERSION:
+        raise CalibrationError(f"calibration {where}: field 'version' is {version!r}; this "
+                               f"chico-hrc reads version {VERSION} (upgrade it)")
+    return data
+
+
+def _parse_groups(items: list, where: str) -> dict[str, tuple[int, ...]]:
     groups: dict[str, tuple[int, ...]] = {}
-    for item in groups_raw:
+    for item in items:
         if (not isinstance(item, dict) or not isinstance(item.get("name"), str)
                 or not isinstance(item.get("joints"), list)
-                or not all(isinstance(j, int) and not isinstance(j, bool)
-                           for j in item["joints"])):
+                or not all(_is_int(j, -(2**62)) for j in item["joints"])):
             raise CalibrationError(f"calibration {where}: field 'groups' must hold "
                                    f"{{\"name\": str, \"joints\": [int, ...]}}, got {item!r}")
         if item["name"] in groups:
             raise CalibrationError(f"calibration {where}: field 'groups' repeats "
                                    f"{item['name']!r}")
         groups[item["name"]] = tuple(item["joints"])
-    radii_raw = _require(data, "radii_m", where, list, "a nested list of numbers")
-    try:
-        radii = np.array(radii_raw, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise CalibrationError(f"calibration {where}: field 'radii_m' must be a nested list of "
-                               "numbers of shape (alphas, groups, horizon)") from None
-    n_windows = _require(data, "n_windows", where, int, "an integer")
-    sources = data.get("sources", [])
-    if not isinstance(sources, list) or not all(isinstance(s, str) for s in sources):
-        raise CalibrationError(f"calibration {where}: field 'sources' must be a list of strings")
-    sha = data.get("checkpoint_sha256", "")
-    if not isinstance(sha, str) or (sha and not _is_sha256(sha)):
-        raise CalibrationError(f"calibration {where}: field 'checkpoint_sha256' must be 64 hex "
-                               f"digits or empty, got {sha!r}")
-    name = data.get("forecaster", "")
-    if not isinstance(name, str):
-        raise CalibrationError(f"calibration {where}: field 'forecaster' must be a string")
-    if horizon is not None and file_horizon != horizon:
-        raise CalibrationError(f"calibration {where}: field 'horizon' is {file_horizon}, but the "
-                               f"forecaster forecasts {horizon} frames; recalibrate it")
-    if dt is not None and abs(float(file_dt) - float(dt)) > 1e-9:
-        raise CalibrationError(f"calibration {where}: field 'dt' is {file_dt} s, expected {dt} s")
-    try:
-        return Calibration(tuple(alphas), file_horizon, float(file_dt), groups, radii, n_windows,
-                           tuple(sources), name, sha)
-    except CalibrationError as exc:  # name the file instead of "<Calibration>"
-        raise CalibrationError(str(exc).replace("<Calibration>", where, 1)) from None
+    return groups
 
 
 # -- limbs and defaults ------------------------------------------------------------------------
