@@ -70,6 +70,6 @@ def test_the_progress_bar_of_train_ppo_has_its_dependencies():
 
 
 def test_dm_control_is_not_declared_unused():
-    """dm-control's IK moves the redundant joints off today's waypoints (the full-speed cycle
+    """dm-control's IK moves the redundant joints off the task's waypoints (the full-speed cycle
     changes by 0.03 s), so the project's own solver stays and dm-control is not declared."""
     assert "dm-control" not in _dependencies() or "dm_control" in _imported_modules()
