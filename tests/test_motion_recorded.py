@@ -447,7 +447,9 @@ def test_every_shared_clip_loads(shared_motion):
     specs = expand(str(shared_motion))
     assert sum(s.startswith("vicon:") for s in specs) == 39
     assert sum(s.startswith("bvh:") for s in specs) == 13
+    assert sum(s.startswith("expmap:") for s in specs) == 72  # not the LICENSE .txt beside them
     for spec in specs:
         m = load(spec)
-        assert m.fps == 25 and m.num_frames > 100 and np.all(np.isfinite(m.positions))
+        shortest = 30 if spec.startswith("expmap:") else 100  # short running/jumping clips
+        assert m.fps == 25 and m.num_frames > shortest and np.all(np.isfinite(m.positions))
         assert m.metadata["file"] in spec

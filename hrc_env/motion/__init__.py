@@ -6,6 +6,7 @@
     load("chico:/data/chico/S02/hammer")        # CHICO pickle (safe loader), mm -> m
     load("bvh:/data/cmu/62_07.bvh")             # CMU-style BVH, placed at the workbench
     load("vicon:/data/hra/CollaborativeHammering/0.csv")   # Vicon Tracker CSV export
+    load("expmap:/data/cmu-mocap-expmap/walking/walking_1.txt")   # CMU-Mocap benchmark file
 
 Each source module registers itself with :func:`register_source`. File sources take options
 after ``?``, e.g. ``"chico:/data/chico/S02/hammer?placement=none"`` (see :func:`split_options`).
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import glob
 import os
+import re
 from collections.abc import Callable
 from importlib import import_module
 from pathlib import Path
@@ -34,9 +36,14 @@ _SOURCE_MODULES = {
     "chico": "hrc_env.motion.chico",
     "bvh": "hrc_env.motion.bvh",
     "vicon": "hrc_env.motion.vicon",
+    "expmap": "hrc_env.motion.expmap",
 }
 #: File extension -> the source that reads it (used by :func:`expand`).
-FILE_SOURCES = {".pkl": "chico", ".bvh": "bvh", ".csv": "vicon"}
+FILE_SOURCES = {".pkl": "chico", ".bvh": "bvh", ".csv": "vicon", ".txt": "expmap"}
+#: Extensions other files share too: only names matching this count as motion files (the
+#: CMU-Mocap benchmark's ``<action>_<n>.txt``, not a ``LICENSE.txt`` beside them; any name
+#: loads with an explicit ``expmap:`` prefix).
+FILE_NAMES = {".txt": re.compile(r"^[A-Za-z][A-Za-z_]*_\d+\.txt$")}
 _GLOB_CHARS = frozenset("*?[")
 
 
@@ -93,8 +100,11 @@ def split_options(argument: str, allowed: tuple[str, ...]) -> tuple[str, dict[st
 
 
 def _file_spec(path: str) -> str | None:
-    source = FILE_SOURCES.get(Path(path).suffix.lower())
-    return None if source is None else f"{source}:{path}"
+    suffix = Path(path).suffix.lower()
+    source = FILE_SOURCES.get(suffix)
+    if source is None or (suffix in FILE_NAMES and not FILE_NAMES[suffix].match(Path(path).name)):
+        return None
+    return f"{source}:{path}"
 
 
 def _specs_in(paths, source: str | None = None) -> list[str]:
@@ -131,8 +141,10 @@ def expand(spec_or_dir: str) -> list[str]:
 
     * ``"procedural:hammer:3"`` or any spec naming one motion: returned as it is;
     * a folder (a CHICO root, a folder of ``.bvh``/``.csv`` such as ``shared/motion``): every
-      ``.pkl`` (CHICO), ``.bvh`` and ``.csv`` (Vicon) file below it, recursively;
-    * a file: its spec by extension (``.pkl`` -> ``chico:``, ``.bvh``, ``.csv`` -> ``vicon:``);
+      ``.pkl`` (CHICO), ``.bvh``, ``.csv`` (Vicon) and ``<action>_<n>.txt`` (expmap) file below
+      it, recursively;
+    * a file: its spec by extension (``.pkl`` -> ``chico:``, ``.bvh``, ``.csv`` -> ``vicon:``,
+      ``.txt`` -> ``expmap:``);
     * a glob (``"data/**/*.bvh"``), also after a source prefix (``"chico:ROOT/S0*/hammer"``).
 
     Raises:
@@ -147,7 +159,8 @@ def expand(spec_or_dir: str) -> list[str]:
         spec = _file_spec(spec_or_dir)
         if spec is None:
             raise MotionError(f"no source reads {spec_or_dir!r}; known extensions: "
-                              f"{choices(FILE_SOURCES)}")
+                              f"{choices(FILE_SOURCES)} (.txt: <action>_<n>.txt benchmark "
+                              f"names; other names: write 'expmap:PATH')")
         return [spec]
     if not (os.path.isdir(spec_or_dir) or _GLOB_CHARS & set(spec_or_dir)):
         raise MotionError(

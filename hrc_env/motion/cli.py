@@ -11,8 +11,9 @@ def register(groups) -> None:
     parser = groups["data"].add_parser(
         "inspect",
         help="validate motion files and print frames, coverage, bone lengths, wrist speeds",
-        description="Load every motion PATH names (a .pkl/.bvh/.csv file, a CHICO root, a "
-                    "folder, a glob or a spec such as chico:ROOT/S02/hammer) and summarise it. "
+        description="Load every motion PATH names (a .pkl/.bvh/.csv/.txt (expmap) file, a CHICO "
+                    "root, a folder, a glob or a spec such as chico:ROOT/S02/hammer) and "
+                    "summarise it. "
                     "Exits 1 if any file fails to load.",
     )
     parser.add_argument("path", help="file, folder, glob or motion spec")
