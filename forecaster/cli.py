@@ -62,7 +62,8 @@ def _train(args) -> int:
                              decay_adjacency=args.no_adjacency_decay not in ("student", "both")),
         seed=args.seed, device=args.device, threads=args.threads,
         time_budget_s=args.time_budget, teacher_share=args.teacher_share, distill=args.distill,
-        progress=not args.no_progress,
+        progress=not args.no_progress, rotate_deg=args.rotate,
+        time_scale=tuple(sorted(args.time_scale)), bone_scale=args.bone_scale,
     )
     stride = {"default": args.stride}
     for item in args.source_stride or []:
@@ -136,6 +137,8 @@ def _bench(args) -> int:
 
 def register(groups) -> None:
     """Add this package's commands to the ``chico-hrc`` parser groups."""
+    from forecaster.augment import AugmentConfig  # numpy only: keeps the CLI quick to start
+
     fmt = argparse.ArgumentDefaultsHelpFormatter
     p = groups["forecaster"].add_parser(
         "train", formatter_class=fmt,
@@ -161,6 +164,17 @@ def register(groups) -> None:
     p.add_argument("--pose-input", action="store_true",
                    help="feed plain body-frame poses (official) instead of displacements")
     p.add_argument("--no-mirror", action="store_true", help="no left-right mirroring")
+    defaults = AugmentConfig()  # TrainConfig's defaults (forecaster.train imports torch)
+    p.add_argument("--rotate", type=float, default=defaults.rotate_deg, metavar="DEG",
+                   help="augmentation: turn each training window about z in its body frame by "
+                        "up to DEG degrees (0: off)")
+    p.add_argument("--time-scale", type=float, nargs=2, default=list(defaults.time_scale),
+                   metavar=("LOW", "HIGH"),
+                   help="augmentation: replay training windows at a speed factor drawn from "
+                        "[LOW, HIGH] (1 1: off; e.g. 0.8 1.2)")
+    p.add_argument("--bone-scale", type=float, default=defaults.bone_scale, metavar="FRACTION",
+                   help="augmentation: scale each bone (left and right alike) by up to "
+                        "+-FRACTION (0: off; e.g. 0.05)")
     p.add_argument("--no-adjacency-decay", nargs="?", const="both", default=None,
                    choices=("teacher", "student", "both"), metavar="PHASE",
                    help="no weight decay on the graph matrices A and T in PHASE (teacher, "

@@ -25,6 +25,12 @@ RECORDED_VALIDATION = (
     "PickPlaceCloseHuman/7.csv", "RobotHumanHandover/0.csv", "HumanRobotHandover/advanced_0.csv",
     "62_02.bvh", "62_13.bvh",
 )
+#: CMU-Mocap benchmark files (``expmap:``, ``<action>_<n>.txt``), split by clip number ``n``:
+#: ``n % 5 == 2`` validation, ``n % 10 == 4`` test, the rest training. Walking (numbers 1-5 and
+#: 13-52) lands in every split: validation 2, 17, 22, ..., 52 (9 clips), test 4, 14, 24, 34, 44.
+EXPMAP_VALIDATION_MOD = (5, 2)
+EXPMAP_TEST_MOD = (10, 4)
+_EXPMAP_NUMBER = re.compile(r"_(\d+)\.txt$")
 #: CHICO's official split by subject (FACTS.md); test subjects are never trained on.
 CHICO_VALIDATION_SUBJECTS = ("S00", "S04")
 CHICO_TEST_SUBJECTS = ("S02", "S03", "S18", "S19")
@@ -38,6 +44,14 @@ class ClipInfo:
     spec: str
     source: str
     action: str
+
+    @property
+    def label(self) -> str:
+        """Source row of the clip in reports: the source kind, except that benchmark (expmap)
+        clips are reported as ``expmap/walking`` and ``expmap/other`` (the other actions)."""
+        if self.source != "expmap":
+            return self.source
+        return "expmap/walking" if self.action.startswith("walking") else "expmap/other"
 
     @property
     def name(self) -> str:
@@ -175,9 +189,19 @@ def load_motions(specs: Iterable[str]) -> list:
 
 def split_role(spec: str) -> str:
     """``"train"``, ``"val"`` or ``"test"`` for a clip spec under the default split: CHICO's
-    official subjects, the recorded validation clips of FACTS.md; everything else trains."""
+    official subjects, the recorded validation clips of FACTS.md, the benchmark files by number
+    (:data:`EXPMAP_VALIDATION_MOD`); everything else trains."""
     source, _, arg = spec.partition(":")
     norm = arg.replace("\\", "/")
+    if source == "expmap":
+        number = _EXPMAP_NUMBER.search(norm.partition("?")[0])
+        if number:
+            n = int(number.group(1))
+            if n % EXPMAP_VALIDATION_MOD[0] == EXPMAP_VALIDATION_MOD[1]:
+                return "val"
+            if n % EXPMAP_TEST_MOD[0] == EXPMAP_TEST_MOD[1]:
+                return "test"
+        return "train"
     if source == "chico":
         match = _CHICO_SUBJECT.search(norm)
         if match and match.group(1) in CHICO_TEST_SUBJECTS:

@@ -22,6 +22,9 @@ INDEX_1000MS = 24
 MM = 1000.0
 #: Label of the rows that pool every clip of a source.
 ALL = "ALL"
+#: Models the per-source summary divides by (when they were evaluated).
+BASELINES = ("zero_velocity", "const_velocity")
+HORIZONS_MS = (400, 1000)
 GROUPINGS = ("clip", "action")
 
 
@@ -48,8 +51,29 @@ class EvalReport:
     models: tuple[dict, ...]
     """``{"model", "parameters", "nonzero"}`` per model."""
 
+    def per_source(self) -> list[dict]:
+        """Per model, source and horizon (400 / 1000 ms): MPJPE (mm) and its ratio to each
+        baseline of :data:`BASELINES` on the same windows (below 1: better than it)."""
+        out = []
+        sources = sorted({r.source for r in self.rows})
+        models = list(dict.fromkeys(r.model for r in self.rows))
+        for source in sources:
+            for model in models:
+                row = self.row(model, source)
+                for ms in HORIZONS_MS:
+                    value = getattr(row, f"mpjpe_{ms}ms")
+                    entry = {"model": model, "source": source, "horizon_ms": ms,
+                             "windows": row.windows, "mpjpe_mm": value}
+                    for base in BASELINES:
+                        if base in models:
+                            ref = getattr(self.row(base, source), f"mpjpe_{ms}ms")
+                            entry[f"ratio_to_{base}"] = value / ref if ref > 0 else None
+                    out.append(entry)
+        return out
+
     def to_json(self) -> dict:
-        return {"results": [asdict(r) for r in self.rows], "models": list(self.models),
+        return {"results": [asdict(r) for r in self.rows], "per_source": self.per_source(),
+                "models": list(self.models),
                 "per_joint_1000ms": {k: [None if np.isnan(x) else x for x in v]
                                      for k, v in self.per_joint_1000ms.items()}}
 
@@ -89,7 +113,7 @@ def evaluate(models: Mapping[str, object], windows: Windows, group: str = "clip"
         raise ForecasterError(f"unknown grouping {group!r}; valid: {choices(GROUPINGS)}")
     if len(windows) == 0:
         raise ForecasterError("no evaluation windows (clips shorter than 35 frames give none)")
-    labels = [(c.source, c.name if group == "clip" else (c.action or c.name)) for c in windows.clips]
+    labels = [(c.label, c.name if group == "clip" else (c.action or c.name)) for c in windows.clips]
     keys = sorted(set(labels) | {(s, ALL) for s, _ in labels})
     key_index = {k: i for i, k in enumerate(keys)}
     clip_group = np.array([key_index[lab] for lab in labels])[windows.clip]
@@ -137,6 +161,22 @@ def format_table(report: EvalReport) -> str:
             lines.append(f"{clip[:33]:<34}{cells[0].windows:>8}" + "".join(
                 f"{f'{c.mpjpe_400ms:.1f} / {c.mpjpe_1000ms:.1f}':>22}" for c in cells))
         lines.append("")
+    lines.append("per source: MPJPE mm (x zero velocity, x constant velocity)")
+    lines.append(f"{'source':<16}{'model':<18}" + "".join(f"{f'{ms} ms':>26}"
+                                                        for ms in HORIZONS_MS))
+    entries = report.per_source()
+    for source in sources:
+        for model in models:
+            cells = []
+            for ms in HORIZONS_MS:
+                e = next(x for x in entries if (x["model"], x["source"], x["horizon_ms"]) ==
+                         (model, source, ms))
+                ratios = [e.get(f"ratio_to_{b}") for b in BASELINES]
+                tail = " ".join("-" if r is None else f"{r:.2f}" for r in ratios)
+                cells.append(f"{e['mpjpe_mm']:.1f} ({tail})")
+            lines.append(f"{source[:15]:<16}{model[:17]:<18}" + "".join(f"{c:>26}"
+                                                                      for c in cells))
+    lines.append("")
     for s in report.models:
         lines.append(f"{s['model']}: {s['parameters']} parameters, {s['nonzero']} non-zero")
     return "\n".join(lines)

@@ -23,7 +23,9 @@ import numpy as np
 import torch
 
 from forecaster import checkpoint
-from forecaster.data import Windows
+from forecaster.augment import AugmentConfig, augment_windows, extra_frames, mirror_poses
+from forecaster.data import Windows, _layout_of
+from forecaster.layout import CHICO_LAYOUT
 from forecaster.errors import ForecasterError, choices
 from forecaster.models import (
     ARCHITECTURES,
@@ -85,6 +87,14 @@ class TrainConfig:
     mirror_joints: tuple[int, ...] = (0, 4, 5, 6, 1, 2, 3, 7, 8, 12, 13, 14, 9, 10, 11)
     """Joint each joint becomes under mirroring (CHICO order: hips, knees, ankles, shoulders,
     elbows and wrists swap sides)."""
+    rotate_deg: float = AugmentConfig.rotate_deg
+    """Augmentation: turn each training window about z in its body frame by up to this many
+    degrees (a heading estimate that far off; see ``forecaster.augment``); 0: off."""
+    time_scale: tuple[float, float] = AugmentConfig.time_scale
+    """Augmentation: replay each training window at a speed factor drawn from (low, high) by
+    resampling it; (1, 1): off."""
+    bone_scale: float = AugmentConfig.bone_scale
+    """Augmentation: scale each bone (left and right alike) by up to +-this fraction; 0: off."""
     distill: float = 0.0
     """Weight ``w`` of the teacher's forecast as a second target of the student:
     ``(1 - w) MPJPE(truth) + w MPJPE(teacher)``. 0 is the official recipe, where the teacher
@@ -107,9 +117,15 @@ class TrainConfig:
     progress: bool = True
     """Show a tqdm progress bar."""
 
+    @property
+    def augment(self) -> AugmentConfig:
+        """The augmentation ranges of this run."""
+        return AugmentConfig(self.rotate_deg, tuple(self.time_scale), self.bone_scale)
+
     def to_dict(self) -> dict:
         d = asdict(self)
         d["mirror_joints"] = list(self.mirror_joints)
+        d["time_scale"] = list(self.time_scale)
         for phase in ("teacher", "student"):
             d[phase]["milestones"] = list(d[phase]["milestones"])
         return d
@@ -166,18 +182,49 @@ def mirror_half(past: torch.Tensor, future: torch.Tensor, mask: torch.Tensor,
     flip = torch.rand(past.shape[0], generator=gen) < 0.5
     if not bool(flip.any()):
         return past, future, mask
-    sign = torch.tensor([1.0, -1.0, 1.0], device=past.device)
     past, future, mask = past.clone(), future.clone(), mask.clone()
-    past[flip] = past[flip][:, :, swap] * sign
-    future[flip] = future[flip][:, :, swap] * sign
+    past[flip] = mirror_poses(past[flip], swap)
+    future[flip] = mirror_poses(future[flip], swap)
     mask[flip] = mask[flip][:, :, swap]
     return past, future, mask
 
 
 def _tensors(w: Windows, device: str) -> tuple[torch.Tensor, ...]:
-    past, future, mask = w.body_frame()
-    return (torch.from_numpy(past).to(device), torch.from_numpy(future).to(device),
+    return _as_tensors(*w.body_frame(), device)
+
+
+def _as_tensors(past, future, mask, device: str) -> tuple[torch.Tensor, ...]:
+    return (torch.from_numpy(np.ascontiguousarray(past)).to(device),
+            torch.from_numpy(np.ascontiguousarray(future)).to(device),
             torch.from_numpy(mask.astype(np.float32)).to(device))
+
+
+def _training_data(train_windows: Windows, val_windows: Windows, config: TrainConfig,
+                   phase: str):
+    """The training tensors of a phase, or (augmentation on) a function of the epoch that draws
+    them afresh, seeded by ``(config.seed, phase, epoch)``. Training windows may carry more
+    future frames than the forecast (time scaling reads them); the forecast length is the
+    validation windows'."""
+    layout = _layout_of(val_windows)
+    aug = config.augment
+    need = layout.output_frames + (extra_frames(aug, layout) if aug.active else 0)
+    if train_windows.future.shape[1] < need:
+        raise ForecasterError(f"training windows have {train_windows.future.shape[1]} future "
+                              f"frames; time scale up to {aug.time_scale[1]} needs {need} (cut "
+                              f"them with forecaster.augment.extra_frames more)")
+    if not aug.active:
+        t_out = layout.output_frames
+        return _tensors(Windows(train_windows.past, train_windows.future[:, :t_out],
+                                train_windows.mask[:, :t_out], train_windows.clip,
+                                train_windows.clips), config.device)
+    phase_id = ("teacher", "student").index(phase)
+
+    def draw(epoch: int) -> tuple[torch.Tensor, ...]:
+        rng = np.random.default_rng([config.seed, phase_id, epoch])
+        return _as_tensors(*augment_windows(train_windows.past, train_windows.future,
+                                            train_windows.mask, aug, rng, layout), config.device)
+
+    return draw
 
 
 class _Run:
@@ -203,7 +250,10 @@ class _Run:
             budget_s: float | None, resume: dict | None, gen: torch.Generator,
             teacher: GCNForecasterNet | None = None) -> dict:
         """Train ``net`` for one phase (with ``teacher``, distilled from it with weight
-        ``config.distill``); returns ``{"val": best, "epochs": n, "elapsed": s}``."""
+        ``config.distill``); returns ``{"val": best, "epochs": n, "elapsed": s}``.
+
+        ``train_data``: body-frame ``(past, future, mask)`` tensors, or a function of the epoch
+        that returns them (augmented data, redrawn every epoch)."""
         graph = [p for g in net.graphs() for p in (g.temporal, g.spatial)]
         graph_ids = {id(p) for p in graph}
         others = [p for p in net.parameters() if id(p) not in graph_ids]
@@ -217,8 +267,10 @@ class _Run:
         if resume is not None and "optimizer" in resume:
             opt.load_state_dict(resume["optimizer"])
             epoch, elapsed, best = resume["epoch"], resume["elapsed"], resume["best"]
-        n = train_data[0].shape[0]
-        swap = torch.tensor(self.config.mirror_joints, device=train_data[0].device)
+        draw = train_data if callable(train_data) else (lambda _epoch: train_data)
+        data, drawn = draw(epoch), epoch
+        n = data[0].shape[0]
+        swap = torch.tensor(self.config.mirror_joints, device=data[0].device)
         from tqdm.auto import tqdm
 
         phase_start = time.perf_counter() - elapsed  # wall clock, resumed time included
@@ -230,13 +282,15 @@ class _Run:
             for group in opt.param_groups:
                 group["lr"] = lr
             net.train()
+            if drawn != epoch:  # augmented data: a fresh draw every epoch
+                data, drawn = draw(epoch), epoch
             order = torch.randperm(n, generator=gen)
             total, seen = 0.0, 0
             bar = tqdm(range(0, n, pc.batch_size), desc=f"{phase} {epoch + 1}/{pc.epochs}",
                        leave=False, disable=not self.config.progress)
             for i in bar:
-                idx = order[i:i + pc.batch_size].to(train_data[0].device)
-                past, future, mask = (t[idx] for t in train_data)
+                idx = order[i:i + pc.batch_size].to(data[0].device)
+                past, future, mask = (t[idx] for t in data)
                 if self.config.mirror:
                     past, future, mask = mirror_half(past, future, mask, swap, gen)
                 pred = net(past)
@@ -299,7 +353,8 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
     run = _Run(out, config)
     (out / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
     wall_start = time.perf_counter() - setup_s
-    train_data = _tensors(train_windows, config.device)
+    train_data = {phase: _training_data(train_windows, val_windows, config, phase)
+                  for phase in ("teacher", "student")}
     val_data = _tensors(val_windows, config.device)
     net_config = GCNConfig.for_arch(config.arch, predict_offsets=config.predict_offsets,
                                     displacement_input=config.displacement_input)
@@ -321,7 +376,7 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
         _restore(net, gen, state)
         budget = None if config.time_budget_s is None else max(
             config.time_budget_s - (time.perf_counter() - wall_start), 0.0) * config.teacher_share
-        teacher = run.fit("teacher", net, config.teacher, train_data, val_data, budget, state, gen)
+        teacher = run.fit("teacher", net, config.teacher, train_data["teacher"], val_data, budget, state, gen)
         state = None
     overhead = time.perf_counter() - wall_start - teacher["elapsed"]  # setup (this process)
     run.carry = {"teacher_elapsed": teacher["elapsed"], "teacher_epochs": teacher["epochs"]}
@@ -339,7 +394,7 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
     if resume_student is None:  # mark the teacher as done before the first student epoch
         checkpoint.save(run.last_path, net, {"phase": "student", "train_config": config.to_dict(),
                                              **run.carry})
-    student = run.fit("student", net, config.student, train_data, val_data, budget,
+    student = run.fit("student", net, config.student, train_data["student"], val_data, budget,
                       resume_student, gen, teacher_net.eval() if config.distill > 0 else None)
     if not (out / "student.pt").exists():
         raise ForecasterError("the student never finished an epoch (time budget too small?)")
@@ -380,7 +435,9 @@ def train_from_specs(data: list[str], out_dir: str | Path, val: list[str] | None
         raise ForecasterError("no validation clips: pass --val SPEC... (the default split only "
                               "knows CHICO subjects and the recorded clips of ../shared/motion)")
     start = time.perf_counter()
-    tw = make_windows(load_motions(train_specs), stride=stride)
+    extra = extra_frames(config.augment) if config.augment.active else 0
+    layout = replace(CHICO_LAYOUT, output_frames=CHICO_LAYOUT.output_frames + extra)
+    tw = make_windows(load_motions(train_specs), layout, stride=stride)
     vw = make_windows(load_motions(val_specs), stride=1)
     (Path(out_dir)).mkdir(parents=True, exist_ok=True)
     (Path(out_dir) / "data.json").write_text(json.dumps(

@@ -1,0 +1,173 @@
+"""Training-time augmentation that keeps bodies plausible (numpy, vectorised over windows).
+
+Each epoch the training windows are redrawn from their world-frame originals (one random draw
+per window, seeded by run seed and epoch, so a run and its resume see the same data):
+
+1. **time scaling** (:func:`time_scale`): the window is resampled at ``s`` times its recorded
+   speed, ``s`` uniform in ``AugmentConfig.time_scale``, by linear interpolation of positions at
+   ``t_k = k s`` frames. Windows are cut with :func:`extra_frames` more future frames so a
+   speed-up still has data to read; the bone lengths are restored after interpolating (linear
+   interpolation of a turning bone would shorten it).
+2. **bone-length scaling** (:func:`scale_bones`): every bone of :data:`TREE_PARENTS` is scaled by
+   ``1 + u``, ``u`` uniform in +-``bone_scale``, the same for a bone and its mirror image (a
+   symmetric body), the same over the window; the pelvis trajectory is kept.
+3. the body frame of the (augmented) observed poses, as at inference;
+4. **rotation about z** (:func:`rotate_z`): the body-frame window is turned about the vertical
+   through its origin (the last observed pelvis) by an angle uniform in +-``rotate_deg``: a
+   heading estimate off by that much (other sensors' hips and shoulders), not a new pose. A
+   world-frame rotation would change nothing, since the body frame removes it.
+
+Left/right mirroring (:func:`mirror_poses`) stays per batch in the training loop
+(``TrainConfig.mirror``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from forecaster.errors import ForecasterError
+from forecaster.layout import CHICO_LAYOUT, PoseLayout, body_frame, to_body
+
+#: Parent of each CHICO joint in the tree that bone scaling follows: pelvis -> hips -> knees ->
+#: ankles, pelvis -> neck -> nose, neck -> shoulders -> elbows -> wrists.
+TREE_PARENTS: tuple[int, ...] = (-1, 0, 1, 2, 0, 4, 5, 8, 0, 8, 9, 10, 8, 12, 13)
+#: The joints in an order where every parent comes before its children.
+TREE_ORDER: tuple[int, ...] = (0, 1, 2, 3, 4, 5, 6, 8, 7, 9, 10, 11, 12, 13, 14)
+#: Bone group of each joint's bone to its parent (one scale per group: left and right alike).
+BONE_GROUPS: tuple[int, ...] = (-1, 0, 1, 2, 0, 1, 2, 3, 4, 5, 6, 7, 5, 6, 7)
+NUM_BONE_GROUPS = 8
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Ranges of the augmentations (all off when zero / (1, 1))."""
+
+    rotate_deg: float = 0.0
+    """Largest body-frame turn about z (degrees); 0: off."""
+    time_scale: tuple[float, float] = (1.0, 1.0)
+    """Speed factors (low, high) of the resampled windows; (1, 1): off."""
+    bone_scale: float = 0.0
+    """Largest relative change of a bone's length (0.05: +-5 %); 0: off."""
+
+    def __post_init__(self) -> None:
+        lo, hi = (float(v) for v in self.time_scale)
+        if not (0.0 < lo <= hi) or not math.isfinite(hi):
+            raise ForecasterError(f"time_scale must be 0 < low <= high, got {self.time_scale}")
+        if not (0.0 <= self.bone_scale < 0.5):
+            raise ForecasterError(f"bone_scale must be in [0, 0.5), got {self.bone_scale}")
+        if not (0.0 <= self.rotate_deg <= 180.0):
+            raise ForecasterError(f"rotate_deg must be in [0, 180], got {self.rotate_deg}")
+
+    @property
+    def active(self) -> bool:
+        return self.rotate_deg > 0 or tuple(self.time_scale) != (1.0, 1.0) or self.bone_scale > 0
+
+
+def extra_frames(config: AugmentConfig, layout: PoseLayout = CHICO_LAYOUT) -> int:
+    """Future frames beyond ``layout.output_frames`` a window needs for the fastest time scale."""
+    span = layout.input_frames + layout.output_frames - 1
+    return max(0, math.ceil(span * max(config.time_scale[1], 1.0) - 1e-9) - span)
+
+
+def tree_lengths(poses: np.ndarray) -> np.ndarray:
+    """``(..., V)`` length of each joint's bone to its :data:`TREE_PARENTS` parent (0: root)."""
+    parents = np.array(TREE_PARENTS)
+    out = np.linalg.norm(poses - poses[..., np.maximum(parents, 0), :], axis=-1)
+    out[..., parents < 0] = 0.0
+    return out
+
+
+def set_bone_lengths(poses: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Poses with each tree bone's direction kept and its length set to ``lengths`` (..., V),
+    rebuilt outwards from the pelvis (which stays)."""
+    out = np.array(poses, dtype=np.float64, copy=True)
+    for j in TREE_ORDER:
+        parent = TREE_PARENTS[j]
+        if parent < 0:
+            continue
+        bone = poses[..., j, :] - poses[..., parent, :]
+        norm = np.linalg.norm(bone, axis=-1, keepdims=True)
+        unit = bone / np.where(norm > 1e-12, norm, 1.0)
+        out[..., j, :] = out[..., parent, :] + unit * lengths[..., j, None]
+    return out
+
+
+def time_scale(seq: np.ndarray, valid: np.ndarray, scales: np.ndarray,
+               frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """Resample ``(N, L, V, 3)`` windows at ``scales`` (N,) times their speed into ``frames``.
+
+    Output frame ``k`` is the linear interpolation at source frame ``k * s``; bone lengths are
+    those interpolated from the source (so rigid bones stay rigid). ``valid`` (N, L, V): an
+    output entry is valid where both source frames are.
+    """
+    n, length = seq.shape[:2]
+    t = np.arange(frames)[None, :] * np.asarray(scales, dtype=np.float64)[:, None]  # (N, F)
+    if t.max(initial=0.0) > length - 1 + 1e-9:
+        raise ForecasterError(f"time scale {float(np.max(scales)):.3f} needs "
+                              f"{math.ceil(t.max()) + 1} frames, the windows have {length}")
+    i0 = np.clip(np.floor(t + 1e-9).astype(np.intp), 0, length - 1)
+    i1 = np.minimum(i0 + 1, length - 1)
+    w = np.clip(t - i0, 0.0, 1.0)[..., None]  # (N, F, 1)
+    rows = np.arange(n)[:, None]
+    a, b = seq[rows, i0], seq[rows, i1]
+    out = (1.0 - w[..., None]) * a + w[..., None] * b
+    la, lb = tree_lengths(a), tree_lengths(b)
+    out = set_bone_lengths(out, (1.0 - w) * la + w * lb)
+    on_sample = (w[..., 0] < 1e-9)[..., None]
+    return out, valid[rows, i0] & (valid[rows, i1] | on_sample)
+
+
+def scale_bones(seq: np.ndarray, factors: np.ndarray) -> np.ndarray:
+    """``(N, L, V, 3)`` windows with every tree bone of group ``g`` scaled by ``factors[:, g]``
+    (``factors`` (N, :data:`NUM_BONE_GROUPS`)), the pelvis kept."""
+    groups = np.array(BONE_GROUPS)
+    per_joint = np.where(groups >= 0, factors[:, np.maximum(groups, 0)], 1.0)  # (N, V)
+    return set_bone_lengths(seq, tree_lengths(seq) * per_joint[:, None, :])
+
+
+def rotate_z(poses: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """``(N, ..., 3)`` poses turned about the z axis through the origin by ``angles`` (N,) rad."""
+    c, s = np.cos(angles), np.sin(angles)
+    rot = np.zeros((len(angles), 3, 3))
+    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1] = c, -s, s, c
+    rot[:, 2, 2] = 1.0
+    flat = poses.reshape(len(angles), -1, 3) @ np.swapaxes(rot, 1, 2)
+    return flat.reshape(poses.shape)
+
+
+def mirror_poses(poses, swap):
+    """Poses (numpy or torch, ``(..., V, 3)``) mirrored about the body x-z plane: y -> -y and
+    each joint takes the place of its mirror image ``swap[j]``. Twice is the identity."""
+    out = poses[..., swap, :] * 1.0
+    out[..., 1] = -out[..., 1]
+    return out
+
+
+def augment_windows(past: np.ndarray, future: np.ndarray, mask: np.ndarray,
+                    config: AugmentConfig, rng: np.random.Generator,
+                    layout: PoseLayout = CHICO_LAYOUT) -> tuple[np.ndarray, ...]:
+    """One random draw of body-frame ``(past, future, mask)`` (float32) from world-frame
+    windows whose future may be longer than ``layout.output_frames`` (see :func:`extra_frames`).
+    """
+    n = past.shape[0]
+    t_in, t_out = layout.input_frames, layout.output_frames
+    seq = np.concatenate([past, future], axis=1)
+    recorded = np.broadcast_to(mask.any(axis=1, keepdims=True), past.shape[:3])  # past: recorded
+    valid = np.concatenate([recorded, mask], axis=1)
+    lo, hi = config.time_scale
+    if (lo, hi) != (1.0, 1.0):
+        seq, valid = time_scale(seq, valid, rng.uniform(lo, hi, n), t_in + t_out)
+    else:
+        seq, valid = seq[:, :t_in + t_out], valid[:, :t_in + t_out]
+    if config.bone_scale > 0:
+        b = config.bone_scale
+        seq = scale_bones(seq, rng.uniform(1.0 - b, 1.0 + b, (n, NUM_BONE_GROUPS)))
+    origin, rot = body_frame(seq[:, :t_in], layout)
+    body = to_body(seq, origin, rot)
+    if config.rotate_deg > 0:
+        body = rotate_z(body, np.radians(rng.uniform(-config.rotate_deg, config.rotate_deg, n)))
+    body = body.astype(np.float32)
+    return body[:, :t_in], body[:, t_in:], valid[:, t_in:]

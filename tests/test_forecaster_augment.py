@@ -1,0 +1,211 @@
+"""Training augmentation (forecaster.augment), the benchmark clips' split and per-source ratios."""
+
+from __future__ import annotations
+
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+import forecaster
+from forecaster import ForecasterError
+from forecaster.augment import (
+    BONE_GROUPS,
+    NUM_BONE_GROUPS,
+    TREE_ORDER,
+    TREE_PARENTS,
+    AugmentConfig,
+    augment_windows,
+    extra_frames,
+    mirror_poses,
+    rotate_z,
+    scale_bones,
+    time_scale,
+    tree_lengths,
+)
+from forecaster.data import make_windows, split_role
+from forecaster.evaluate import evaluate, format_table
+from forecaster.layout import PoseLayout
+from forecaster.train import PhaseConfig, TrainConfig, _training_data, train
+from hrc_env.cli import main
+
+torch.set_num_threads(1)
+SWAP = np.array(TrainConfig().mirror_joints)
+
+
+def _body(n: int = 6, frames: int = 42, seed: int = 0) -> np.ndarray:
+    """``(n, frames, 15, 3)`` windows of a rigid tree body whose limbs swing and which walks."""
+    rng = np.random.default_rng(seed)
+    lengths = np.array([0, 0.1, 0.43, 0.41, 0.1, 0.43, 0.41, 0.2, 0.5, 0.18, 0.28, 0.25, 0.18,
+                        0.28, 0.25])
+    rest = np.array([[0, 0, 1], [0, -1, 0], [0, 0, -1], [0, 0, -1], [0, 1, 0], [0, 0, -1],
+                     [0, 0, -1], [0.3, 0, 1], [0, 0, 1], [0, -1, 0], [0, -0.2, -1], [0.5, 0, -1],
+                     [0, 1, 0], [0, 0.2, -1], [0.5, 0, -1]], dtype=float)
+    t = np.arange(frames) / 25.0
+    out = np.zeros((n, frames, 15, 3))
+    for w in range(n):
+        swing = rng.uniform(0.3, 1.5, 15)[None, :, None] * np.sin(
+            2 * np.pi * rng.uniform(0.5, 1.5) * t)[:, None, None]
+        direction = rest[None] + swing * np.array([1.0, 0.3, 0.0])
+        direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
+        out[w, :, 0] = np.stack([1.2 * t, 0.1 * w + 0 * t, 1.0 + 0.02 * np.sin(6 * t)], -1)
+        for j in TREE_ORDER:
+            p = TREE_PARENTS[j]
+            if p >= 0:
+                out[w, :, j] = out[w, :, p] + direction[:, j] * lengths[j]
+    return out
+
+
+def test_mirroring_twice_is_the_identity_and_keeps_bone_lengths():
+    poses = _body()
+    once = mirror_poses(poses, SWAP)
+    np.testing.assert_allclose(mirror_poses(once, SWAP), poses, atol=0)
+    np.testing.assert_allclose(tree_lengths(once), tree_lengths(poses)[..., SWAP], atol=1e-12)
+    assert not np.allclose(once, poses)
+    tensor = torch.from_numpy(poses)
+    swap = torch.from_numpy(SWAP)
+    assert torch.equal(mirror_poses(mirror_poses(tensor, swap), swap), tensor)
+
+
+def test_rotation_keeps_pelvis_height_and_bone_lengths():
+    poses = _body()
+    angles = np.radians([0, 10, -20, 45, 90, 180])
+    turned = rotate_z(poses, angles)
+    np.testing.assert_allclose(turned[..., 2], poses[..., 2], atol=1e-12)  # pelvis height too
+    np.testing.assert_allclose(tree_lengths(turned), tree_lengths(poses), atol=1e-12)
+    lat, lat0 = turned[:, 0, 4] - turned[:, 0, 1], poses[:, 0, 4] - poses[:, 0, 1]
+    heading = np.arctan2(lat[:, 1], lat[:, 0]) - np.arctan2(lat0[:, 1], lat0[:, 0])
+    np.testing.assert_allclose(np.angle(np.exp(1j * (heading - angles))), 0, atol=1e-12)
+
+
+def test_bone_scaling_scales_each_bone_exactly_and_symmetrically():
+    poses = _body()
+    factors = np.random.default_rng(1).uniform(0.95, 1.05, (len(poses), NUM_BONE_GROUPS))
+    scaled = scale_bones(poses, factors)
+    per_joint = factors[:, np.maximum(BONE_GROUPS, 0)]
+    ratio = tree_lengths(scaled)[..., 1:] / tree_lengths(poses)[..., 1:]
+    np.testing.assert_allclose(ratio, np.broadcast_to(per_joint[:, None, 1:], ratio.shape),
+                               rtol=1e-12)
+    np.testing.assert_allclose(ratio[..., SWAP[1:] - 1], ratio, rtol=1e-12)  # left = right
+    np.testing.assert_allclose(scaled[:, :, 0], poses[:, :, 0], atol=0)     # pelvis kept
+    # bone directions are kept
+    bones = poses[:, :, 1:] - poses[:, :, list(TREE_PARENTS[1:])]
+    new = scaled[:, :, 1:] - scaled[:, :, list(TREE_PARENTS[1:])]
+    cos = (bones * new).sum(-1) / np.linalg.norm(bones, axis=-1) / np.linalg.norm(new, axis=-1)
+    np.testing.assert_allclose(cos, 1.0, atol=1e-12)
+
+
+def test_time_scaling_changes_speed_and_keeps_bone_lengths():
+    poses = _body(frames=43)
+    valid = np.ones(poses.shape[:3], bool)
+    same, ok = time_scale(poses, valid, np.ones(len(poses)), 35)
+    np.testing.assert_allclose(same, poses[:, :35], atol=1e-12)
+    scales = np.array([0.8, 0.9, 1.0, 1.1, 1.2, 1.2])
+    fast, ok = time_scale(poses, valid, scales, 35)
+    assert fast.shape == (6, 35, 15, 3) and ok.all()
+    # the pelvis walks at 1.2 m/s along x: its speed scales exactly
+    speed = np.diff(fast[:, :, 0, 0], axis=1) * 25.0
+    np.testing.assert_allclose(speed, 1.2 * scales[:, None] * np.ones_like(speed), rtol=1e-9)
+    # the body stays rigid although the limbs swing between samples
+    np.testing.assert_allclose(tree_lengths(fast), tree_lengths(poses)[:, :35], atol=1e-12)
+    valid[0, 20, 3] = False  # missing in the source: outputs read from it are too (s = 0.8:
+    _, ok = time_scale(poses, valid, scales, 35)  # t = 19.2, 20, 20.8 for k = 24, 25, 26)
+    assert not ok[0, 24:27, 3].any() and ok[0, [23, 27], 3].all() and ok[1:].all()
+    with pytest.raises(ForecasterError, match="time scale 1.300 needs"):
+        time_scale(poses, valid, np.full(6, 1.3), 35)
+    assert extra_frames(AugmentConfig(time_scale=(0.8, 1.2))) == 7
+    assert extra_frames(AugmentConfig(time_scale=(0.8, 1.0))) == 0
+
+
+def test_augment_config_is_checked():
+    for bad in ({"time_scale": (1.2, 0.8)}, {"time_scale": (0.0, 1.0)}, {"bone_scale": 0.6},
+                {"rotate_deg": -1.0}):
+        with pytest.raises(ForecasterError):
+            AugmentConfig(**bad)
+    assert not AugmentConfig().active and AugmentConfig(rotate_deg=5).active
+
+
+def test_augmented_windows_are_in_the_body_frame_and_reproducible():
+    poses = _body(frames=42)
+    mask = np.ones((6, 32, 15), bool)
+    mask[:, :, 2] = False  # a joint the clip never records stays masked after time scaling
+    config = AugmentConfig(rotate_deg=15, time_scale=(0.8, 1.2), bone_scale=0.05)
+    a = augment_windows(poses[:, :10], poses[:, 10:], mask, config, np.random.default_rng(3))
+    b = augment_windows(poses[:, :10], poses[:, 10:], mask, config, np.random.default_rng(3))
+    c = augment_windows(poses[:, :10], poses[:, 10:], mask, config, np.random.default_rng(4))
+    assert [x.shape for x in a] == [(6, 10, 15, 3), (6, 25, 15, 3), (6, 25, 15)]
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    assert not np.array_equal(a[1], c[1])
+    np.testing.assert_allclose(a[0][:, -1, 0], 0.0, atol=1e-6)  # last observed pelvis: origin
+    assert not a[2][..., 2].any() and a[2][..., 3].all()
+
+
+def _clip(seed, source):
+    poses = _body(n=1, frames=90, seed=seed)[0]
+    return SimpleNamespace(positions=poses, valid=np.ones((90, 15), bool), fps=25.0,
+                           source=source, action="walking")
+
+
+def test_training_draws_fresh_augmented_data_each_epoch(tmp_path):
+    config = TrainConfig(teacher=PhaseConfig(epochs=2, batch_size=16, lr=0.01),
+                         student=PhaseConfig(epochs=1, batch_size=16, lr=0.01), progress=False,
+                         rotate_deg=10, time_scale=(0.8, 1.2), bone_scale=0.05)
+    long = PoseLayout(output_frames=25 + extra_frames(config.augment))
+    tw = make_windows([_clip(0, "a:0"), _clip(1, "a:1")], long, stride=3)
+    vw = make_windows([_clip(2, "a:2")], stride=5)
+    draw = _training_data(tw, vw, config, "teacher")
+    first, again, second = draw(0), draw(0), draw(1)
+    assert torch.equal(first[1], again[1]) and not torch.equal(first[1], second[1])
+    assert first[1].shape[1] == 25
+    result = train(tw, vw, tmp_path, config, resume=False)
+    assert result.teacher_epochs == 2
+    saved = json.loads((tmp_path / "config.json").read_text())
+    assert saved["time_scale"] == [0.8, 1.2] and saved["bone_scale"] == 0.05
+    short = make_windows([_clip(0, "a:0")], stride=3)
+    with pytest.raises(ForecasterError, match="needs 32"):
+        _training_data(short, vw, config, "teacher")
+    plain = _training_data(tw, vw, TrainConfig(), "teacher")  # off: longer windows are cut
+    assert not callable(plain) and plain[1].shape[1] == 25
+
+
+def test_cli_augmentation_options_reach_the_config(tmp_path):
+    pytest.importorskip("hrc_env.motion.procedural")
+    rc = main(["forecaster", "train", "--data", "procedural:hammer:0", "--val",
+               "procedural:polish:2", "--out", str(tmp_path), "--teacher-epochs", "1",
+               "--student-epochs", "1", "--stride", "25", "--no-progress", "--rotate", "12",
+               "--time-scale", "1.2", "0.8", "--bone-scale", "0.04"])
+    assert rc == 0
+    config = json.loads((tmp_path / "config.json").read_text())
+    assert (config["rotate_deg"], config["time_scale"], config["bone_scale"]) == (
+        12.0, [0.8, 1.2], 0.04)
+
+
+def test_benchmark_clips_split_by_number_with_walking_everywhere():
+    roles = {n: split_role(f"expmap:/m/cmu-mocap-expmap/walking_extra/walking_{n}.txt")
+             for n in list(range(1, 6)) + list(range(13, 53))}
+    assert {n for n, r in roles.items() if r == "val"} == {2, 17, 22, 27, 32, 37, 42, 47, 52}
+    assert {n for n, r in roles.items() if r == "test"} == {4, 14, 24, 34, 44}
+    assert split_role("expmap:/m/jumping/jumping_3.txt?placement=none") == "train"
+    assert split_role("expmap:/m/soccer/soccer_2.txt") == "val"
+
+
+def test_per_source_summary_gives_ratios_to_both_baselines():
+    clips = [_clip(0, "expmap:/m/walking/walking_2.txt"), _clip(1, "vicon:/m/T/6.csv")]
+    clips[1].action = "T"
+    w = make_windows(clips, stride=5)
+    assert [c.label for c in w.clips] == ["expmap/walking", "vicon"]
+    models = {m: forecaster.make(m) for m in ("zero_velocity", "const_velocity")}
+    report = evaluate(models, w)
+    entries = report.per_source()
+    assert {e["source"] for e in entries} == {"expmap/walking", "vicon"}
+    for e in entries:
+        own = e[f"ratio_to_{e['model']}"]
+        assert own == pytest.approx(1.0)
+        ref = report.row("zero_velocity", e["source"])
+        assert e["ratio_to_zero_velocity"] == pytest.approx(
+            e["mpjpe_mm"] / getattr(ref, f"mpjpe_{e['horizon_ms']}ms"))
+    assert {e["horizon_ms"] for e in entries} == {400, 1000}
+    assert "per source: MPJPE mm (x zero velocity, x constant velocity)" in format_table(report)
+    assert "per_source" in report.to_json()
