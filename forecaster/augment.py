@@ -72,36 +72,57 @@ def extra_frames(config: AugmentConfig, layout: PoseLayout = CHICO_LAYOUT) -> in
     return max(0, math.ceil(span * max(config.time_scale[1], 1.0) - 1e-9) - span)
 
 
+def _ancestor_matrix() -> np.ndarray:
+    """``(V, V)``: entry ``[j, k]`` is 1 when joint ``k``'s bone lies on the path from the
+    pelvis to joint ``j`` (so positions = pelvis + this @ bone vectors)."""
+    out = np.zeros((len(TREE_PARENTS),) * 2)
+    for j in range(len(TREE_PARENTS)):
+        k = j
+        while TREE_PARENTS[k] >= 0:
+            out[j, k] = 1.0
+            k = TREE_PARENTS[k]
+    out.setflags(write=False)
+    return out
+
+
+_PARENT_INDEX = np.maximum(np.array(TREE_PARENTS), 0)
+_ANCESTORS = _ancestor_matrix()
+
+
+def _bones(poses: np.ndarray) -> np.ndarray:
+    """``(..., V, 3)`` vector from each joint's tree parent to it (0 for the pelvis)."""
+    return poses - np.take(poses, _PARENT_INDEX, axis=-2)
+
+
 def tree_lengths(poses: np.ndarray) -> np.ndarray:
     """``(..., V)`` length of each joint's bone to its :data:`TREE_PARENTS` parent (0: root)."""
-    parents = np.array(TREE_PARENTS)
-    out = np.linalg.norm(poses - poses[..., np.maximum(parents, 0), :], axis=-1)
-    out[..., parents < 0] = 0.0
-    return out
+    return np.sqrt(np.square(_bones(poses)).sum(axis=-1))
 
 
 def set_bone_lengths(poses: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     """Poses with each tree bone's direction kept and its length set to ``lengths`` (..., V),
-    rebuilt outwards from the pelvis (which stays)."""
-    out = np.array(poses, dtype=np.float64, copy=True)
-    for j in TREE_ORDER:
-        parent = TREE_PARENTS[j]
-        if parent < 0:
-            continue
-        bone = poses[..., j, :] - poses[..., parent, :]
-        norm = np.linalg.norm(bone, axis=-1, keepdims=True)
-        unit = bone / np.where(norm > 1e-12, norm, 1.0)
-        out[..., j, :] = out[..., parent, :] + unit * lengths[..., j, None]
-    return out
+    rebuilt outwards from the pelvis (which stays); one matrix product, no loop over joints."""
+    bones = _bones(np.asarray(poses))
+    norm = np.sqrt(np.square(bones).sum(axis=-1))
+    bones *= (lengths / np.where(norm > 1e-12, norm, 1.0))[..., None].astype(bones.dtype)
+    rebuilt = np.moveaxis(np.tensordot(_ANCESTORS, bones, axes=([1], [-2])), 0, -2)
+    return poses[..., :1, :] + rebuilt
 
 
-def time_scale(seq: np.ndarray, valid: np.ndarray, scales: np.ndarray,
-               frames: int) -> tuple[np.ndarray, np.ndarray]:
+def _per_joint(factors: np.ndarray) -> np.ndarray:
+    """``(N, V)`` length factor of each joint's bone from ``(N, NUM_BONE_GROUPS)`` factors."""
+    groups = np.array(BONE_GROUPS)
+    return np.where(groups >= 0, factors[:, np.maximum(groups, 0)], 1.0)
+
+
+def time_scale(seq: np.ndarray, valid: np.ndarray, scales: np.ndarray, frames: int,
+               bone_factors: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Resample ``(N, L, V, 3)`` windows at ``scales`` (N,) times their speed into ``frames``.
 
     Output frame ``k`` is the linear interpolation at source frame ``k * s``; bone lengths are
-    those interpolated from the source (so rigid bones stay rigid). ``valid`` (N, L, V): an
-    output entry is valid where both source frames are.
+    those interpolated from the source (so rigid bones stay rigid), times ``bone_factors`` if
+    given (as :func:`scale_bones`, in the same pass). ``valid`` (N, L, V): an output entry is
+    valid where both source frames are.
     """
     n, length = seq.shape[:2]
     t = np.arange(frames)[None, :] * np.asarray(scales, dtype=np.float64)[:, None]  # (N, F)
@@ -110,12 +131,15 @@ def time_scale(seq: np.ndarray, valid: np.ndarray, scales: np.ndarray,
                               f"{math.ceil(t.max()) + 1} frames, the windows have {length}")
     i0 = np.clip(np.floor(t + 1e-9).astype(np.intp), 0, length - 1)
     i1 = np.minimum(i0 + 1, length - 1)
-    w = np.clip(t - i0, 0.0, 1.0)[..., None]  # (N, F, 1)
+    w = np.clip(t - i0, 0.0, 1.0)[..., None].astype(seq.dtype)  # (N, F, 1)
     rows = np.arange(n)[:, None]
     a, b = seq[rows, i0], seq[rows, i1]
-    out = (1.0 - w[..., None]) * a + w[..., None] * b
-    la, lb = tree_lengths(a), tree_lengths(b)
-    out = set_bone_lengths(out, (1.0 - w) * la + w * lb)
+    out = a + w[..., None] * (b - a)
+    la = tree_lengths(a)
+    lengths = la + w * (tree_lengths(b) - la)
+    if bone_factors is not None:
+        lengths = lengths * _per_joint(bone_factors)[:, None, :]
+    out = set_bone_lengths(out, lengths)
     on_sample = (w[..., 0] < 1e-9)[..., None]
     return out, valid[rows, i0] & (valid[rows, i1] | on_sample)
 
@@ -123,18 +147,20 @@ def time_scale(seq: np.ndarray, valid: np.ndarray, scales: np.ndarray,
 def scale_bones(seq: np.ndarray, factors: np.ndarray) -> np.ndarray:
     """``(N, L, V, 3)`` windows with every tree bone of group ``g`` scaled by ``factors[:, g]``
     (``factors`` (N, :data:`NUM_BONE_GROUPS`)), the pelvis kept."""
-    groups = np.array(BONE_GROUPS)
-    per_joint = np.where(groups >= 0, factors[:, np.maximum(groups, 0)], 1.0)  # (N, V)
-    return set_bone_lengths(seq, tree_lengths(seq) * per_joint[:, None, :])
+    return set_bone_lengths(seq, tree_lengths(seq) * _per_joint(factors)[:, None, :])
 
 
-def rotate_z(poses: np.ndarray, angles: np.ndarray) -> np.ndarray:
-    """``(N, ..., 3)`` poses turned about the z axis through the origin by ``angles`` (N,) rad."""
+def _z_rotations(angles: np.ndarray) -> np.ndarray:
     c, s = np.cos(angles), np.sin(angles)
     rot = np.zeros((len(angles), 3, 3))
     rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1] = c, -s, s, c
     rot[:, 2, 2] = 1.0
-    flat = poses.reshape(len(angles), -1, 3) @ np.swapaxes(rot, 1, 2)
+    return rot
+
+
+def rotate_z(poses: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """``(N, ..., 3)`` poses turned about the z axis through the origin by ``angles`` (N,) rad."""
+    flat = poses.reshape(len(angles), -1, 3) @ np.swapaxes(_z_rotations(angles), 1, 2)
     return flat.reshape(poses.shape)
 
 
@@ -151,23 +177,31 @@ def augment_windows(past: np.ndarray, future: np.ndarray, mask: np.ndarray,
                     layout: PoseLayout = CHICO_LAYOUT) -> tuple[np.ndarray, ...]:
     """One random draw of body-frame ``(past, future, mask)`` (float32) from world-frame
     windows whose future may be longer than ``layout.output_frames`` (see :func:`extra_frames`).
+
+    Equal to :func:`time_scale` (or :func:`scale_bones`), the body frame and :func:`rotate_z`
+    in turn, with draws taken in that order (speeds, bone factors, angles), fused into fewer
+    passes (it runs once per training batch).
     """
     n = past.shape[0]
-    t_in, t_out = layout.input_frames, layout.output_frames
-    seq = np.concatenate([past, future], axis=1)
+    t_in, frames = layout.input_frames, layout.input_frames + layout.output_frames
+    seq = np.concatenate([past, future], axis=1).astype(np.float32)
     recorded = np.broadcast_to(mask.any(axis=1, keepdims=True), past.shape[:3])  # past: recorded
     valid = np.concatenate([recorded, mask], axis=1)
     lo, hi = config.time_scale
-    if (lo, hi) != (1.0, 1.0):
-        seq, valid = time_scale(seq, valid, rng.uniform(lo, hi, n), t_in + t_out)
+    timed = (lo, hi) != (1.0, 1.0)
+    scales = rng.uniform(lo, hi, n) if timed else None
+    b = config.bone_scale
+    factors = rng.uniform(1.0 - b, 1.0 + b, (n, NUM_BONE_GROUPS)) if b > 0 else None
+    angles = (np.radians(rng.uniform(-config.rotate_deg, config.rotate_deg, n))
+              if config.rotate_deg > 0 else None)
+    if timed:
+        seq, valid = time_scale(seq, valid, scales, frames, factors)
     else:
-        seq, valid = seq[:, :t_in + t_out], valid[:, :t_in + t_out]
-    if config.bone_scale > 0:
-        b = config.bone_scale
-        seq = scale_bones(seq, rng.uniform(1.0 - b, 1.0 + b, (n, NUM_BONE_GROUPS)))
+        seq, valid = seq[:, :frames], valid[:, :frames]
+        if factors is not None:
+            seq = scale_bones(seq, factors)
     origin, rot = body_frame(seq[:, :t_in], layout)
-    body = to_body(seq, origin, rot)
-    if config.rotate_deg > 0:
-        body = rotate_z(body, np.radians(rng.uniform(-config.rotate_deg, config.rotate_deg, n)))
-    body = body.astype(np.float32)
+    if angles is not None:  # turning the body-frame result = one more factor on the rotation
+        rot = rot @ np.swapaxes(_z_rotations(angles), 1, 2)
+    body = to_body(seq, origin.astype(np.float32), rot.astype(np.float32)).astype(np.float32)
     return body[:, :t_in], body[:, t_in:], valid[:, t_in:]

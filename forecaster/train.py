@@ -199,12 +199,49 @@ def _as_tensors(past, future, mask, device: str) -> tuple[torch.Tensor, ...]:
             torch.from_numpy(mask.astype(np.float32)).to(device))
 
 
+class _AugmentedBatches:
+    """Training windows drawn afresh for every batch (``forecaster.augment``): world-frame
+    windows in, body-frame tensors out. One numpy generator per epoch, seeded by
+    ``(seed, phase, epoch)``, so a resumed run sees the same data. Augmenting batch by batch
+    keeps the arrays small (a whole-epoch draw was many times slower on a busy CPU)."""
+
+    def __init__(self, windows: Windows, config: TrainConfig, phase: str, layout,
+                 epoch: int) -> None:
+        self.windows, self.config, self.layout = windows, config, layout
+        phase_id = ("teacher", "student").index(phase)
+        self.rng = np.random.default_rng([config.seed, phase_id, epoch])
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    def take(self, idx: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        rows = idx.cpu().numpy()
+        w = self.windows
+        return _as_tensors(*augment_windows(w.past[rows], w.future[rows], w.mask[rows],
+                                            self.config.augment, self.rng, self.layout),
+                           self.config.device)
+
+
+class _FixedBatches:
+    """Training tensors that stay the same every epoch (no augmentation)."""
+
+    def __init__(self, tensors: tuple[torch.Tensor, ...]) -> None:
+        self.tensors = tensors
+
+    def __len__(self) -> int:
+        return int(self.tensors[0].shape[0])
+
+    def take(self, idx: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        idx = idx.to(self.tensors[0].device)
+        return tuple(t[idx] for t in self.tensors)
+
+
 def _training_data(train_windows: Windows, val_windows: Windows, config: TrainConfig,
                    phase: str):
-    """The training tensors of a phase, or (augmentation on) a function of the epoch that draws
-    them afresh, seeded by ``(config.seed, phase, epoch)``. Training windows may carry more
-    future frames than the forecast (time scaling reads them); the forecast length is the
-    validation windows'."""
+    """A function of the epoch giving the phase's training batches (``take(idx)``): fixed
+    tensors, or with augmentation on, windows drawn afresh per batch. Training windows may
+    carry more future frames than the forecast (time scaling reads them); the forecast length
+    is the validation windows'."""
     layout = _layout_of(val_windows)
     aug = config.augment
     need = layout.output_frames + (extra_frames(aug, layout) if aug.active else 0)
@@ -214,17 +251,11 @@ def _training_data(train_windows: Windows, val_windows: Windows, config: TrainCo
                               f"them with forecaster.augment.extra_frames more)")
     if not aug.active:
         t_out = layout.output_frames
-        return _tensors(Windows(train_windows.past, train_windows.future[:, :t_out],
-                                train_windows.mask[:, :t_out], train_windows.clip,
-                                train_windows.clips), config.device)
-    phase_id = ("teacher", "student").index(phase)
-
-    def draw(epoch: int) -> tuple[torch.Tensor, ...]:
-        rng = np.random.default_rng([config.seed, phase_id, epoch])
-        return _as_tensors(*augment_windows(train_windows.past, train_windows.future,
-                                            train_windows.mask, aug, rng, layout), config.device)
-
-    return draw
+        fixed = _FixedBatches(_tensors(Windows(
+            train_windows.past, train_windows.future[:, :t_out], train_windows.mask[:, :t_out],
+            train_windows.clip, train_windows.clips), config.device))
+        return lambda _epoch: fixed
+    return lambda epoch: _AugmentedBatches(train_windows, config, phase, layout, epoch)
 
 
 class _Run:
@@ -252,8 +283,8 @@ class _Run:
         """Train ``net`` for one phase (with ``teacher``, distilled from it with weight
         ``config.distill``); returns ``{"val": best, "epochs": n, "elapsed": s}``.
 
-        ``train_data``: body-frame ``(past, future, mask)`` tensors, or a function of the epoch
-        that returns them (augmented data, redrawn every epoch)."""
+        ``train_data``: a function of the epoch returning its batches (see
+        :func:`_training_data`)."""
         graph = [p for g in net.graphs() for p in (g.temporal, g.spatial)]
         graph_ids = {id(p) for p in graph}
         others = [p for p in net.parameters() if id(p) not in graph_ids]
@@ -267,10 +298,8 @@ class _Run:
         if resume is not None and "optimizer" in resume:
             opt.load_state_dict(resume["optimizer"])
             epoch, elapsed, best = resume["epoch"], resume["elapsed"], resume["best"]
-        draw = train_data if callable(train_data) else (lambda _epoch: train_data)
-        data, drawn = draw(epoch), epoch
-        n = data[0].shape[0]
-        swap = torch.tensor(self.config.mirror_joints, device=data[0].device)
+        n = len(train_data(epoch))
+        swap = torch.tensor(self.config.mirror_joints, device=self.config.device)
         from tqdm.auto import tqdm
 
         phase_start = time.perf_counter() - elapsed  # wall clock, resumed time included
@@ -282,15 +311,14 @@ class _Run:
             for group in opt.param_groups:
                 group["lr"] = lr
             net.train()
-            if drawn != epoch:  # augmented data: a fresh draw every epoch
-                data, drawn = draw(epoch), epoch
+            data = train_data(epoch)
             order = torch.randperm(n, generator=gen)
             total, seen = 0.0, 0
             bar = tqdm(range(0, n, pc.batch_size), desc=f"{phase} {epoch + 1}/{pc.epochs}",
                        leave=False, disable=not self.config.progress)
             for i in bar:
-                idx = order[i:i + pc.batch_size].to(data[0].device)
-                past, future, mask = (t[idx] for t in data)
+                idx = order[i:i + pc.batch_size]
+                past, future, mask = data.take(idx)
                 if self.config.mirror:
                     past, future, mask = mirror_half(past, future, mask, swap, gen)
                 pred = net(past)

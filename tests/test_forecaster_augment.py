@@ -156,9 +156,12 @@ def test_training_draws_fresh_augmented_data_each_epoch(tmp_path):
     tw = make_windows([_clip(0, "a:0"), _clip(1, "a:1")], long, stride=3)
     vw = make_windows([_clip(2, "a:2")], stride=5)
     draw = _training_data(tw, vw, config, "teacher")
-    first, again, second = draw(0), draw(0), draw(1)
+    rows = torch.arange(len(tw))
+    first, again, second = draw(0).take(rows), draw(0).take(rows), draw(1).take(rows)
     assert torch.equal(first[1], again[1]) and not torch.equal(first[1], second[1])
-    assert first[1].shape[1] == 25
+    assert first[1].shape[1] == 25 and len(draw(0)) == len(tw)
+    # a batch is drawn from its own windows
+    np.testing.assert_allclose(draw(0).take(rows[:3])[0].numpy()[:, -1, 0], 0.0, atol=1e-6)
     result = train(tw, vw, tmp_path, config, resume=False)
     assert result.teacher_epochs == 2
     saved = json.loads((tmp_path / "config.json").read_text())
@@ -167,7 +170,7 @@ def test_training_draws_fresh_augmented_data_each_epoch(tmp_path):
     with pytest.raises(ForecasterError, match="needs 32"):
         _training_data(short, vw, config, "teacher")
     plain = _training_data(tw, vw, TrainConfig(), "teacher")  # off: longer windows are cut
-    assert not callable(plain) and plain[1].shape[1] == 25
+    assert plain(0) is plain(1) and plain(0).take(rows)[1].shape[1] == 25
 
 
 def test_cli_augmentation_options_reach_the_config(tmp_path):
@@ -209,3 +212,21 @@ def test_per_source_summary_gives_ratios_to_both_baselines():
     assert {e["horizon_ms"] for e in entries} == {400, 1000}
     assert "per source: MPJPE mm (x zero velocity, x constant velocity)" in format_table(report)
     assert "per_source" in report.to_json()
+
+
+def test_fused_augmentation_equals_its_steps_in_turn():
+    from forecaster.layout import body_frame, to_body
+
+    poses = _body(frames=42)
+    mask = np.ones((6, 32, 15), bool)
+    config = AugmentConfig(rotate_deg=20, time_scale=(0.8, 1.2), bone_scale=0.05)
+    past, future, _ = augment_windows(poses[:, :10], poses[:, 10:], mask, config,
+                                      np.random.default_rng(5))
+    rng = np.random.default_rng(5)
+    scales, factors = rng.uniform(0.8, 1.2, 6), rng.uniform(0.95, 1.05, (6, NUM_BONE_GROUPS))
+    angles = np.radians(rng.uniform(-20, 20, 6))
+    seq, _ = time_scale(poses, np.ones(poses.shape[:3], bool), scales, 35)
+    seq = scale_bones(seq, factors)
+    origin, rot = body_frame(seq[:, :10], PoseLayout())
+    body = rotate_z(to_body(seq, origin, rot), angles)
+    np.testing.assert_allclose(np.concatenate([past, future], 1), body, atol=2e-5)
