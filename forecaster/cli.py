@@ -64,6 +64,7 @@ def _train(args) -> int:
         time_budget_s=args.time_budget, teacher_share=args.teacher_share, distill=args.distill,
         progress=not args.no_progress, rotate_deg=args.rotate,
         time_scale=tuple(sorted(args.time_scale)), bone_scale=args.bone_scale,
+        init_student=args.init_student,
     )
     stride = {"default": args.stride}
     for item in args.source_stride or []:
@@ -194,6 +195,10 @@ def register(groups) -> None:
                    metavar="WEIGHT",
                    help="weight in [0, 1) of the teacher's forecast as a second target of the "
                         "student (0: the official recipe, the teacher only gives the masks)")
+    p.add_argument("--init-student", default=None, metavar="CHECKPOINT",
+                   help="fine-tune this student (weights and masks, e.g. "
+                        "assets/sesgcn_student.pt): no teacher phase, the student phase gets "
+                        "the whole budget and keeps the checkpoint's sparsity")
     p.add_argument("--stride", type=int, default=1,
                    help="frames between training window starts (validation uses 1)")
     p.add_argument("--source-stride", nargs="+", metavar="SOURCE=N",

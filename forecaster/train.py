@@ -114,6 +114,10 @@ class TrainConfig:
     inside its phase's share, so a run ends within the budget."""
     teacher_share: float = 0.5
     """Fraction of the time budget given to the teacher."""
+    init_student: str | None = None
+    """Fine-tune this student checkpoint (its weights and masks) instead of training a teacher
+    and a fresh student: the teacher phase is skipped, the student phase gets the whole budget
+    and keeps the checkpoint's sparsity (and so its folded layers and latency)."""
     progress: bool = True
     """Show a tqdm progress bar."""
 
@@ -393,8 +397,15 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
                               f"run; use another --out or the same architecture")
     gen = torch.Generator().manual_seed(config.seed)
 
-    # Teacher (skipped when a previous run already finished it).
-    if state is not None and state["phase"] == "student":
+    # Teacher (skipped when a previous run already finished it, or when fine-tuning).
+    init = _initial_student(config, net_config)
+    if init is not None:
+        teacher = {"val": dict(validate(init.to(config.device), val_data), epoch=0),
+                   "epochs": 0, "elapsed": 0.0}
+        if state is not None and state["phase"] != "student":
+            raise ForecasterError(f"{run.last_path} is from a run with a teacher phase; use "
+                                  f"another --out to fine-tune")
+    elif state is not None and state["phase"] == "student":
         best = checkpoint.read(out / "teacher.pt")
         teacher = {"val": best["val"], "epochs": int(state["teacher_epochs"]),
                    "elapsed": float(state["teacher_elapsed"])}
@@ -404,17 +415,22 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
         _restore(net, gen, state)
         budget = None if config.time_budget_s is None else max(
             config.time_budget_s - (time.perf_counter() - wall_start), 0.0) * config.teacher_share
-        teacher = run.fit("teacher", net, config.teacher, train_data["teacher"], val_data, budget, state, gen)
+        teacher = run.fit("teacher", net, config.teacher, train_data["teacher"], val_data,
+                          budget, state, gen)
         state = None
     overhead = time.perf_counter() - wall_start - teacher["elapsed"]  # setup (this process)
     run.carry = {"teacher_elapsed": teacher["elapsed"], "teacher_epochs": teacher["epochs"]}
 
-    # Student: fresh weights, masks from the best teacher, fixed.
+    # Student: fresh weights, masks from the best teacher, fixed (or the given student's).
     torch.manual_seed(config.seed + 1)
-    net = GCNForecasterNet(net_config).to(config.device)
-    teacher_net = checkpoint.load_net(out / "teacher.pt", expect_layout=None).to(config.device)
-    masks = teacher_masks(teacher_net, config.mask_threshold)
-    net.set_masks([(t.to(config.device), s.to(config.device)) for t, s in masks])
+    if init is not None:
+        net, teacher_net = init.to(config.device), None
+    else:
+        net = GCNForecasterNet(net_config).to(config.device)
+        teacher_net = checkpoint.load_net(out / "teacher.pt",
+                                          expect_layout=None).to(config.device)
+        masks = teacher_masks(teacher_net, config.mask_threshold)
+        net.set_masks([(t.to(config.device), s.to(config.device)) for t, s in masks])
     resume_student = state if state is not None and "optimizer" in state else None
     _restore(net, gen, resume_student)
     budget = None if config.time_budget_s is None else max(
@@ -423,14 +439,33 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
         checkpoint.save(run.last_path, net, {"phase": "student", "train_config": config.to_dict(),
                                              **run.carry})
     student = run.fit("student", net, config.student, train_data["student"], val_data, budget,
-                      resume_student, gen, teacher_net.eval() if config.distill > 0 else None)
+                      resume_student, gen,
+                      teacher_net.eval() if config.distill > 0 and teacher_net else None)
     if not (out / "student.pt").exists():
         raise ForecasterError("the student never finished an epoch (time budget too small?)")
     final = checkpoint.load_net(out / "student.pt", expect_layout=None)
-    return TrainResult(out / "teacher.pt", out / "student.pt", run.log_path, teacher["val"],
+    teacher_path = Path(config.init_student) if init is not None else out / "teacher.pt"
+    return TrainResult(teacher_path, out / "student.pt", run.log_path, teacher["val"],
                        student["val"], teacher["epochs"], student["epochs"],
                        time.perf_counter() - wall_start, count_parameters(final),
                        count_nonzero(final))
+
+
+def _initial_student(config: TrainConfig, net_config: GCNConfig) -> GCNForecasterNet | None:
+    """The student to fine-tune (``config.init_student``; weights and masks), checked against
+    the run's configuration; None when the run trains a teacher and a fresh student."""
+    if config.init_student is None:
+        return None
+    if config.distill > 0:
+        raise ForecasterError("--init-student skips the teacher, so there is nothing to "
+                              "distil; leave --distill at 0")
+    net = checkpoint.load_net(config.init_student)
+    want = (net_config.arch, net_config.predict_offsets, net_config.displacement_input)
+    got = (net.config.arch, net.config.predict_offsets, net.config.displacement_input)
+    if got != want:
+        raise ForecasterError(f"{config.init_student!r} is a {got} model (arch, offsets, "
+                              f"displacement input); this run trains {want}")
+    return net
 
 
 def _restore(net: GCNForecasterNet, gen: torch.Generator, state: dict | None) -> None:

@@ -230,3 +230,33 @@ def test_fused_augmentation_equals_its_steps_in_turn():
     origin, rot = body_frame(seq[:, :10], PoseLayout())
     body = rotate_z(to_body(seq, origin, rot), angles)
     np.testing.assert_allclose(np.concatenate([past, future], 1), body, atol=2e-5)
+
+
+def test_fine_tuning_a_student_keeps_its_masks(tmp_path):
+    tw = make_windows([_clip(0, "a:0"), _clip(1, "a:1")], stride=3)
+    vw = make_windows([_clip(2, "a:2")], stride=5)
+    base = TrainConfig(teacher=PhaseConfig(epochs=2, batch_size=16, lr=0.01),
+                       student=PhaseConfig(epochs=1, batch_size=16, lr=0.01), progress=False)
+    first = train(tw, vw, tmp_path / "first", base, resume=False)
+    init = forecaster.checkpoint.load_net(first.student_path)
+    tuned_config = TrainConfig(student=PhaseConfig(epochs=2, batch_size=16, lr=0.01),
+                               progress=False, init_student=str(first.student_path),
+                               bone_scale=0.05)
+    tuned = train(tw, vw, tmp_path / "tuned", tuned_config, resume=False)
+    assert tuned.teacher_epochs == 0 and tuned.student_epochs == 2
+    assert not (tmp_path / "tuned" / "teacher.pt").exists()
+    net = forecaster.checkpoint.load_net(tuned.student_path)
+    for (a, b), (c, d) in zip([(g.temporal_mask, g.spatial_mask) for g in init.graphs()],
+                              [(g.temporal_mask, g.spatial_mask) for g in net.graphs()],
+                              strict=True):
+        assert torch.equal(a, c) and torch.equal(b, d)  # the same sparsity
+    assert any(float(g.spatial_mask.min()) == 0.0 for g in init.graphs())  # (some masked)
+    changed = [not torch.equal(p, q) for p, q in zip(init.parameters(), net.parameters(),
+                                                       strict=True)]
+    assert any(changed)                                # but trained further
+    with pytest.raises(ForecasterError, match="nothing to distil"):
+        train(tw, vw, tmp_path / "x", TrainConfig(init_student=str(first.student_path),
+                                                  distill=0.5, progress=False))
+    with pytest.raises(ForecasterError, match="this run trains"):
+        train(tw, vw, tmp_path / "y", TrainConfig(init_student=str(first.student_path),
+                                                  arch="sts", progress=False))
