@@ -166,7 +166,7 @@ def _data_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", nargs="+", required=True, metavar="SPEC",
                    help="motion specs or folders (hrc_env.motion), and operators:SPLIT:N[:START] "
                         "for the first N procedural operators of a seed split (the ones `eval "
-                        "curves --split SPLIT` plays), e.g. ../shared/motion "
+                        "curves --split SPLIT` plays), e.g. DIR_OF_RECORDINGS "
                         "operators:validation:40")
     p.add_argument("--stride", type=int, default=None,
                    help=f"frames between window starts (default {DEFAULT_STRIDE['default']}; "

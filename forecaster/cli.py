@@ -65,7 +65,9 @@ def _train(args) -> int:
                              decay_adjacency=args.no_adjacency_decay not in ("student", "both")),
         seed=args.seed, device=args.device, threads=args.threads,
         time_budget_s=args.time_budget, teacher_share=args.teacher_share, distill=args.distill,
-        progress=not args.no_progress,
+        progress=not args.no_progress, rotate_deg=args.rotate,
+        time_scale=tuple(sorted(args.time_scale)), bone_scale=args.bone_scale,
+        init_student=args.init_student,
     )
     stride = {"default": args.stride}
     for item in args.source_stride or []:
@@ -138,6 +140,8 @@ def _bench(args) -> int:
 
 def register(groups) -> None:
     """Add this package's commands to the ``chico-hrc`` parser groups."""
+    from forecaster.augment import AugmentConfig  # numpy only: keeps the CLI quick to start
+
     p = groups["forecaster"].add_parser(
         "train",
         help="teacher-student training of SeS-GCN on motion specs",
@@ -168,6 +172,17 @@ def register(groups) -> None:
     p.add_argument("--pose-input", action="store_true",
                    help="feed plain body-frame poses (official) instead of displacements")
     p.add_argument("--no-mirror", action="store_true", help="no left-right mirroring")
+    defaults = AugmentConfig()  # TrainConfig's defaults (forecaster.train imports torch)
+    p.add_argument("--rotate", type=float, default=defaults.rotate_deg, metavar="DEG",
+                   help="augmentation: turn each training window about z in its body frame by "
+                        "up to DEG degrees (0: off)")
+    p.add_argument("--time-scale", type=float, nargs=2, default=list(defaults.time_scale),
+                   metavar=("LOW", "HIGH"),
+                   help="augmentation: replay training windows at a speed factor drawn from "
+                        "[LOW, HIGH] (1 1: off; e.g. 0.8 1.2)")
+    p.add_argument("--bone-scale", type=float, default=defaults.bone_scale, metavar="FRACTION",
+                   help="augmentation: scale each bone (left and right alike) by up to "
+                        "+-FRACTION (0: off; e.g. 0.05)")
     p.add_argument("--no-adjacency-decay", nargs="?", const="both", default=None,
                    choices=("teacher", "student", "both"), metavar="PHASE",
                    help="no weight decay on the graph matrices A and T in PHASE (teacher, "
@@ -190,6 +205,11 @@ def register(groups) -> None:
                    help="weight in [0, 1) of the teacher's forecast as a second target of the "
                         "student (default 0: the official recipe, the teacher only gives the "
                         "masks)")
+    p.add_argument("--init-student", default=None, metavar="CHECKPOINT",
+                   help="fine-tune this student (weights and masks, e.g. "
+                        "assets/sesgcn_student.pt): no teacher phase, the student phase gets "
+                        "the whole budget and keeps the checkpoint's sparsity (default: train "
+                        "a teacher and a fresh student)")
     p.add_argument("--stride", type=int, default=1,
                    help="frames between training window starts (validation uses 1; default 1)")
     p.add_argument("--source-stride", nargs="+", metavar="SOURCE=N",

@@ -23,7 +23,9 @@ import numpy as np
 import torch
 
 from forecaster import checkpoint
-from forecaster.data import Windows
+from forecaster.augment import AugmentConfig, augment_windows, extra_frames, mirror_poses
+from forecaster.data import Windows, _layout_of
+from forecaster.layout import CHICO_LAYOUT
 from forecaster.errors import ForecasterError, choices
 from forecaster.models import (
     ARCHITECTURES,
@@ -85,6 +87,14 @@ class TrainConfig:
     mirror_joints: tuple[int, ...] = (0, 4, 5, 6, 1, 2, 3, 7, 8, 12, 13, 14, 9, 10, 11)
     """Joint each joint becomes under mirroring (CHICO order: hips, knees, ankles, shoulders,
     elbows and wrists swap sides)."""
+    rotate_deg: float = AugmentConfig.rotate_deg
+    """Augmentation: turn each training window about z in its body frame by up to this many
+    degrees (a heading estimate that far off; see ``forecaster.augment``); 0: off."""
+    time_scale: tuple[float, float] = AugmentConfig.time_scale
+    """Augmentation: replay each training window at a speed factor drawn from (low, high) by
+    resampling it; (1, 1): off."""
+    bone_scale: float = AugmentConfig.bone_scale
+    """Augmentation: scale each bone (left and right alike) by up to +-this fraction; 0: off."""
     distill: float = 0.0
     """Weight ``w`` of the teacher's forecast as a second target of the student:
     ``(1 - w) MPJPE(truth) + w MPJPE(teacher)``. 0 is the official recipe, where the teacher
@@ -104,12 +114,22 @@ class TrainConfig:
     inside its phase's share, so a run ends within the budget."""
     teacher_share: float = 0.5
     """Fraction of the time budget given to the teacher."""
+    init_student: str | None = None
+    """Fine-tune this student checkpoint (its weights and masks) instead of training a teacher
+    and a fresh student: the teacher phase is skipped, the student phase gets the whole budget
+    and keeps the checkpoint's sparsity (and so its folded layers and latency)."""
     progress: bool = True
     """Show a tqdm progress bar."""
+
+    @property
+    def augment(self) -> AugmentConfig:
+        """The augmentation ranges of this run."""
+        return AugmentConfig(self.rotate_deg, tuple(self.time_scale), self.bone_scale)
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["mirror_joints"] = list(self.mirror_joints)
+        d["time_scale"] = list(self.time_scale)
         for phase in ("teacher", "student"):
             d[phase]["milestones"] = list(d[phase]["milestones"])
         return d
@@ -166,18 +186,80 @@ def mirror_half(past: torch.Tensor, future: torch.Tensor, mask: torch.Tensor,
     flip = torch.rand(past.shape[0], generator=gen) < 0.5
     if not bool(flip.any()):
         return past, future, mask
-    sign = torch.tensor([1.0, -1.0, 1.0], device=past.device)
     past, future, mask = past.clone(), future.clone(), mask.clone()
-    past[flip] = past[flip][:, :, swap] * sign
-    future[flip] = future[flip][:, :, swap] * sign
+    past[flip] = mirror_poses(past[flip], swap)
+    future[flip] = mirror_poses(future[flip], swap)
     mask[flip] = mask[flip][:, :, swap]
     return past, future, mask
 
 
 def _tensors(w: Windows, device: str) -> tuple[torch.Tensor, ...]:
-    past, future, mask = w.body_frame()
-    return (torch.from_numpy(past).to(device), torch.from_numpy(future).to(device),
+    return _as_tensors(*w.body_frame(), device)
+
+
+def _as_tensors(past, future, mask, device: str) -> tuple[torch.Tensor, ...]:
+    return (torch.from_numpy(np.ascontiguousarray(past)).to(device),
+            torch.from_numpy(np.ascontiguousarray(future)).to(device),
             torch.from_numpy(mask.astype(np.float32)).to(device))
+
+
+class _AugmentedBatches:
+    """Training windows drawn afresh for every batch (``forecaster.augment``): world-frame
+    windows in, body-frame tensors out. One numpy generator per epoch, seeded by
+    ``(seed, phase, epoch)``, so a resumed run sees the same data. Augmenting batch by batch
+    keeps the arrays small (a whole-epoch draw was many times slower on a busy CPU)."""
+
+    def __init__(self, windows: Windows, config: TrainConfig, phase: str, layout,
+                 epoch: int) -> None:
+        self.windows, self.config, self.layout = windows, config, layout
+        phase_id = ("teacher", "student").index(phase)
+        self.rng = np.random.default_rng([config.seed, phase_id, epoch])
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    def take(self, idx: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        rows = idx.cpu().numpy()
+        w = self.windows
+        return _as_tensors(*augment_windows(w.past[rows], w.future[rows], w.mask[rows],
+                                            self.config.augment, self.rng, self.layout),
+                           self.config.device)
+
+
+class _FixedBatches:
+    """Training tensors that stay the same every epoch (no augmentation)."""
+
+    def __init__(self, tensors: tuple[torch.Tensor, ...]) -> None:
+        self.tensors = tensors
+
+    def __len__(self) -> int:
+        return int(self.tensors[0].shape[0])
+
+    def take(self, idx: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        idx = idx.to(self.tensors[0].device)
+        return tuple(t[idx] for t in self.tensors)
+
+
+def _training_data(train_windows: Windows, val_windows: Windows, config: TrainConfig,
+                   phase: str):
+    """A function of the epoch giving the phase's training batches (``take(idx)``): fixed
+    tensors, or with augmentation on, windows drawn afresh per batch. Training windows may
+    carry more future frames than the forecast (time scaling reads them); the forecast length
+    is the validation windows'."""
+    layout = _layout_of(val_windows)
+    aug = config.augment
+    need = layout.output_frames + (extra_frames(aug, layout) if aug.active else 0)
+    if train_windows.future.shape[1] < need:
+        raise ForecasterError(f"training windows have {train_windows.future.shape[1]} future "
+                              f"frames; time scale up to {aug.time_scale[1]} needs {need} (cut "
+                              f"them with forecaster.augment.extra_frames more)")
+    if not aug.active:
+        t_out = layout.output_frames
+        fixed = _FixedBatches(_tensors(Windows(
+            train_windows.past, train_windows.future[:, :t_out], train_windows.mask[:, :t_out],
+            train_windows.clip, train_windows.clips), config.device))
+        return lambda _epoch: fixed
+    return lambda epoch: _AugmentedBatches(train_windows, config, phase, layout, epoch)
 
 
 class _Run:
@@ -203,7 +285,10 @@ class _Run:
             budget_s: float | None, resume: dict | None, gen: torch.Generator,
             teacher: GCNForecasterNet | None = None) -> dict:
         """Train ``net`` for one phase (with ``teacher``, distilled from it with weight
-        ``config.distill``); returns ``{"val": best, "epochs": n, "elapsed": s}``."""
+        ``config.distill``); returns ``{"val": best, "epochs": n, "elapsed": s}``.
+
+        ``train_data``: a function of the epoch returning its batches (see
+        :func:`_training_data`)."""
         graph = [p for g in net.graphs() for p in (g.temporal, g.spatial)]
         graph_ids = {id(p) for p in graph}
         others = [p for p in net.parameters() if id(p) not in graph_ids]
@@ -217,8 +302,8 @@ class _Run:
         if resume is not None and "optimizer" in resume:
             opt.load_state_dict(resume["optimizer"])
             epoch, elapsed, best = resume["epoch"], resume["elapsed"], resume["best"]
-        n = train_data[0].shape[0]
-        swap = torch.tensor(self.config.mirror_joints, device=train_data[0].device)
+        n = len(train_data(epoch))
+        swap = torch.tensor(self.config.mirror_joints, device=self.config.device)
         from tqdm.auto import tqdm
 
         phase_start = time.perf_counter() - elapsed  # wall clock, resumed time included
@@ -230,13 +315,14 @@ class _Run:
             for group in opt.param_groups:
                 group["lr"] = lr
             net.train()
+            data = train_data(epoch)
             order = torch.randperm(n, generator=gen)
             total, seen = 0.0, 0
             bar = tqdm(range(0, n, pc.batch_size), desc=f"{phase} {epoch + 1}/{pc.epochs}",
                        leave=False, disable=not self.config.progress)
             for i in bar:
-                idx = order[i:i + pc.batch_size].to(train_data[0].device)
-                past, future, mask = (t[idx] for t in train_data)
+                idx = order[i:i + pc.batch_size]
+                past, future, mask = data.take(idx)
                 if self.config.mirror:
                     past, future, mask = mirror_half(past, future, mask, swap, gen)
                 pred = net(past)
@@ -329,15 +415,23 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
     run = _Run(out, config)
     (out / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
     wall_start = time.perf_counter() - setup_s
-    train_data = _tensors(train_windows, config.device)
+    train_data = {phase: _training_data(train_windows, val_windows, config, phase)
+                  for phase in ("teacher", "student")}
     val_data = _tensors(val_windows, config.device)
     net_config = GCNConfig.for_arch(config.arch, predict_offsets=config.predict_offsets,
                                     displacement_input=config.displacement_input)
 
     gen = torch.Generator().manual_seed(config.seed)
 
-    # Teacher (skipped when a previous run already finished it).
-    if state is not None and state["phase"] == "student":
+    # Teacher (skipped when a previous run already finished it, or when fine-tuning).
+    init = _initial_student(config, net_config)
+    if init is not None:
+        teacher = {"val": dict(validate(init.to(config.device), val_data), epoch=0),
+                   "epochs": 0, "elapsed": 0.0}
+        if state is not None and state["phase"] != "student":
+            raise ForecasterError(f"{run.last_path} is from a run with a teacher phase; use "
+                                  f"another --out to fine-tune")
+    elif state is not None and state["phase"] == "student":
         best = checkpoint.read(out / "teacher.pt")
         teacher = {"val": best["val"], "epochs": int(state["teacher_epochs"]),
                    "elapsed": float(state["teacher_elapsed"])}
@@ -347,17 +441,22 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
         _restore(net, gen, state)
         budget = None if config.time_budget_s is None else max(
             config.time_budget_s - (time.perf_counter() - wall_start), 0.0) * config.teacher_share
-        teacher = run.fit("teacher", net, config.teacher, train_data, val_data, budget, state, gen)
+        teacher = run.fit("teacher", net, config.teacher, train_data["teacher"], val_data,
+                          budget, state, gen)
         state = None
     overhead = time.perf_counter() - wall_start - teacher["elapsed"]  # setup (this process)
     run.carry = {"teacher_elapsed": teacher["elapsed"], "teacher_epochs": teacher["epochs"]}
 
-    # Student: fresh weights, masks from the best teacher, fixed.
+    # Student: fresh weights, masks from the best teacher, fixed (or the given student's).
     torch.manual_seed(config.seed + 1)
-    net = GCNForecasterNet(net_config).to(config.device)
-    teacher_net = checkpoint.load_net(out / "teacher.pt", expect_layout=None).to(config.device)
-    masks = teacher_masks(teacher_net, config.mask_threshold)
-    net.set_masks([(t.to(config.device), s.to(config.device)) for t, s in masks])
+    if init is not None:
+        net, teacher_net = init.to(config.device), None
+    else:
+        net = GCNForecasterNet(net_config).to(config.device)
+        teacher_net = checkpoint.load_net(out / "teacher.pt",
+                                          expect_layout=None).to(config.device)
+        masks = teacher_masks(teacher_net, config.mask_threshold)
+        net.set_masks([(t.to(config.device), s.to(config.device)) for t, s in masks])
     resume_student = state if state is not None and "optimizer" in state else None
     _restore(net, gen, resume_student)
     budget = None if config.time_budget_s is None else max(
@@ -365,15 +464,34 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
     if resume_student is None:  # mark the teacher as done before the first student epoch
         checkpoint.save(run.last_path, net, {"phase": "student", "train_config": config.to_dict(),
                                              **run.carry})
-    student = run.fit("student", net, config.student, train_data, val_data, budget,
-                      resume_student, gen, teacher_net.eval() if config.distill > 0 else None)
+    student = run.fit("student", net, config.student, train_data["student"], val_data, budget,
+                      resume_student, gen,
+                      teacher_net.eval() if config.distill > 0 and teacher_net else None)
     if not (out / "student.pt").exists():
         raise ForecasterError("the student never finished an epoch (time budget too small?)")
     final = checkpoint.load_net(out / "student.pt", expect_layout=None)
-    return TrainResult(out / "teacher.pt", out / "student.pt", run.log_path, teacher["val"],
+    teacher_path = Path(config.init_student) if init is not None else out / "teacher.pt"
+    return TrainResult(teacher_path, out / "student.pt", run.log_path, teacher["val"],
                        student["val"], teacher["epochs"], student["epochs"],
                        time.perf_counter() - wall_start, count_parameters(final),
                        count_nonzero(final))
+
+
+def _initial_student(config: TrainConfig, net_config: GCNConfig) -> GCNForecasterNet | None:
+    """The student to fine-tune (``config.init_student``; weights and masks), checked against
+    the run's configuration; None when the run trains a teacher and a fresh student."""
+    if config.init_student is None:
+        return None
+    if config.distill > 0:
+        raise ForecasterError("--init-student skips the teacher, so there is nothing to "
+                              "distil; leave --distill at 0")
+    net = checkpoint.load_net(config.init_student)
+    want = (net_config.arch, net_config.predict_offsets, net_config.displacement_input)
+    got = (net.config.arch, net.config.predict_offsets, net.config.displacement_input)
+    if got != want:
+        raise ForecasterError(f"{config.init_student!r} is a {got} model (arch, offsets, "
+                              f"displacement input); this run trains {want}")
+    return net
 
 
 def _restore(net: GCNForecasterNet, gen: torch.Generator, state: dict | None) -> None:
@@ -408,7 +526,9 @@ def train_from_specs(data: list[str], out_dir: str | Path, val: list[str] | None
         raise ForecasterError("no validation clips: pass --val SPEC... (the default split only "
                               "knows CHICO subjects and the recorded clips of ../shared/motion)")
     start = time.perf_counter()
-    tw = make_windows(load_motions(train_specs), stride=stride)
+    extra = extra_frames(config.augment) if config.augment.active else 0
+    layout = replace(CHICO_LAYOUT, output_frames=CHICO_LAYOUT.output_frames + extra)
+    tw = make_windows(load_motions(train_specs), layout, stride=stride)
     vw = make_windows(load_motions(val_specs), stride=1)
     (Path(out_dir)).mkdir(parents=True, exist_ok=True)
     (Path(out_dir) / "data.json").write_text(json.dumps(

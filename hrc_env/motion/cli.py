@@ -11,10 +11,11 @@ def register(groups) -> None:
     parser = groups["data"].add_parser(
         "inspect",
         help="validate motion files and print frames, coverage, bone lengths, wrist speeds",
-        description="Load every motion PATH names (a .pkl/.bvh/.csv file, a CHICO root, a "
-                    "folder, a glob or a spec such as chico:ROOT/S02/hammer) and summarise it. "
-                    "Exits 1 if any file fails to load or holds an implausible body (bones, "
-                    "size or speeds outside human ranges) or a clip too short for the env.",
+        description="Load every motion PATH names (a .pkl/.bvh/.csv/.txt (expmap) file, a CHICO "
+                    "root, a folder, a glob or a spec such as chico:ROOT/S02/hammer) and "
+                    "summarise it. Exits 1 if any file fails to load or holds an implausible "
+                    "body (bones, size or speeds outside human ranges) or a clip too short for "
+                    "the env.",
     )
     parser.add_argument("path", help="file, folder, glob or motion spec")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead")
