@@ -157,7 +157,7 @@ def register(groups) -> None:
     p.add_argument("--policy", nargs="+", help="PPO policy folders (one point each)")
     p.add_argument("--controllers", help="comma-separated controller names (default sweep) or "
                    "specs such as fixed_speed:0.5 (default: full_speed,fixed_speed,ssm,"
-                   "forecast_yield)")
+                   "pfl,forecast_yield)")
     p.add_argument("--seconds", type=float, default=60.0, help="episode length (default 60 s)")
     p.add_argument("--workers", type=int, default=1, help="episode processes (default 1)")
     p.add_argument("--seed", type=int, default=0)

@@ -8,7 +8,7 @@ string in worker processes::
 
     make_controller("forecast_yield", threshold=0.13, slowdown=0.3)
     from_spec("fixed_speed:0.5")             # positional, in the order of the fields
-    from_spec("ssm:margin=0.1")              # or by name
+    from_spec("ssm:human_speed=1.0")         # or by name
     from_spec("ppo:runs/ppo_w1")             # a policy folder written by `chico-hrc train ppo`
 
 Each class's ``SWEEP`` lists the parameter values a curve sweeps by default.
@@ -92,16 +92,21 @@ class FixedSpeed(Controller):
 
 @dataclass(frozen=True)
 class SSM(Controller):
-    """Full speed command under the env's ISO/TS 15066 speed and separation monitoring."""
+    """Full speed command under the env's ISO/TS 15066 speed and separation monitoring: the
+    robot runs at the largest speed whose protective separation distance S_p fits."""
 
-    margin: float = 0.2
-    """Slow-down margin (m): the robot slows within this distance beyond the protective
-    separation distance S_p (``SSMConfig.slow_margin``; it stops below S_p at any margin)."""
+    margin: float = 0.0
+    """Clearance (m) kept beyond S_p at the selected speed (``SSMConfig.clearance``; 0: the
+    standard's S_p)."""
+    human_speed: float = 2.0
+    """Assumed operator approach speed, m/s (``SSMConfig.with_human_speed``: 2.0 is ISO 13855's
+    2.0 / 1.6 m/s; lower values depart from the standard)."""
     name: ClassVar[str] = "ssm"
-    SWEEP: ClassVar = tuple({"margin": m} for m in (0.0, 0.1, 0.2, 0.4))
+    SWEEP: ClassVar = tuple({"human_speed": h} for h in (2.0, 1.0, 0.5, 0.25))
 
     def __post_init__(self) -> None:
         _check_range("ssm margin", self.margin, 0.0, 5.0)
+        _check_range("ssm human_speed", self.human_speed, 0.0, 5.0)
 
     def act(self, obs, info):
         return FULL_SPEED_ACTION.copy()
@@ -109,7 +114,31 @@ class SSM(Controller):
     def env_kwargs(self):
         from hrc_env.safety.ssm import SSMConfig
 
-        return {"safety": "ssm", "ssm": SSMConfig(slow_margin=self.margin)}
+        return {"safety": "ssm",
+                "ssm": SSMConfig.with_human_speed(self.human_speed, clearance=self.margin)}
+
+
+@dataclass(frozen=True)
+class PFL(Controller):
+    """Full speed command under the env's ISO/TS 15066 power and force limiting: the robot's
+    speed is capped so a contact with the nearest body region stays under ``fraction`` of its
+    permissible energy."""
+
+    fraction: float = 1.0
+    """Share of the region's permissible energy, in (0, 1] (``PFLConfig.fraction``)."""
+    name: ClassVar[str] = "pfl"
+    SWEEP: ClassVar = tuple({"fraction": f} for f in (1.0, 0.3, 0.1, 0.03))
+
+    def __post_init__(self) -> None:
+        _check_range("pfl fraction", self.fraction, 1e-6, 1.0)
+
+    def act(self, obs, info):
+        return FULL_SPEED_ACTION.copy()
+
+    def env_kwargs(self):
+        from hrc_env.safety.pfl import PFLConfig
+
+        return {"safety": "pfl", "pfl": PFLConfig(fraction=self.fraction)}
 
 
 @dataclass(frozen=True)
@@ -182,10 +211,10 @@ class PPOController(Controller):
 
 #: Controller name -> class.
 CONTROLLERS: dict[str, type[Controller]] = {
-    c.name: c for c in (FullSpeed, FixedSpeed, SSM, ForecastYield, PPOController)
+    c.name: c for c in (FullSpeed, FixedSpeed, SSM, PFL, ForecastYield, PPOController)
 }
 #: The controllers whose parameter sweep needs no trained model.
-SCRIPTED = ("full_speed", "fixed_speed", "ssm", "forecast_yield")
+SCRIPTED = ("full_speed", "fixed_speed", "ssm", "pfl", "forecast_yield")
 
 
 def controller_class(name: str) -> type[Controller]:

@@ -11,6 +11,8 @@ Throughput is completed pick-and-place cycles per minute of episode time; collis
 count contact onsets (each one triggers the robot's 1 s protective stop). "Moving" collisions
 are the onsets at which the robot was moving: an operator walking into a parked robot counts as
 a collision but no controller can avoid it (ISO/TS 15066 permits contact with a stopped robot).
+PFL violations are the collisions at which a contact onset transferred more energy than its
+body region permits (ISO/TS 15066 power and force limiting, :mod:`hrc_env.contact`).
 """
 
 from __future__ import annotations
@@ -37,9 +39,9 @@ CURVES_FILE = "curves.csv"
 PLOT_FILE = "curves.png"
 #: Per-episode metrics summarised per point (mean, CI low, CI high).
 METRICS = ("throughput_cpm", "collisions_per_hour", "moving_collisions_per_hour",
-           "min_separation_m", "time_stopped_s", "safety_interventions", "episode_cost")
+           "pfl_violations_per_hour", "min_separation_m", "time_stopped_s", "safety_interventions", "episode_cost")
 #: Collision rates a curve can be plotted (and its Pareto front computed) against.
-Y_METRICS = ("collisions_per_hour", "moving_collisions_per_hour")
+Y_METRICS = ("collisions_per_hour", "moving_collisions_per_hour", "pfl_violations_per_hour")
 #: Envs a worker keeps built (tasks arrive grouped by point, so two avoid most rebuilds).
 _ENV_CACHE_SIZE = 2
 
@@ -110,6 +112,8 @@ class EpisodeResult:
     collisions_per_hour: float
     moving_collisions: int
     moving_collisions_per_hour: float
+    pfl_violations: int
+    pfl_violations_per_hour: float
     min_separation_m: float
     time_stopped_s: float
     safety_interventions: int
@@ -206,10 +210,17 @@ def run_episode(task: EpisodeTask) -> EpisodeResult:
         collisions_per_hour=info["collisions"] / (duration / 3600.0),
         moving_collisions=int(info["moving_collisions"]),
         moving_collisions_per_hour=info["moving_collisions"] / (duration / 3600.0),
+        **pfl_metrics(info, duration),
         min_separation_m=float(min_sep), time_stopped_s=float(info["time_stopped_s"]),
         safety_interventions=int(info.get("safety_interventions", 0)), episode_cost=cost,
         sim_steps_per_s=steps / step_time if step_time > 0 else 0.0,
     )
+
+
+def pfl_metrics(info: dict[str, Any], duration: float) -> dict[str, Any]:
+    """An episode's ISO/TS 15066 PFL violations and their rate per hour, from its last info."""
+    count = int(info.get("pfl_violations", 0))
+    return {"pfl_violations": count, "pfl_violations_per_hour": count / (duration / 3600.0)}
 
 
 def run_curves(cfg: CurveConfig) -> Path:

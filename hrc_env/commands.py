@@ -86,13 +86,15 @@ def _bench_env_command(args: argparse.Namespace) -> int:
 
 def register(groups) -> None:
     """Add ``bench env``."""
+    from hrc_env.config import SAFETY_MODES
+
     p = groups["bench"].add_parser(
         "env", help="env steps/s and raw mj_step/s (one JSON line per safety mode)",
         description="Benchmark CHICO-HRC-v0 on one core. With --safety other than none, the "
                     "safety='none' baseline is run first in the same process.",
     )
     p.add_argument("--steps", type=int, default=2000, help="env steps to time (default 2000)")
-    p.add_argument("--safety", default="none", choices=["none", "ssm", "forecast"],
+    p.add_argument("--safety", default="none", choices=list(SAFETY_MODES),
                    help="safety layer to benchmark (default none)")
     p.add_argument("--forecaster", default="sesgcn",
                    help="forecaster for --safety forecast (default sesgcn)")

@@ -17,7 +17,7 @@ from hrc_env.errors import ConfigError, choices
 from hrc_env.motion import Motion
 from hrc_env.workcell import Workcell
 
-SAFETY_MODES = ("none", "ssm", "forecast")
+SAFETY_MODES = ("none", "ssm", "pfl", "forecast")
 FORECASTERS = ("sesgcn", "sts", "zero_velocity", "const_velocity", "oracle")
 
 
@@ -74,8 +74,9 @@ class EnvConfig:
     per reset with the env's seed). ``"procedural:ACTION"`` without a seed gets a fresh seed
     from the env's RNG at every reset."""
     safety: str = "none"
-    """Safety layer: ``"none"``, ``"ssm"`` (ISO/TS 15066 separation monitoring) or
-    ``"forecast"`` (forecast collision detector; adds the forecast to the observation)."""
+    """Safety layer: ``"none"``, ``"ssm"`` (ISO/TS 15066 separation monitoring), ``"pfl"``
+    (ISO/TS 15066 power and force limiting) or ``"forecast"`` (forecast collision detector;
+    adds the forecast to the observation)."""
     forecaster: Any = "sesgcn"
     """Forecaster for ``safety="forecast"``: one of FORECASTERS, a checkpoint path (``*.pt``) or
     an object with ``predict``."""
@@ -103,6 +104,10 @@ class EnvConfig:
     """:class:`hrc_env.safety.shield.ShieldConfig` or None for its defaults."""
     ssm: Any = None
     """:class:`hrc_env.safety.ssm.SSMConfig` or None for its defaults."""
+    pfl: Any = None
+    """:class:`hrc_env.safety.pfl.PFLConfig` or None for its defaults."""
+    contact: Any = None
+    """:class:`hrc_env.contact.ContactConfig` (how contact onsets are judged) or None."""
 
     def __post_init__(self) -> None:
         if self.safety not in SAFETY_MODES:

@@ -15,6 +15,7 @@ from gymnasium import spaces
 
 from hrc_env import motion as motion_sources
 from hrc_env.config import EnvConfig
+from hrc_env.contact import ContactConfig, assess_contact
 from hrc_env.errors import MotionError
 from hrc_env.geometry import min_capsule_distance
 from hrc_env.profiling import StageClock
@@ -55,7 +56,7 @@ class ChicoHRCEnv(gym.Env):
     ``info["invalid_action"]``.
 
     ## Observation Space
-    ``Box(low, high, (n,), float32)`` with physical bounds: n = 469 for ``safety="none"``/``"ssm"`` and 1596 for
+    ``Box(low, high, (n,), float32)`` with physical bounds: n = 469 for ``safety="none"``/``"ssm"``/``"pfl"`` and 1596 for
     ``"forecast"``. ``env.unwrapped.observation_structure`` maps names to slices.
 
     | slice | name | meaning | unit |
@@ -103,6 +104,10 @@ class ChicoHRCEnv(gym.Env):
     | collision | True if in contact this step |
     | collisions | collision events so far: contact onsets more than ``protective_stop_s`` after the previous contact |
     | moving_collisions | the collisions at which the robot was moving (joint speed > 0.01 rad/s); ISO/TS 15066 SSM permits contact only with a stopped robot |
+    | contact_energy_j, contact_limit_j | on a contact onset (limb and robot touch, untouched the step before): energy 1/2 mu v^2 the contact transfers (ISO/TS 15066 Annex A: relative speed along the contact normal, robot effective mass from MuJoCo's Jacobian and mass matrix) and the region's permissible energy (J); 0 on other steps |
+    | contact_region, contact_clamped, contact_speed_mps | on a contact onset: body region touched (``hrc_env.contact.REGION_NAMES``), whether the limb is clamped (against the bench or a second link: quasi-static limit), closing speed (m/s); "", False, 0 on other steps |
+    | pfl_violation | True on a contact onset whose energy exceeds its region's limit |
+    | pfl_violations | collision events with at least one such onset so far (ISO/TS 15066 PFL) |
     | closest_limb, closest_link | names of the closest limb and robot capsule |
     | cycles_completed | pick-and-place cycles done |
     | speed_command, speed_scale | agent's speed command and the speed executed after safety |
@@ -117,11 +122,11 @@ class ChicoHRCEnv(gym.Env):
 
     ## Arguments
     Every field of :class:`hrc_env.config.EnvConfig` is a keyword of ``gym.make``: ``motion``
-    (spec, Motion, or list), ``safety`` ("none" | "ssm" | "forecast"), ``forecaster``
+    (spec, Motion, or list), ``safety`` ("none" | "ssm" | "pfl" | "forecast"), ``forecaster``
     ("sesgcn" | "sts" | "zero_velocity" | "const_velocity" | "oracle" or an object with
     ``predict``), ``frame_dt``, ``substeps``, ``history``, ``horizon``, ``protective_stop_s``,
     ``workcell``, ``reward`` and the nested ``scene``, ``task``, ``planner``, ``detector``,
-    ``shield``, ``ssm`` configs; plus ``render_mode`` ("rgb_array" | "human").
+    ``shield``, ``ssm``, ``pfl``, ``contact`` configs; plus ``render_mode`` ("rgb_array" | "human").
 
     ## Version History
     * v0: initial release.
@@ -147,6 +152,8 @@ class ChicoHRCEnv(gym.Env):
         self._base = cfg.workcell.robot_base_transform()
         self._future_times = cfg.frame_dt * np.arange(1, cfg.horizon + 1)
         self.safety = _make_safety(cfg, self.robot)
+        self._contact_config = cfg.contact if cfg.contact is not None else ContactConfig()
+        self._dynamics = None  # RobotDynamics, built on first use (contact onsets, PFL)
         self._build_spaces()
         self.clock = StageClock()  # per-stage timing for `chico-hrc bench env`; off by default
         self._viewer = None
@@ -202,6 +209,9 @@ class ChicoHRCEnv(gym.Env):
         self._speed = 0.0
         self._collisions = 0
         self._moving_collisions = 0
+        self._pfl_violations = 0
+        self._event_violated = False
+        self._onset = None
         self._time_since_contact = np.inf
         self._time_stopped = 0.0
         self._last_phase = self.program.cycle_progress
@@ -269,6 +279,15 @@ class ChicoHRCEnv(gym.Env):
         """Measured joint positions (rad) and velocities (rad/s) of the simulated robot."""
         return self.scene.robot_q, self.scene.robot_qd
 
+    def robot_dynamics(self):
+        """The robot's :class:`hrc_env.contact.RobotDynamics` (Jacobians, effective masses) on
+        the scene's model, with its own MuJoCo data."""
+        if self._dynamics is None:
+            from hrc_env.contact import RobotDynamics
+
+            self._dynamics = RobotDynamics.from_scene(self.scene)
+        return self._dynamics
+
     def operator_future(self) -> np.ndarray:
         """``(horizon, 15, 3)`` true future frames (the oracle), repeating the last frame."""
         idx = np.minimum(self._t + np.arange(1, self.config.horizon + 1), self.motion.num_frames - 1)
@@ -295,14 +314,21 @@ class ChicoHRCEnv(gym.Env):
         stopped. Returns whether limb and robot capsules touch now."""
         cfg = self.config
         contact = bool(self._separation.distance <= 0.0)
+        self._onset = None
         if contact:
             # One collision event per contact episode: touches within the protective stop's
             # hold of an earlier one (a limb resting on the stopped arm) are the same event.
             if self._time_since_contact > cfg.protective_stop_s:
                 self._collisions += 1
+                self._event_violated = False
                 # ISO/TS 15066 SSM allows contact only with a stopped robot: count the others.
                 if self._robot_moving():
                     self._moving_collisions += 1
+            if self._time_since_contact > 0.0:  # a contact onset: measure it (PFL)
+                self._onset = self._assess_contact()
+                if self._onset.violation and not self._event_violated:
+                    self._pfl_violations += 1
+                    self._event_violated = True
             self._time_since_contact = 0.0
             self.program.protective_stop(cfg.protective_stop_s)
         else:
@@ -310,6 +336,17 @@ class ChicoHRCEnv(gym.Env):
         if self._speed == 0.0 or self.program.in_protective_stop:
             self._time_stopped += cfg.frame_dt
         return contact
+
+    def _assess_contact(self):
+        """ISO/TS 15066 measurement of the touching limb x link pair (on onsets only)."""
+        sep = self._separation
+        limb, link = int(sep.index_a), int(sep.index_b)
+        positions = self.motion.positions
+        return assess_contact(
+            limb_segments(positions[self._t])[limb], limb_segments(positions[self._t - 1])[limb],
+            limb, self.scene.robot_capsules(), self.robot.capsule_radii, link,
+            self.scene.robot_q, self.scene.robot_qd, self.robot_dynamics(), self.config.frame_dt,
+            self._contact_config, self.config.workcell)
 
     def _reward_terms(self, contact: bool) -> dict[str, float]:
         rc = self.config.reward
@@ -364,6 +401,7 @@ class ChicoHRCEnv(gym.Env):
             collision=bool(sep.distance <= 0.0),
             collisions=self._collisions,
             moving_collisions=self._moving_collisions,
+            pfl_violations=self._pfl_violations,
             closest_limb=LIMB_NAMES[int(sep.index_a)],
             closest_link=self.robot.capsule_names[int(sep.index_b)],
             cycles_completed=int(self.program.cycles_completed),
@@ -375,6 +413,15 @@ class ChicoHRCEnv(gym.Env):
             motion=self.motion.source,
             frame=int(self._t),
             invalid_action=False,
+        )
+        onset = self._onset
+        info.update(
+            contact_energy_j=float(onset.energy) if onset else 0.0,
+            contact_limit_j=float(onset.limit) if onset else 0.0,
+            contact_region=onset.region if onset else "",
+            contact_clamped=bool(onset.clamped) if onset else False,
+            contact_speed_mps=float(onset.closing_speed) if onset else 0.0,
+            pfl_violation=bool(onset.violation) if onset else False,
         )
         info.update(self.safety.info())
         return info

@@ -293,3 +293,24 @@ def min_capsule_distance(
     nb = b_all.shape[-2] // 2
     return PairwiseDistance(distance=dist.reshape(batch), index_a=(index // nb).reshape(batch),
                             index_b=(index % nb).reshape(batch))
+
+
+def segment_closest_points(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray,
+                           q1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closest-point parameters ``(s, t)`` in [0, 1] of segments ``p0-p1`` and ``q0-q1``.
+
+    The points are ``p0 + s (p1 - p0)`` and ``q0 + t (q1 - q0)``; the same clamped closed form as
+    :func:`segment_distance` (ends ``(..., 3)``, broadcast; points as segments are handled).
+    Contact normals and contact points are read off these (:mod:`hrc_env.contact`).
+    """
+    p0, p1, q0, q1 = (np.asarray(x, dtype=np.float64) for x in (p0, p1, q0, q1))
+    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
+    a = np.maximum(np.einsum("...i,...i->...", d1, d1), _TINY)
+    e = np.maximum(np.einsum("...i,...i->...", d2, d2), _TINY)
+    b = np.einsum("...i,...i->...", d1, d2)
+    c = np.einsum("...i,...i->...", d1, r)
+    f = np.einsum("...i,...i->...", d2, r)
+    s = np.clip((b * f - c * e) / np.maximum(a * e - b * b, _TINY), 0.0, 1.0)
+    t = np.clip((b * s + f) / e, 0.0, 1.0)
+    s = np.clip((b * t - c) / a, 0.0, 1.0)
+    return s, t

@@ -94,8 +94,12 @@ def test_full_speed_commands_one():
 
 
 def test_ssm_controller_drives_an_ssm_env():
-    controller = make_controller("ssm", margin=0.3)
-    assert controller.env_kwargs()["ssm"].slow_margin == 0.3
+    controller = make_controller("ssm", margin=0.3, human_speed=1.0)
+    ssm = controller.env_kwargs()["ssm"]
+    assert ssm.clearance == 0.3 and ssm.speed_selection
+    assert (ssm.human_speed_near, ssm.human_speed_far) == (1.0, 1.0) and not ssm.iso_human_speeds
+    iso = make_controller("ssm").env_kwargs()["ssm"]
+    assert (iso.human_speed_near, iso.human_speed_far) == (2.0, 1.6) and iso.iso_human_speeds
     infos = _run(controller)
     assert infos[-1]["safety_mode"] in ("nominal", "slow", "stop")
     assert "forecast_alarm" not in infos[-1] or not infos[-1]["forecast_alarm"]

@@ -9,8 +9,19 @@ with ``S_h = v_h (T_r + T_s)`` the operator's travel while the robot reacts and 
 ``S_r = v_r T_r`` the robot's travel during its reaction time, ``S_s`` its stopping distance,
 ``C`` the intrusion distance and ``Z_d``, ``Z_r`` the position uncertainties of operator and
 robot. The operator's speed follows ISO 13855: 2.0 m/s, or 1.6 m/s where that already gives a
-distance beyond 0.5 m (never less than 0.5 m then). :class:`SSMMonitor` stops the robot below
-``S_p`` and slows it within a further ``slow_margin``, the knob that trades safety for throughput.
+distance beyond 0.5 m (never less than 0.5 m then).
+
+By default (``speed_selection=True``) the robot runs at the largest speed the standard allows:
+``S_r`` and ``S_s`` (and ``S_h`` through the stopping time) grow with the robot's speed, so
+:meth:`SSMMonitor.select_speed` inverts ``S_p`` in the speed scale and picks the largest scale
+whose ``S_p`` fits the measured separation (0, a stop, below the speed-independent part). The
+env executes it through the planner, which brakes into it jerk-limited. With
+``speed_selection=False`` the monitor is the earlier stop-or-go one: stop below ``S_p``, slow
+within a further ``slow_margin``, else full speed.
+
+Lowering ``human_speed_near`` / ``human_speed_far`` below ISO 13855's 2.0 / 1.6 m/s is a
+departure from the standard (an assumption about this operator, not a certified value);
+:attr:`SSMConfig.iso_human_speeds` says whether a config keeps them.
 """
 
 from __future__ import annotations
@@ -57,11 +68,17 @@ class SSMConfig:
     """Extra distance beyond S_p in which the robot slows instead of running at full speed, m."""
     stop_limits: str = "nominal"
     """Planner limits the stopping time is computed with; one of :data:`STOP_LIMITS`."""
+    speed_selection: bool = True
+    """Run at the largest speed scale whose S_p fits the separation (ISO/TS 15066 speed
+    selection, :meth:`SSMMonitor.select_speed`); False: the stop / slow / nominal monitor."""
+    clearance: float = 0.0
+    """Speed selection only: distance (m) kept beyond S_p at the selected speed (0: the
+    standard's S_p exactly)."""
 
     def __post_init__(self) -> None:
         for name in ("human_speed_near", "human_speed_far", "near_distance", "reaction_time",
                      "intrusion_distance", "human_uncertainty", "robot_uncertainty",
-                     "slow_margin"):
+                     "slow_margin", "clearance"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float, np.floating)) and np.isfinite(value)
                     and value >= 0):
@@ -69,6 +86,22 @@ class SSMConfig:
         if self.stop_limits not in STOP_LIMITS:
             raise ConfigError(f"unknown SSMConfig.stop_limits {self.stop_limits!r}; valid: "
                               f"{choices(STOP_LIMITS)}")
+
+    @property
+    def iso_human_speeds(self) -> bool:
+        """Whether the operator speeds are at least ISO 13855's (lower ones depart from it)."""
+        return self.human_speed_near >= 2.0 and self.human_speed_far >= 1.6
+
+    @classmethod
+    def with_human_speed(cls, speed: float, **kwargs) -> "SSMConfig":
+        """A config assuming the operator approaches at ``speed`` m/s: ``human_speed_near =
+        speed`` and ``human_speed_far = min(speed, 1.6)``, so 2.0 gives ISO 13855's speeds and
+        lower values depart from the standard."""
+        if not (isinstance(speed, (int, float, np.floating)) and np.isfinite(speed)
+                and speed >= 0):
+            raise ConfigError(f"SSM human speed must be a finite number >= 0 m/s, got {speed!r}")
+        return cls(human_speed_near=float(speed), human_speed_far=min(float(speed), 1.6),
+                   **kwargs)
 
 
 @dataclass(frozen=True)
@@ -125,12 +158,19 @@ def stopping_time(qd: np.ndarray, max_deceleration: np.ndarray, max_jerk: np.nda
     stop is ``v / A + A / J`` when it reaches ``A`` (``v >= A^2 / J``), else ``2 sqrt(v / J)``;
     the joints are synchronised to the slowest (ruckig's time synchronisation).
     """
+    return float(stopping_times(np.asarray(qd, dtype=np.float64).reshape(-1),
+                                max_deceleration, max_jerk))
+
+
+def stopping_times(qd: np.ndarray, max_deceleration: np.ndarray,
+                   max_jerk: np.ndarray) -> np.ndarray:
+    """:func:`stopping_time` for a batch of joint speeds ``(..., 7)``: ``(...)`` s."""
     v = np.abs(np.asarray(qd, dtype=np.float64))
     acc = np.asarray(max_deceleration, dtype=np.float64)
     jerk = np.asarray(max_jerk, dtype=np.float64)
     reaches = v >= acc * acc / jerk
     t = np.where(reaches, v / acc + acc / jerk, 2.0 * np.sqrt(v / jerk))
-    return float(t.max(initial=0.0))
+    return t.max(axis=-1, initial=0.0)
 
 
 def approach_speed(points: np.ndarray, velocities: np.ndarray, operator: np.ndarray) -> float:
@@ -154,6 +194,36 @@ def approach_speed(points: np.ndarray, velocities: np.ndarray, operator: np.ndar
     rows = np.arange(len(points))
     unit = gap[rows, nearest] / np.maximum(dist[rows, nearest], 1e-12)[:, None]
     return float(max(0.0, np.einsum("ni,ni->n", velocities, unit).max(initial=0.0)))
+
+
+@dataclass(frozen=True)
+class SpeedSelection:
+    """One SSM speed selection.
+
+    Attributes:
+        scale: the largest speed scale in [0, 1] whose S_p fits the separation (0: stop).
+        separation: measured operator-robot surface separation, m.
+        protective_distance: S_p at ``scale``, m.
+        standstill_distance: S_p of a robot at rest (the speed-independent part), m.
+        approach_speed: robot speed towards the operator at speed scale 1, m/s.
+        stop_time: the stopping time at ``scale``, s.
+    """
+
+    scale: float
+    separation: float
+    protective_distance: float
+    standstill_distance: float
+    approach_speed: float
+    stop_time: float
+
+    @property
+    def mode(self) -> str:
+        """``"nominal"`` at full speed, ``"stop"`` at 0, else ``"slow"``."""
+        return "nominal" if self.scale >= 1.0 else "stop" if self.scale <= 0.0 else "slow"
+
+
+#: Speed scales the selection chooses among: the planner's 0.01 speed quantum.
+SPEED_SCALES = np.round(np.linspace(0.0, 1.0, 101), 2)
 
 
 class SSMMonitor:
@@ -211,6 +281,77 @@ class SSMMonitor:
             robot_uncertainty=cfg.robot_uncertainty,
             human_speed=v_h,
         )
+
+    def protective_distances(self, robot_speed: np.ndarray, stop_time: np.ndarray) -> np.ndarray:
+        """Vectorised :meth:`terms` ``.total`` (stopping distance ``v_r T_s / 2``), m."""
+        cfg = self.config
+        v_r = np.asarray(robot_speed, dtype=np.float64)
+        t_s = np.asarray(stop_time, dtype=np.float64)
+        fixed = (v_r * cfg.reaction_time + 0.5 * v_r * t_s + cfg.intrusion_distance
+                 + cfg.human_uncertainty + cfg.robot_uncertainty)
+        human_time = cfg.reaction_time + t_s
+        near = cfg.human_speed_near * human_time + fixed
+        # ISO 13855: beyond 0.5 m the slower walking speed applies, but not below 0.5 m.
+        far = np.maximum(cfg.human_speed_far * human_time + fixed, cfg.near_distance)
+        return np.where(near > cfg.near_distance, far, near)
+
+    def max_speed_scale(self, separation: float, approach_speed: float,
+                        qd: np.ndarray) -> SpeedSelection:
+        """The largest speed scale whose S_p fits ``separation`` (pure; arrays in SI units).
+
+        Args:
+            separation: measured operator-robot surface separation, m.
+            approach_speed: the robot's speed towards the operator at speed scale 1, m/s.
+            qd: ``(N, 7)`` joint velocities at speed scale 1 (rad/s); the stopping time at
+                scale ``s`` is the longest over ``s qd``.
+
+        At scale ``s`` the robot moves at ``s`` times its scale-1 velocities (the planner
+        scales its velocity limits), so ``S_r``, ``S_s`` and ``S_h`` are evaluated at
+        ``s v_r`` and ``T_s(s qd)`` on the candidate scales :data:`SPEED_SCALES`; ``S_p`` is
+        non-decreasing in ``s``. Below the speed-independent part (``S_p`` at rest plus
+        ``clearance``) the scale is 0.
+        """
+        if not np.isfinite(separation):
+            raise ConfigError(f"SSM separation must be finite, got {separation!r}")
+        if not (np.isfinite(approach_speed) and approach_speed >= 0):
+            raise ConfigError(f"SSM approach_speed must be a finite number >= 0, got "
+                              f"{approach_speed!r}")
+        qd = np.atleast_2d(np.asarray(qd, dtype=np.float64))
+        if qd.ndim != 2 or qd.shape[1] != 7 or not np.isfinite(qd).all():
+            raise ConfigError(f"SSM qd must be finite (N, 7) joint velocities, got {qd.shape}")
+        scales = SPEED_SCALES
+        t_s = stopping_times(scales[:, None, None] * qd[None], self.stop_deceleration,
+                             self.stop_jerk).max(axis=1)
+        s_p = self.protective_distances(scales * approach_speed, t_s)
+        fits = np.flatnonzero(s_p + self.config.clearance <= separation)
+        k = int(fits[-1]) if fits.size else 0
+        return SpeedSelection(scale=float(scales[k]) if fits.size else 0.0,
+                              separation=float(separation), protective_distance=float(s_p[k]),
+                              standstill_distance=float(s_p[0]),
+                              approach_speed=float(approach_speed), stop_time=float(t_s[k]))
+
+    def select_speed(self, operator: np.ndarray, q: np.ndarray, qd: np.ndarray) -> SpeedSelection:
+        """Speed selection from the operator's joints ``(15, 3)`` m, the robot's joints ``q``
+        ``(7,)`` rad and its joint velocities at speed scale 1, ``qd`` ``(N, 7)`` rad/s (e.g.
+        the full-speed plan's next frames): separation by exact capsule distances, approach
+        speed of every capsule end point along each ``qd`` by forward kinematics."""
+        op = np.asarray(operator, dtype=np.float64)
+        q = np.asarray(q, dtype=np.float64)
+        qd = np.atleast_2d(np.asarray(qd, dtype=np.float64))
+        if op.shape != (NUM_JOINTS, 3) or not np.isfinite(op).all():
+            raise ConfigError(f"operator must be a finite ({NUM_JOINTS}, 3) array in m, got "
+                              f"shape {op.shape}")
+        if q.shape != (7,) or qd.ndim != 2 or qd.shape[1] != 7 or not (
+                np.isfinite(q).all() and np.isfinite(qd).all()):
+            raise ConfigError(f"q must be finite (7,) and qd finite (N, 7), got {q.shape}, "
+                              f"{qd.shape}")
+        caps = self.robot.link_capsules(np.concatenate((q[None], q + _FD_STEP * qd)))
+        separation = min_capsule_distance(limb_segments(op), LIMB_RADII, caps[0],
+                                          self.robot.capsule_radii).distance
+        points = np.broadcast_to(caps[0], caps[1:].shape).reshape(-1, 3)
+        velocities = (caps[1:] - caps[0]).reshape(-1, 3) / _FD_STEP
+        v_r = approach_speed(points, velocities, op)
+        return self.max_speed_scale(float(separation), v_r, qd)
 
     def check(self, separation: float, robot_speed: float, stop_time: float,
               stop_distance: float | None = None) -> SSMVerdict:

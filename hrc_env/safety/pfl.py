@@ -1,0 +1,148 @@
+"""Power and force limiting (PFL) after ISO/TS 15066: a speed cap from the nearest body region.
+
+PFL lets the robot touch the operator as long as the energy of the contact stays under the body
+region's permissible energy (:mod:`hrc_env.contact`). The baseline here caps the robot's speed
+so that a contact with the nearest body region (the region of the closest limb) would stay under
+``fraction`` times that region's permissible energy, at the robot's effective mass at the
+closest link point along the separation direction:
+
+    v_max = sqrt(2 fraction E_lim / mu),   cap = min(1, v_max / v_1)
+
+with ``mu`` the reduced mass of region and robot and ``v_1`` the speed of that link point along
+the separation direction at speed scale 1 (the planner scales the robot's velocities with the
+speed scale, so at scale ``s`` it moves at about ``s v_1``). Where the nearest limb lies on the
+bench under the robot (a contact would clamp it) the quasi-static limit applies (the cap tests
+the bench only; a clamp between two links is judged at the contact itself). The operator's
+own speed is not part of the cap (the robot cannot choose it); the env's contact measurement
+(:func:`hrc_env.contact.assess_contact`) counts it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hrc_env.contact import (
+    REGIONS,
+    REGION_NAMES,
+    ContactConfig,
+    RobotDynamics,
+    clamp_state,
+    closest_normal,
+    limb_region,
+    permissible_speed,
+    reduced_mass,
+)
+from hrc_env.errors import ConfigError
+from hrc_env.geometry import min_capsule_distance
+from hrc_env.skeleton import LIMB_RADII, NUM_JOINTS, limb_segments
+from hrc_env.workcell import DEFAULT_WORKCELL, Workcell
+
+
+@dataclass(frozen=True)
+class PFLConfig:
+    """The PFL speed cap's settings (SI units)."""
+
+    fraction: float = 1.0
+    """Share of the region's permissible energy a contact may reach, in (0, 1]: the knob that
+    trades safety margin for throughput (1: the standard's limit)."""
+    lookahead: float = 0.5
+    """Seconds of the full-speed plan whose fastest motion the cap is sized for (about the
+    planner's jerk-limited stop plus a step: the time it takes to brake into a lower cap)."""
+    clamped_limits: bool = True
+    """Use the quasi-static limit where a contact with the nearest limb would clamp it."""
+    contact: ContactConfig = field(default_factory=ContactConfig)
+    """Clamping test (distance to the bench or a second link)."""
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.fraction, (int, float, np.floating))
+                and math.isfinite(self.fraction) and 0.0 < self.fraction <= 1.0):
+            raise ConfigError(f"PFLConfig.fraction must be in (0, 1], got {self.fraction!r}")
+        if not (math.isfinite(self.lookahead) and self.lookahead >= 0):
+            raise ConfigError(f"PFLConfig.lookahead must be a finite number >= 0 s, got "
+                              f"{self.lookahead!r}")
+
+
+@dataclass(frozen=True)
+class PFLCap:
+    """One PFL decision (SI units).
+
+    Attributes:
+        cap: speed scale cap in [0, 1].
+        region: body region of the closest limb.
+        clamped: whether the quasi-static limit applied.
+        limit: ``fraction`` x the region's permissible energy, J.
+        robot_mass: robot effective mass at the closest link point along the separation, kg.
+        reduced_mass: mu, kg.
+        permissible_speed: v_max, m/s.
+        full_speed: that point's speed along the separation at speed scale 1, m/s.
+        separation: closest limb-robot surface distance, m.
+    """
+
+    cap: float
+    region: str
+    clamped: bool
+    limit: float
+    robot_mass: float
+    reduced_mass: float
+    permissible_speed: float
+    full_speed: float
+    separation: float
+
+    @property
+    def mode(self) -> str:
+        return "nominal" if self.cap >= 1.0 else "stop" if self.cap <= 0.0 else "slow"
+
+
+def pfl_speed_cap(q: np.ndarray, qd: np.ndarray, operator: np.ndarray, robot,
+                  dynamics: RobotDynamics, config: PFLConfig = PFLConfig(),
+                  workcell: Workcell = DEFAULT_WORKCELL) -> PFLCap:
+    """The PFL speed cap for the robot at ``q`` near the operator (pure, SI arrays).
+
+    Args:
+        q: ``(7,)`` joint positions, rad.
+        qd: ``(N, 7)`` joint velocities at speed scale 1, rad/s (e.g. the full-speed plan's next
+            frames); the cap is sized for the fastest of them along the separation.
+        operator: ``(15, 3)`` operator joints, m.
+        robot: :class:`hrc_env.robot.Iiwa14` (capsules); ``dynamics`` its
+            :class:`~hrc_env.contact.RobotDynamics`.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    qd = np.atleast_2d(np.asarray(qd, dtype=np.float64))
+    op = np.asarray(operator, dtype=np.float64)
+    if q.shape != (7,) or qd.ndim != 2 or qd.shape[1] != 7 or not (
+            np.isfinite(q).all() and np.isfinite(qd).all()):
+        raise ConfigError(f"PFL needs finite q (7,) and qd (N, 7), got {q.shape}, {qd.shape}")
+    if op.shape != (NUM_JOINTS, 3) or not np.isfinite(op).all():
+        raise ConfigError(f"operator must be a finite ({NUM_JOINTS}, 3) array in m, got shape "
+                          f"{op.shape}")
+    links = robot.link_capsules(q)
+    limbs = limb_segments(op)
+    pair = min_capsule_distance(limbs, LIMB_RADII, links, robot.capsule_radii)
+    li, ki = int(pair.index_a), int(pair.index_b)
+    body = int(dynamics.capsule_bodies[ki])
+    s, normal, t = closest_normal(limbs[li], links[ki])
+    axis_point = links[ki, 0] + t * (links[ki, 1] - links[ki, 0])
+    point = axis_point + robot.capsule_radii[ki] * normal
+    velocities = qd @ dynamics.point_jacobian(q, body, point).T          # (N, 3)
+    if float(pair.distance) + robot.capsule_radii[ki] + LIMB_RADII[li] <= 1e-9:
+        # Axes cross (deep overlap): no separation direction; size for the fastest motion.
+        fastest = velocities[np.argmax(np.linalg.norm(velocities, axis=1))]
+        _, normal, _ = closest_normal(limbs[li], links[ki], fallback=fastest)
+        point = axis_point + robot.capsule_radii[ki] * normal
+        velocities = qd @ dynamics.point_jacobian(q, body, point).T
+    full_speed = float(max(0.0, (velocities @ normal).max(initial=0.0)))
+    m_r, _ = dynamics.effective_mass(q, body, point, normal)
+    reg = REGIONS[REGION_NAMES[int(limb_region(li, s))]]
+    clamped = bool(config.clamped_limits and clamp_state(
+        limbs[li], float(LIMB_RADII[li]), normal, links, robot.capsule_radii, ki,
+        config.contact, workcell, links_too=False))
+    limit = config.fraction * reg.energy_limit(clamped)
+    mu = float(reduced_mass(reg.effective_mass, m_r))
+    v_max = float(permissible_speed(limit, mu))
+    cap = 1.0 if full_speed <= v_max else v_max / full_speed
+    return PFLCap(cap=float(cap), region=reg.name, clamped=clamped, limit=float(limit),
+                  robot_mass=m_r, reduced_mass=mu, permissible_speed=v_max,
+                  full_speed=full_speed, separation=float(pair.distance))
