@@ -431,7 +431,8 @@ def assess_contact(limb_now: np.ndarray, limb_before: np.ndarray, limb: int, lin
 
     Args:
         limb_now, limb_before: ``(2, 3)`` the limb's capsule axis now and one frame earlier
-            (its point velocity is the backward difference over ``frame_dt`` s), m.
+            (its point velocity is the backward difference over ``frame_dt`` s; the normal is
+            the direction from the robot capsule to the limb one frame earlier), m.
         links: ``(K, 2, 3)`` robot capsule axes now, m; ``link_radii`` ``(K,)``.
         q, qd: ``(7,)`` robot joint positions (rad) and velocities (rad/s).
         dynamics: the robot's :class:`RobotDynamics` (capsule ``link`` rides on
@@ -444,14 +445,17 @@ def assess_contact(limb_now: np.ndarray, limb_before: np.ndarray, limb: int, lin
     links = np.asarray(links, dtype=np.float64)
     qd = np.asarray(qd, dtype=np.float64)
     body = int(dynamics.capsule_bodies[link])
-    s, normal, t = closest_normal(now, links[link])
+    # The normal and the contact's place on both capsules are those of the separation one frame
+    # earlier (limb then, robot now): a 40 ms frame can carry a fast limb deep into a capsule,
+    # where the overlapping axes' direction says little about how they met.
+    s, normal, t = closest_normal(before, links[link])
     limb_point = lambda seg: seg[0] + s * (seg[1] - seg[0])  # noqa: E731
     v_limb = (limb_point(now) - limb_point(before)) / frame_dt
     axis_point = links[link, 0] + t * (links[link, 1] - links[link, 0])
     point = axis_point + link_radii[link] * normal
     v_robot = dynamics.point_jacobian(q, body, point) @ qd
-    if np.linalg.norm(limb_point(now) - axis_point) <= _TINY_NORM:  # axes cross: worst case
-        _, normal, _ = closest_normal(now, links[link], fallback=v_robot - v_limb)
+    if np.linalg.norm(limb_point(before) - axis_point) <= _TINY_NORM:  # axes cross: worst case
+        _, normal, _ = closest_normal(before, links[link], fallback=v_robot - v_limb)
         point = axis_point + link_radii[link] * normal
         v_robot = dynamics.point_jacobian(q, body, point) @ qd
     robot_speed = float(normal @ v_robot)

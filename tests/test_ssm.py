@@ -129,3 +129,110 @@ def test_bad_input_is_rejected(monitor):
         monitor.check(float("inf"), 0.1, 0.1)
     with pytest.raises(ConfigError, match=r"\(15, 3\)"):
         monitor.assess(np.zeros((14, 3)), np.zeros(7), np.zeros(7))
+
+
+# ---------------------------------------------------------------------- speed selection
+QD1 = np.array([[0.3, -0.2, 0.25, 0.4, -0.3, 0.2, 0.5], [0.1, 0.3, -0.2, 0.1, 0.4, -0.5, 0.2]])
+
+
+def test_selected_speed_is_the_largest_whose_protective_distance_fits(monitor):
+    from hrc_env.safety.ssm import SPEED_SCALES, stopping_times
+
+    for separation in (0.3, 0.4, 0.45, 0.6):
+        sel = monitor.max_speed_scale(separation, 0.25, QD1)
+        assert 0.0 < sel.scale < 1.0 and sel.mode == "slow"
+        # S_p at the chosen scale, by the scalar formula: within the separation ...
+        t_s = stopping_times(sel.scale * QD1, monitor.stop_deceleration, monitor.stop_jerk).max()
+        assert sel.stop_time == pytest.approx(t_s)
+        s_p = monitor.terms(sel.scale * 0.25, t_s).total
+        assert sel.protective_distance == pytest.approx(s_p) and s_p <= separation
+        # ... and the next scale's beyond it.
+        nxt = SPEED_SCALES[np.searchsorted(SPEED_SCALES, sel.scale) + 1]
+        t_n = stopping_times(nxt * QD1, monitor.stop_deceleration, monitor.stop_jerk).max()
+        assert monitor.terms(nxt * 0.25, t_n).total > separation
+    assert monitor.max_speed_scale(2.0, 0.25, QD1).scale == 1.0
+
+
+def test_speed_selection_is_monotone_and_stops_below_the_standstill_distance(monitor):
+    separations = np.linspace(0.0, 1.5, 151)
+    scales = [monitor.max_speed_scale(s, 0.25, QD1).scale for s in separations]
+    assert np.all(np.diff(scales) >= 0) and scales[-1] == 1.0
+    standstill = monitor.terms(0.0, 0.0).total                  # 0.2251 m (ISO speeds)
+    assert monitor.max_speed_scale(0.5, 0.25, QD1).standstill_distance == pytest.approx(standstill)
+    below = separations < standstill
+    assert np.all(np.array(scales)[below] == 0.0)
+    assert monitor.max_speed_scale(standstill - 1e-3, 0.25, QD1).mode == "stop"
+    # A robot whose scale-1 motion does not approach and does not move: full speed at once.
+    assert monitor.max_speed_scale(standstill + 1e-9, 0.0, np.zeros((1, 7))).scale == 1.0
+    # The clearance keeps that much more distance at the selected speed.
+    clear = SSMMonitor(SSMConfig(clearance=0.1))
+    assert clear.max_speed_scale(0.5, 0.25, QD1).scale == \
+        monitor.max_speed_scale(0.4, 0.25, QD1).scale
+
+
+def test_human_speed_knob():
+    iso = SSMConfig.with_human_speed(2.0)
+    assert (iso.human_speed_near, iso.human_speed_far) == (2.0, 1.6) and iso.iso_human_speeds
+    slow = SSMConfig.with_human_speed(0.5)
+    assert (slow.human_speed_near, slow.human_speed_far) == (0.5, 0.5)
+    assert not slow.iso_human_speeds  # a departure from ISO 13855
+    a, b = SSMMonitor(iso), SSMMonitor(slow)
+    assert b.max_speed_scale(0.3, 0.25, QD1).scale > a.max_speed_scale(0.3, 0.25, QD1).scale
+    assert b.terms(0.0, 0.0).total == pytest.approx(0.5 * 0.1 + 0.0251)
+    with pytest.raises(ConfigError, match="human speed"):
+        SSMConfig.with_human_speed(-1.0)
+    with pytest.raises(ConfigError, match="clearance"):
+        SSMConfig(clearance=float("nan"))
+
+
+def test_vectorised_protective_distance_matches_the_terms(monitor):
+    v, t = np.meshgrid(np.linspace(0.0, 2.0, 21), np.linspace(0.0, 1.0, 21))
+    table = np.vectorize(lambda a, b: monitor.terms(a, b).total)(v, t)
+    np.testing.assert_allclose(monitor.protective_distances(v, t), table, atol=1e-12)
+
+
+def test_select_speed_from_robot_state(monitor):
+    robot = Iiwa14()
+    q = np.array([0.0, 0.6, 0.0, -1.4, 0.0, 0.9, 0.0])
+    op = t_pose() + robot.flange_pose(q)[:3, 3] - t_pose()[11] + np.array([0.0, -0.4, 0.0])
+    sel = monitor.select_speed(op, q, QD1)
+    verdicts = [monitor.assess(op, q, qd) for qd in QD1]
+    assert sel.separation == pytest.approx(verdicts[0].separation)
+    assert sel.approach_speed == pytest.approx(max(v.robot_speed for v in verdicts), rel=1e-4)
+    with pytest.raises(ConfigError, match=r"\(N, 7\)"):
+        monitor.select_speed(op, q, np.zeros((2, 6)))
+
+
+def _static_operator(offset):
+    from hrc_env.motion import Motion, load
+    from hrc_env.skeleton import NUM_JOINTS
+
+    base = load("procedural:hammer:0").positions[0] + np.asarray(offset)
+    return Motion(np.repeat(base[None], 80, axis=0), np.ones((80, NUM_JOINTS), bool),
+                  source="static-test")
+
+
+@pytest.mark.parametrize("offset, human_speed, moves", [
+    ((0.0, -3.0, 0.0), 2.0, True),    # far away: full speed
+    ((0.0, 0.15, 0.0), 2.0, False),   # 0.24 m away: within S_p of even the slowest motion
+    ((0.0, 0.15, 0.0), 0.5, True),    # the same operator assumed slower (not ISO 13855)
+])
+def test_ssm_env_runs_at_the_selected_speed(offset, human_speed, moves):
+    import gymnasium as gym
+
+    env = gym.make("CHICO-HRC-v0", motion=_static_operator(offset), safety="ssm",
+                   ssm=SSMConfig.with_human_speed(human_speed))
+    env.reset(seed=0)
+    speeds = []
+    for _ in range(60):
+        *_, info = env.step(np.ones(1, np.float32))
+        speeds.append(info["speed_scale"])
+    if moves:
+        assert max(speeds) == 1.0 and info["safety_mode"] == "nominal"
+        assert info["cycles_completed"] >= 0 and np.abs(env.unwrapped.scene.robot_qd).max() > 0
+    else:
+        assert max(speeds) == 0.0 and info["safety_mode"] == "stop"
+        # S_p at standstill (0.2251 m) fits, but not that of the slowest motion (a jerk-limited
+        # stop from 1% speed already adds 2 m/s x its stopping time).
+        assert info["min_separation_m"] > info["ssm_protective_distance_m"] == pytest.approx(
+            0.2251)
