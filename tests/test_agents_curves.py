@@ -145,3 +145,15 @@ def test_parked_robot_collisions_are_not_moving_collisions():
     assert parked.collisions >= 1 and parked.moving_collisions == 0
     moving = run_episode(EpisodeTask("full_speed", "full_speed", "procedural:place-lp:4", 0, 2.0))
     assert moving.moving_collisions >= 1  # in contact from frame 0 while the robot starts off
+
+
+def test_pfl_violations_are_a_safety_axis(sweep_dir):
+    episodes = _rows(sweep_dir / "episodes.csv")
+    for row in episodes:
+        assert int(row["pfl_violations"]) <= int(row["collisions"])
+        assert float(row["pfl_violations_per_hour"]) == pytest.approx(
+            int(row["pfl_violations"]) / (float(row["duration_s"]) / 3600))
+    curves = _rows(sweep_dir / "curves.csv")
+    assert all("pfl_violations_per_hour_low" in c and "pareto_pfl_violations" in c
+               for c in curves)
+    assert (sweep_dir / "curves_pfl_violations_per_hour.png").is_file()
