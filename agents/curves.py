@@ -41,7 +41,8 @@ PLOT_FILE = "curves.png"
 METRICS = ("throughput_cpm", "collisions_per_hour", "moving_collisions_per_hour",
            "pfl_violations_per_hour", "min_separation_m", "time_stopped_s", "safety_interventions", "episode_cost")
 #: Collision rates a curve can be plotted (and its Pareto front computed) against.
-Y_METRICS = ("collisions_per_hour", "moving_collisions_per_hour", "pfl_violations_per_hour")
+Y_METRICS = ("collisions_per_hour", "moving_collisions_per_hour",
+             "pfl_violations_per_hour")
 #: Envs a worker keeps built (tasks arrive grouped by point, so two avoid most rebuilds).
 _ENV_CACHE_SIZE = 2
 

@@ -182,6 +182,13 @@ def approach_speed(points: np.ndarray, velocities: np.ndarray, operator: np.ndar
         operator: ``(15, 3)`` joint positions, m; each point's direction is towards the closest
             point of the closest limb axis.
     """
+    unit = towards_operator(points, operator)
+    return float(max(0.0, np.einsum("ni,ni->n", velocities, unit).max(initial=0.0)))
+
+
+def towards_operator(points: np.ndarray, operator: np.ndarray) -> np.ndarray:
+    """``(N, 3)`` unit directions from robot ``points`` ``(N, 3)`` to the closest point of the
+    closest limb axis of ``operator`` ``(15, 3)`` (m)."""
     seg = limb_segments(operator)                                 # (L, 2, 3)
     a, d = seg[:, 0], seg[:, 1] - seg[:, 0]
     rel = points[:, None, :] - a[None]                            # (N, L, 3)
@@ -192,8 +199,7 @@ def approach_speed(points: np.ndarray, velocities: np.ndarray, operator: np.ndar
     dist = np.linalg.norm(gap, axis=-1)
     nearest = dist.argmin(axis=1)
     rows = np.arange(len(points))
-    unit = gap[rows, nearest] / np.maximum(dist[rows, nearest], 1e-12)[:, None]
-    return float(max(0.0, np.einsum("ni,ni->n", velocities, unit).max(initial=0.0)))
+    return gap[rows, nearest] / np.maximum(dist[rows, nearest], 1e-12)[:, None]
 
 
 @dataclass(frozen=True)
@@ -320,8 +326,10 @@ class SSMMonitor:
         if qd.ndim != 2 or qd.shape[1] != 7 or not np.isfinite(qd).all():
             raise ConfigError(f"SSM qd must be finite (N, 7) joint velocities, got {qd.shape}")
         scales = SPEED_SCALES
-        t_s = stopping_times(scales[:, None, None] * qd[None], self.stop_deceleration,
-                             self.stop_jerk).max(axis=1)
+        # A joint's stopping time grows with its speed, so the longest stop over the rows of
+        # ``s qd`` is the stop from each joint's largest speed.
+        peak = np.abs(qd).max(axis=0)
+        t_s = stopping_times(scales[:, None] * peak, self.stop_deceleration, self.stop_jerk)
         s_p = self.protective_distances(scales * approach_speed, t_s)
         fits = np.flatnonzero(s_p + self.config.clearance <= separation)
         k = int(fits[-1]) if fits.size else 0
@@ -348,9 +356,9 @@ class SSMMonitor:
         caps = self.robot.link_capsules(np.concatenate((q[None], q + _FD_STEP * qd)))
         separation = min_capsule_distance(limb_segments(op), LIMB_RADII, caps[0],
                                           self.robot.capsule_radii).distance
-        points = np.broadcast_to(caps[0], caps[1:].shape).reshape(-1, 3)
-        velocities = (caps[1:] - caps[0]).reshape(-1, 3) / _FD_STEP
-        v_r = approach_speed(points, velocities, op)
+        unit = towards_operator(caps[0].reshape(-1, 3), op)              # (P, 3)
+        velocities = (caps[1:] - caps[0]).reshape(len(qd), -1, 3) / _FD_STEP
+        v_r = float(max(0.0, np.einsum("npi,pi->np", velocities, unit).max(initial=0.0)))
         return self.max_speed_scale(float(separation), v_r, qd)
 
     def check(self, separation: float, robot_speed: float, stop_time: float,
