@@ -478,16 +478,20 @@ def assess_contact(limb_now: np.ndarray, limb_before: np.ndarray, limb: int, lin
 class PredictedContacts:
     """Per frame, the closest limb x robot capsule pair of a forecast and its contact energy.
 
-    Attributes (``(H,)`` each): ``distance`` (m, negative: overlap), ``limb``, ``link``,
-    ``region`` (index into :data:`REGION_NAMES`), ``closing_speed`` (m/s), ``robot_mass``
-    (kg), ``energy`` (J, were the pair to touch at this closing speed), ``clamped`` (the limb
-    within ``clamp_distance`` of the bench, pressed against the robot's push), ``limit`` (J).
+    Attributes (``(H,)`` each unless noted): ``distance`` (m, negative: overlap), ``limb``,
+    ``link``, ``region`` (index into :data:`REGION_NAMES`), ``point`` ``(H, 3)`` (on the
+    robot capsule's surface, m), ``normal`` ``(H, 3)`` (robot -> limb), ``closing_speed``
+    (m/s), ``robot_mass`` (kg), ``energy`` (J, were the pair to touch at this closing speed),
+    ``clamped`` (the limb within ``clamp_distance`` of the bench, pressed against the robot's
+    push), ``limit`` (J).
     """
 
     distance: np.ndarray
     limb: np.ndarray
     link: np.ndarray
     region: np.ndarray
+    point: np.ndarray
+    normal: np.ndarray
     closing_speed: np.ndarray
     robot_mass: np.ndarray
     energy: np.ndarray
@@ -504,7 +508,9 @@ def predicted_contact_energy(limbs: np.ndarray, limb_velocities: np.ndarray, lin
                              link_velocities: np.ndarray, link_radii: np.ndarray,
                              robot_mass=math.inf, limb_radii: np.ndarray = LIMB_RADII,
                              config: ContactConfig = ContactConfig(),
-                             workcell: Workcell = DEFAULT_WORKCELL) -> PredictedContacts:
+                             workcell: Workcell = DEFAULT_WORKCELL,
+                             dynamics: RobotDynamics | None = None,
+                             plan_q: np.ndarray | None = None) -> PredictedContacts:
     """Energy of the closest forecast contact per frame, and its region's limit (vectorised).
 
     Args:
@@ -517,6 +523,14 @@ def predicted_contact_energy(limbs: np.ndarray, limb_velocities: np.ndarray, lin
         robot_mass: the robot's effective mass, kg: a scalar, ``(H,)`` or ``(H, K)`` (e.g.
             TS 15066's half the moving mass, or :class:`RobotDynamics` per frame); the default
             ``inf`` is the conservative bound (mu = the region's mass).
+        dynamics, plan_q: with both, the exact effective mass of each frame's closest link
+            point along its normal at the planned joints ``plan_q`` ``(H, 7)`` (one MuJoCo
+            solve per frame, ~0.1 ms), instead of ``robot_mass``.
+
+    For a forecast ``F`` ``(H, 15, 3)`` after the observed frame ``P`` and a plan ``Q``
+    ``(H, 7)`` after the joints ``q``, ``dt`` s apart: ``limbs = limb_segments(F)``,
+    ``limb_velocities = np.diff(limb_segments(np.concatenate((P[None], F))), axis=0) / dt``,
+    ``links = robot.link_capsules(Q)`` and ``link_velocities`` likewise from ``q`` and ``Q``.
 
     The normal is the closest axis points' direction (robot -> limb); where the axes cross, the
     relative velocity's (the worst case). Clamping is checked against the bench only.
@@ -544,10 +558,19 @@ def predicted_contact_energy(limbs: np.ndarray, limb_velocities: np.ndarray, lin
     normal = np.where((norm > _TINY_NORM)[:, None], gap / np.maximum(norm, _TINY_NORM)[:, None],
                       v_rel / np.maximum(rel_norm, 1e-12)[:, None])
     closing = np.einsum("hi,hi->h", normal, v_rel)
-    mass = np.asarray(robot_mass, dtype=np.float64)
-    if mass.ndim == 2:
-        mass = mass[h, ki]
-    mass = np.broadcast_to(mass, h.shape)
+    point = lerp(b, t) + np.asarray(link_radii, dtype=np.float64)[ki, None] * normal
+    if dynamics is not None and plan_q is not None:
+        plan_q = np.asarray(plan_q, dtype=np.float64)
+        if plan_q.shape != (len(h), 7):
+            raise ConfigError(f"plan_q must be ({len(h)}, 7) joint positions, got "
+                              f"{plan_q.shape}")
+        mass = np.array([dynamics.effective_mass(plan_q[i], dynamics.capsule_bodies[ki[i]],
+                                                 point[i], normal[i])[0] for i in h])
+    else:
+        mass = np.asarray(robot_mass, dtype=np.float64)
+        if mass.ndim == 2:
+            mass = mass[h, ki]
+        mass = np.broadcast_to(mass, h.shape)
     reg = limb_region(li, s)
     mu = reduced_mass(REGION_MASS[reg], mass)
     bench_gap, bench_normal = bench_contact(a, limb_radii[li], workcell)
@@ -556,6 +579,7 @@ def predicted_contact_energy(limbs: np.ndarray, limb_velocities: np.ndarray, lin
         clamped &= np.einsum("hi,hi->h", normal, bench_normal) < 0.0
     limit = np.where(clamped, REGION_QUASI_STATIC[reg], REGION_TRANSIENT[reg])
     return PredictedContacts(distance=dist.reshape(len(h), -1)[h, flat], limb=li, link=ki,
-                             region=reg, closing_speed=closing, robot_mass=mass,
+                             region=reg, point=point, normal=normal, closing_speed=closing,
+                             robot_mass=mass,
                              energy=transferred_energy(mu, closing), clamped=clamped,
                              limit=limit)

@@ -261,6 +261,13 @@ def test_predicted_contact_energy_per_frame(scene, dyn, bay_q):
     assert np.all(pred.limit[:3] == REGIONS["upper_arm"].transient_energy)
     assert list(pred.under_limit[:3]) == list(0.5 * mu * speeds**2 <= 1.5)
     assert pred.energy[3] == 0.0  # nothing moves in the last frame
+    # Exact per-frame masses from the dynamics at the planned joints: the same mass here.
+    exact = predicted_contact_energy(limbs, limb_v, link_caps, np.zeros_like(link_caps),
+                                     scene.robot.capsule_radii, dynamics=dyn,
+                                     plan_q=np.repeat(bay_q[None], 4, axis=0))
+    np.testing.assert_allclose(exact.robot_mass[:3], m_r)
+    np.testing.assert_allclose(exact.energy, pred.energy)
+    np.testing.assert_allclose(exact.point[:3], np.repeat(point[None], 3, axis=0), atol=1e-9)
     # The same as the onset measurement of one frame.
     single = assess_contact(now, now + 2.0 * DT * normal, UPPER_ARM, links,
                             scene.robot.capsule_radii, 8, bay_q, np.zeros(7), dyn, DT)
