@@ -76,7 +76,8 @@ class PolicyMetadata:
 
 #: Modules whose dataclass configs may appear in saved env kwargs (decoding imports them).
 CONFIG_MODULES = ("hrc_env.config", "hrc_env.safety.detector", "hrc_env.safety.shield",
-                  "hrc_env.safety.ssm", "hrc_env.planner", "hrc_env.task", "hrc_env.scene")
+                  "hrc_env.safety.ssm", "hrc_env.safety.pfl", "hrc_env.contact",
+                  "hrc_env.planner", "hrc_env.task", "hrc_env.scene")
 
 
 def encode_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:

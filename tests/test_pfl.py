@@ -95,6 +95,14 @@ def test_bad_pfl_settings_are_clear_errors(setup):
         from_spec("pfl:2")
 
 
+def test_pfl_env_kwargs_survive_the_policy_metadata():
+    from agents.policy import decode_kwargs, encode_kwargs
+
+    kwargs = {"safety": "pfl", "pfl": PFLConfig(0.05, contact=ContactConfig(0.03)),
+              "contact": ContactConfig(require_opposed=False)}
+    assert decode_kwargs(encode_kwargs(kwargs)) == kwargs
+
+
 def _run(fraction: float, steps: int = 150):
     controller = make_controller("pfl", fraction=fraction)
     env = gym.make("CHICO-HRC-v0", motion="procedural:place-lp:101", **controller.env_kwargs())

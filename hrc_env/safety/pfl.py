@@ -57,6 +57,11 @@ class PFLConfig:
     """Clamping test (distance to the bench or a second link)."""
 
     def __post_init__(self) -> None:
+        if isinstance(self.contact, dict):  # from saved env kwargs (dataclasses.asdict)
+            object.__setattr__(self, "contact", ContactConfig(**self.contact))
+        if not isinstance(self.contact, ContactConfig):
+            raise ConfigError(f"PFLConfig.contact must be a ContactConfig, got "
+                              f"{type(self.contact).__name__}")
         if not (isinstance(self.fraction, (int, float, np.floating))
                 and math.isfinite(self.fraction) and 0.0 < self.fraction <= 1.0):
             raise ConfigError(f"PFLConfig.fraction must be in (0, 1], got {self.fraction!r}")
