@@ -127,7 +127,7 @@ class PFL(Controller):
     fraction: float = 1.0
     """Share of the region's permissible energy, in (0, 1] (``PFLConfig.fraction``)."""
     name: ClassVar[str] = "pfl"
-    SWEEP: ClassVar = tuple({"fraction": f} for f in (1.0, 0.1, 0.03, 0.01))
+    SWEEP: ClassVar = tuple({"fraction": f} for f in (1.0, 0.03, 0.01, 0.003))
 
     def __post_init__(self) -> None:
         _check_range("pfl fraction", self.fraction, 1e-6, 1.0)

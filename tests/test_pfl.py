@@ -41,7 +41,8 @@ def test_cap_keeps_the_contact_at_the_allowed_share_of_the_limit(setup):
     expected_region = REGION_NAMES[int(limb_region(li, s))]
     caps = {}
     for fraction in (1.0, 0.1, 0.01, 0.003):
-        res = pfl_speed_cap(q, np.vstack((QD, -QD)), op, robot, dyn, PFLConfig(fraction))
+        res = pfl_speed_cap(q, np.vstack((QD, -QD)), op, robot, dyn,
+                            PFLConfig(fraction, pairs="closest"))
         assert res.region == expected_region and not res.clamped
         assert res.separation == pytest.approx(float(pair.distance))
         limit = fraction * REGIONS[res.region].transient_energy
@@ -57,9 +58,26 @@ def test_cap_keeps_the_contact_at_the_allowed_share_of_the_limit(setup):
     assert caps[1.0] == 1.0 and caps[0.003] < caps[0.01] < 1.0
     assert caps[0.003] == pytest.approx(caps[0.01] * math.sqrt(0.3))
     # Twice as fast at scale 1: half the cap; no motion, or none towards the body: no cap.
-    faster = pfl_speed_cap(q, 2 * np.vstack((QD, -QD)), op, robot, dyn, PFLConfig(0.01))
+    closest = PFLConfig(0.01, pairs="closest")
+    faster = pfl_speed_cap(q, 2 * np.vstack((QD, -QD)), op, robot, dyn, closest)
     assert faster.cap == pytest.approx(caps[0.01] / 2)
-    assert pfl_speed_cap(q, np.zeros((1, 7)), op, robot, dyn, PFLConfig(0.01)).cap == 1.0
+    assert pfl_speed_cap(q, np.zeros((1, 7)), op, robot, dyn, closest).cap == 1.0
+
+
+def test_each_link_takes_the_lowest_cap_over_the_robot_capsules(setup):
+    robot, dyn, q, op = setup
+    qd = np.vstack((QD, -QD))
+    each = pfl_speed_cap(q, qd, op, robot, dyn, PFLConfig(0.003))
+    closest = pfl_speed_cap(q, qd, op, robot, dyn, PFLConfig(0.003, pairs="closest"))
+    assert each.cap <= closest.cap < 1.0
+    # The winner is the cap of its own capsule with that capsule's closest limb.
+    limbs, links = limb_segments(op), robot.link_capsules(q)
+    from hrc_env.geometry import capsule_distances
+
+    gaps = capsule_distances(limbs, LIMB_RADII, links, robot.capsule_radii)[:, each.link]
+    assert each.separation == pytest.approx(gaps.min())
+    assert 0.5 * each.reduced_mass * (each.cap * each.full_speed) ** 2 == pytest.approx(
+        each.limit)
 
 
 def test_a_limb_on_the_bench_takes_the_quasi_static_limit(setup):
@@ -85,6 +103,8 @@ def test_bad_pfl_settings_are_clear_errors(setup):
     for bad in (0.0, 1.5, float("nan")):
         with pytest.raises(ConfigError, match="fraction must be in"):
             PFLConfig(fraction=bad)
+    with pytest.raises(ConfigError, match="unknown PFLConfig.pairs"):
+        PFLConfig(pairs="all")
     with pytest.raises(ConfigError, match="lookahead"):
         PFLConfig(lookahead=-1.0)
     with pytest.raises(ConfigError, match=r"qd \(N, 7\)"):

@@ -2,9 +2,10 @@
 
 PFL lets the robot touch the operator as long as the energy of the contact stays under the body
 region's permissible energy (:mod:`hrc_env.contact`). The baseline here caps the robot's speed
-so that a contact with the nearest body region (the region of the closest limb) would stay under
-``fraction`` times that region's permissible energy, at the robot's effective mass at the
-closest link point along the separation direction:
+so that a contact with the nearest body region (the region of the closest limb; by default
+each robot capsule's own closest limb, the lowest cap winning) would stay under ``fraction``
+times that region's permissible energy, at the robot's effective mass at the closest link point
+along the separation direction:
 
     v_max = sqrt(2 fraction E_lim / mu),   cap = min(1, v_max / v_1)
 
@@ -35,10 +36,14 @@ from hrc_env.contact import (
     permissible_speed,
     reduced_mass,
 )
-from hrc_env.errors import ConfigError
-from hrc_env.geometry import min_capsule_distance
+from hrc_env.errors import ConfigError, choices
+from hrc_env.geometry import capsule_distances, min_capsule_distance
 from hrc_env.skeleton import LIMB_RADII, NUM_JOINTS, limb_segments
 from hrc_env.workcell import DEFAULT_WORKCELL, Workcell
+
+
+#: The contacts a PFL cap can be sized for (see :attr:`PFLConfig.pairs`).
+PAIRS = ("each_link", "closest")
 
 
 @dataclass(frozen=True)
@@ -55,6 +60,9 @@ class PFLConfig:
     """Use the quasi-static limit where a contact with the nearest limb would clamp it."""
     contact: ContactConfig = field(default_factory=ContactConfig)
     """Clamping test (distance to the bench or a second link)."""
+    pairs: str = "each_link"
+    """Which contacts the cap is sized for: ``"each_link"`` (every robot capsule with its
+    closest limb; the lowest cap wins) or ``"closest"`` (the closest limb x capsule pair only)."""
 
     def __post_init__(self) -> None:
         if isinstance(self.contact, dict):  # from saved env kwargs (dataclasses.asdict)
@@ -65,6 +73,9 @@ class PFLConfig:
         if not (isinstance(self.fraction, (int, float, np.floating))
                 and math.isfinite(self.fraction) and 0.0 < self.fraction <= 1.0):
             raise ConfigError(f"PFLConfig.fraction must be in (0, 1], got {self.fraction!r}")
+        if self.pairs not in PAIRS:
+            raise ConfigError(f"unknown PFLConfig.pairs {self.pairs!r}; valid: "
+                              f"{choices(PAIRS)}")
         if not (math.isfinite(self.lookahead) and self.lookahead >= 0):
             raise ConfigError(f"PFLConfig.lookahead must be a finite number >= 0 s, got "
                               f"{self.lookahead!r}")
@@ -83,7 +94,8 @@ class PFLCap:
         reduced_mass: mu, kg.
         permissible_speed: v_max, m/s.
         full_speed: that point's speed along the separation at speed scale 1, m/s.
-        separation: closest limb-robot surface distance, m.
+        separation: surface distance of the limb and robot capsule the cap is for, m.
+        link: index of that robot capsule.
     """
 
     cap: float
@@ -95,6 +107,7 @@ class PFLCap:
     permissible_speed: float
     full_speed: float
     separation: float
+    link: int = -1
 
     @property
     def mode(self) -> str:
@@ -113,6 +126,11 @@ def pfl_speed_cap(q: np.ndarray, qd: np.ndarray, operator: np.ndarray, robot,
         operator: ``(15, 3)`` operator joints, m.
         robot: :class:`hrc_env.robot.Iiwa14` (capsules); ``dynamics`` its
             :class:`~hrc_env.contact.RobotDynamics`.
+
+    With ``config.pairs == "each_link"`` every robot capsule is paired with its own closest
+    limb and the lowest of their caps is returned (the capsule closest to the operator is often
+    a slow one near the base while the tool closes in on a hand); ``"closest"`` takes the one
+    closest limb x capsule pair.
     """
     q = np.asarray(q, dtype=np.float64)
     qd = np.atleast_2d(np.asarray(qd, dtype=np.float64))
@@ -125,29 +143,47 @@ def pfl_speed_cap(q: np.ndarray, qd: np.ndarray, operator: np.ndarray, robot,
                           f"{op.shape}")
     links = robot.link_capsules(q)
     limbs = limb_segments(op)
-    pair = min_capsule_distance(limbs, LIMB_RADII, links, robot.capsule_radii)
-    li, ki = int(pair.index_a), int(pair.index_b)
+    if config.pairs == "closest":
+        pair = min_capsule_distance(limbs, LIMB_RADII, links, robot.capsule_radii)
+        pairs = [(int(pair.index_a), int(pair.index_b), float(pair.distance))]
+    else:
+        dist = capsule_distances(limbs, LIMB_RADII, links, robot.capsule_radii)   # (L, K)
+        nearest = dist.argmin(axis=0)
+        # One pair per robot capsule (a fixed handful, each needing its own MuJoCo Jacobian).
+        pairs = [(int(nearest[k]), k, float(dist[nearest[k], k]))
+                 for k in range(links.shape[0])]
+    caps = [_pair_cap(li, ki, gap, q, qd, limbs, links, robot.capsule_radii, dynamics, config,
+                      workcell) for li, ki, gap in pairs]
+    return min(caps, key=lambda c: (c.cap, c.separation))
+
+
+def _pair_cap(li: int, ki: int, gap: float, q, qd, limbs, links, link_radii,
+              dynamics: RobotDynamics, config: PFLConfig, workcell: Workcell) -> PFLCap:
+    """The cap for limb ``li`` and robot capsule ``ki`` at surface distance ``gap`` (m)."""
     body = int(dynamics.capsule_bodies[ki])
     s, normal, t = closest_normal(limbs[li], links[ki])
     axis_point = links[ki, 0] + t * (links[ki, 1] - links[ki, 0])
-    point = axis_point + robot.capsule_radii[ki] * normal
+    point = axis_point + link_radii[ki] * normal
     velocities = qd @ dynamics.point_jacobian(q, body, point).T          # (N, 3)
-    if float(pair.distance) + robot.capsule_radii[ki] + LIMB_RADII[li] <= 1e-9:
+    if gap + link_radii[ki] + LIMB_RADII[li] <= 1e-9:
         # Axes cross (deep overlap): no separation direction; size for the fastest motion.
         fastest = velocities[np.argmax(np.linalg.norm(velocities, axis=1))]
         _, normal, _ = closest_normal(limbs[li], links[ki], fallback=fastest)
-        point = axis_point + robot.capsule_radii[ki] * normal
+        point = axis_point + link_radii[ki] * normal
         velocities = qd @ dynamics.point_jacobian(q, body, point).T
     full_speed = float(max(0.0, (velocities @ normal).max(initial=0.0)))
-    m_r, _ = dynamics.effective_mass(q, body, point, normal)
     reg = REGIONS[REGION_NAMES[int(limb_region(li, s))]]
     clamped = bool(config.clamped_limits and clamp_state(
-        limbs[li], float(LIMB_RADII[li]), normal, links, robot.capsule_radii, ki,
-        config.contact, workcell, links_too=False))
+        limbs[li], float(LIMB_RADII[li]), normal, links, link_radii, ki, config.contact,
+        workcell, links_too=False))
     limit = config.fraction * reg.energy_limit(clamped)
-    mu = float(reduced_mass(reg.effective_mass, m_r))
-    v_max = float(permissible_speed(limit, mu))
+    if full_speed == 0.0:  # no motion towards the body: nothing to cap (mass not needed)
+        m_r, mu, v_max = math.inf, reg.effective_mass, math.inf
+    else:
+        m_r, _ = dynamics.effective_mass(q, body, point, normal)
+        mu = float(reduced_mass(reg.effective_mass, m_r))
+        v_max = float(permissible_speed(limit, mu))
     cap = 1.0 if full_speed <= v_max else v_max / full_speed
     return PFLCap(cap=float(cap), region=reg.name, clamped=clamped, limit=float(limit),
                   robot_mass=m_r, reduced_mass=mu, permissible_speed=v_max,
-                  full_speed=full_speed, separation=float(pair.distance))
+                  full_speed=full_speed, separation=gap, link=ki)
