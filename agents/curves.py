@@ -39,7 +39,7 @@ CURVES_FILE = "curves.csv"
 PLOT_FILE = "curves.png"
 #: Per-episode metrics summarised per point (mean, CI low, CI high).
 METRICS = ("throughput_cpm", "collisions_per_hour", "moving_collisions_per_hour",
-           "pfl_violations_per_hour", "min_separation_m", "time_stopped_s", "safety_interventions", "episode_cost")
+           "pfl_violations_per_hour", "pfl_robot_violations_per_hour", "min_separation_m", "time_stopped_s", "safety_interventions", "episode_cost")
 #: Collision rates a curve can be plotted (and its Pareto front computed) against.
 Y_METRICS = ("collisions_per_hour", "moving_collisions_per_hour",
              "pfl_violations_per_hour")
@@ -115,6 +115,8 @@ class EpisodeResult:
     moving_collisions_per_hour: float
     pfl_violations: int
     pfl_violations_per_hour: float
+    pfl_robot_violations: int
+    pfl_robot_violations_per_hour: float
     min_separation_m: float
     time_stopped_s: float
     safety_interventions: int
@@ -219,9 +221,13 @@ def run_episode(task: EpisodeTask) -> EpisodeResult:
 
 
 def pfl_metrics(info: dict[str, Any], duration: float) -> dict[str, Any]:
-    """An episode's ISO/TS 15066 PFL violations and their rate per hour, from its last info."""
-    count = int(info.get("pfl_violations", 0))
-    return {"pfl_violations": count, "pfl_violations_per_hour": count / (duration / 3600.0)}
+    """An episode's ISO/TS 15066 PFL violations (all, and those of the robot's own speed) and
+    their rates per hour, from its last info."""
+    out: dict[str, Any] = {}
+    for key in ("pfl_violations", "pfl_robot_violations"):
+        out[key] = int(info.get(key, 0))
+        out[f"{key}_per_hour"] = out[key] / (duration / 3600.0)
+    return out
 
 
 def run_curves(cfg: CurveConfig) -> Path:

@@ -421,6 +421,17 @@ class ContactAssessment:
         """Whether the energy exceeds the region's permissible one."""
         return bool(self.energy > self.limit)
 
+    @property
+    def robot_energy(self) -> float:
+        """The energy the robot's own motion brings, J: ``1/2 mu max(robot_speed, 0)^2`` (the
+        limb at rest), the part a controller can change."""
+        return float(transferred_energy(self.reduced_mass, self.robot_speed))
+
+    @property
+    def robot_violation(self) -> bool:
+        """Whether the robot's own motion alone exceeds the region's permissible energy."""
+        return bool(self.robot_energy > self.limit)
+
 
 def assess_contact(limb_now: np.ndarray, limb_before: np.ndarray, limb: int, links: np.ndarray,
                    link_radii: np.ndarray, link: int, q: np.ndarray, qd: np.ndarray,

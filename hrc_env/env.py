@@ -108,6 +108,7 @@ class ChicoHRCEnv(gym.Env):
     | contact_region, contact_clamped, contact_speed_mps | on a contact onset: body region touched (``hrc_env.contact.REGION_NAMES``), whether the limb is clamped (against the bench or a second link: quasi-static limit), closing speed (m/s); "", False, 0 on other steps |
     | pfl_violation | True on a contact onset whose energy exceeds its region's limit |
     | pfl_violations | collision events with at least one such onset so far (ISO/TS 15066 PFL) |
+    | contact_robot_energy_j, pfl_robot_violations | on an onset, the energy of the robot's own speed along the normal (the limb at rest; 0 otherwise), and the collision events in which that alone exceeded the limit: the violations a controller can avoid |
     | closest_limb, closest_link | names of the closest limb and robot capsule |
     | cycles_completed | pick-and-place cycles done |
     | speed_command, speed_scale | agent's speed command and the speed executed after safety |
@@ -210,7 +211,9 @@ class ChicoHRCEnv(gym.Env):
         self._collisions = 0
         self._moving_collisions = 0
         self._pfl_violations = 0
+        self._pfl_robot_violations = 0
         self._event_violated = False
+        self._event_robot_violated = False
         self._onset = None
         self._time_since_contact = np.inf
         self._time_stopped = 0.0
@@ -320,7 +323,7 @@ class ChicoHRCEnv(gym.Env):
             # hold of an earlier one (a limb resting on the stopped arm) are the same event.
             if self._time_since_contact > cfg.protective_stop_s:
                 self._collisions += 1
-                self._event_violated = False
+                self._event_violated = self._event_robot_violated = False
                 # ISO/TS 15066 SSM allows contact only with a stopped robot: count the others.
                 if self._robot_moving():
                     self._moving_collisions += 1
@@ -329,6 +332,9 @@ class ChicoHRCEnv(gym.Env):
                 if self._onset.violation and not self._event_violated:
                     self._pfl_violations += 1
                     self._event_violated = True
+                if self._onset.robot_violation and not self._event_robot_violated:
+                    self._pfl_robot_violations += 1
+                    self._event_robot_violated = True
             self._time_since_contact = 0.0
             self.program.protective_stop(cfg.protective_stop_s)
         else:
@@ -402,6 +408,7 @@ class ChicoHRCEnv(gym.Env):
             collisions=self._collisions,
             moving_collisions=self._moving_collisions,
             pfl_violations=self._pfl_violations,
+            pfl_robot_violations=self._pfl_robot_violations,
             closest_limb=LIMB_NAMES[int(sep.index_a)],
             closest_link=self.robot.capsule_names[int(sep.index_b)],
             cycles_completed=int(self.program.cycles_completed),
@@ -421,6 +428,7 @@ class ChicoHRCEnv(gym.Env):
             contact_region=onset.region if onset else "",
             contact_clamped=bool(onset.clamped) if onset else False,
             contact_speed_mps=float(onset.closing_speed) if onset else 0.0,
+            contact_robot_energy_j=float(onset.robot_energy) if onset else 0.0,
             pfl_violation=bool(onset.violation) if onset else False,
         )
         info.update(self.safety.info())

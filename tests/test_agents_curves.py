@@ -150,6 +150,7 @@ def test_parked_robot_collisions_are_not_moving_collisions():
 def test_pfl_violations_are_a_safety_axis(sweep_dir):
     episodes = _rows(sweep_dir / "episodes.csv")
     for row in episodes:
+        assert int(row["pfl_robot_violations"]) <= int(row["collisions"])
         assert int(row["pfl_violations"]) <= int(row["collisions"])
         assert float(row["pfl_violations_per_hour"]) == pytest.approx(
             int(row["pfl_violations"]) / (float(row["duration_s"]) / 3600))

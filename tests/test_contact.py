@@ -188,6 +188,8 @@ def test_hand_computed_contact_energy(scene, dyn, bay_q):
     assert v != 0.0
     assert still.closing_speed == pytest.approx(v)
     assert still.energy == pytest.approx(0.5 * mu * max(v, 0.0) ** 2)
+    assert still.robot_energy == pytest.approx(still.energy)   # the limb is at rest
+    assert res.robot_energy == 0.0 and res.robot_speed == 0.0  # the robot is at rest
 
 
 def bench_contact_case(q, scene, speed):
@@ -324,3 +326,6 @@ def test_env_reports_contact_onsets_and_counts_pfl_violations(speed):
     assert first["pfl_violation"] == (speed > 1.0)
     assert info["pfl_violations"] == int(speed > 1.0) <= info["collisions"]
     assert info["moving_collisions"] == 0  # the robot was parked: not a "moving" collision
+    # ... and none of the robot's own making: its speed along the normal is 0.
+    assert first["contact_robot_energy_j"] == pytest.approx(0.0, abs=1e-12)
+    assert info["pfl_robot_violations"] == 0
