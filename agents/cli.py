@@ -62,8 +62,8 @@ def _eval_curves(args: argparse.Namespace) -> int:
     from agents.curves import Y_METRICS, CurveConfig, plot_curves, run_curves, summarise
 
     if args.replot:
-        summarise(args.out)
-        for y in Y_METRICS:
+        summary = summarise(args.out)
+        for y in (y for y in Y_METRICS if y in summary[0]):
             print(plot_curves(args.out, y))
         return 0
     cfg = CurveConfig(

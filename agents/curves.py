@@ -292,12 +292,12 @@ def summarise(out: str | Path) -> list[dict[str, Any]]:
     for (curve, point), members in groups.items():
         entry: dict[str, Any] = {"curve": curve, "point": point, "episodes": len(members),
                                  "hours": sum(float(m["duration_s"]) for m in members) / 3600.0}
-        for metric in METRICS:
+        for metric in (m for m in METRICS if m in members[0]):  # older files lack the PFL ones
             est = bootstrap_ci([float(m[metric]) for m in members])
             entry[metric], entry[f"{metric}_low"], entry[f"{metric}_high"] = \
                 est.mean, est.low, est.high
         summary.append(entry)
-    for y in Y_METRICS:
+    for y in (y for y in Y_METRICS if y in summary[0]):
         front = pareto_front([s["throughput_cpm"] for s in summary], [s[y] for s in summary])
         for entry, on_front in zip(summary, front):
             entry[_pareto_key(y)] = bool(on_front)
@@ -328,6 +328,9 @@ def plot_curves(out: str | Path, y: str = "collisions_per_hour") -> Path:
     rows = read_csv(out / CURVES_FILE)
     if not rows:
         raise ConfigError(f"{out / CURVES_FILE} holds no points")
+    if y not in rows[0]:
+        raise ConfigError(f"{out / CURVES_FILE} has no {y!r} column (written before it "
+                          "existed); rerun the curves to plot it")
     val = {k: np.array([float(r[k]) for r in rows])
            for k in ("throughput_cpm", "throughput_cpm_low", "throughput_cpm_high",
                      y, f"{y}_low", f"{y}_high")}

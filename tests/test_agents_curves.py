@@ -158,3 +158,17 @@ def test_pfl_violations_are_a_safety_axis(sweep_dir):
     assert all("pfl_violations_per_hour_low" in c and "pareto_pfl_violations" in c
                for c in curves)
     assert (sweep_dir / "curves_pfl_violations_per_hour.png").is_file()
+
+
+def test_episodes_written_before_the_pfl_columns_still_summarise(sweep_dir, tmp_path):
+    rows = _rows(sweep_dir / "episodes.csv")
+    old = [k for k in rows[0] if not k.startswith("pfl_")]
+    with open(tmp_path / "episodes.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=old)
+        writer.writeheader()
+        writer.writerows({k: r[k] for k in old} for r in rows)
+    summary = summarise(tmp_path)
+    assert "pfl_violations_per_hour" not in summary[0] and "pareto" in summary[0]
+    assert plot_curves(tmp_path, "moving_collisions_per_hour").is_file()
+    with pytest.raises(ConfigError, match="no 'pfl_violations_per_hour' column"):
+        plot_curves(tmp_path, "pfl_violations_per_hour")
