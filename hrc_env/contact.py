@@ -189,7 +189,6 @@ class RobotDynamics:
     def __init__(self, model, joint_names, capsule_bodies) -> None:
         import mujoco
 
-        self._mj = mujoco
         self.model = model
         self.data = mujoco.MjData(model)
         joints = [model.joint(n) for n in joint_names]
@@ -221,29 +220,35 @@ class RobotDynamics:
         return cls(scene.model, JOINT_NAMES, bodies)
 
     def _set(self, q: np.ndarray) -> None:
+        import mujoco
+
         q = np.asarray(q, dtype=np.float64)
         if q.shape != (len(self._qpos),) or not np.isfinite(q).all():
             raise ConfigError(f"q must be a finite ({len(self._qpos)},) vector, got {q.shape}")
         if self._q is None or not np.array_equal(q, self._q):
             self.data.qpos[self._qpos] = q
-            self._mj.mj_fwdPosition(self.model, self.data)  # kinematics, CRB, factorised M
+            mujoco.mj_fwdPosition(self.model, self.data)  # kinematics, CRB, factorised M
             self._q = q.copy()
 
     def point_jacobian(self, q: np.ndarray, body: int, point: np.ndarray) -> np.ndarray:
         """``(3, 7)`` translational Jacobian of the world ``point`` (m) fixed to ``body``."""
+        import mujoco
+
         self._set(q)
-        self._mj.mj_jac(self.model, self.data, self._jacp, None,
+        mujoco.mj_jac(self.model, self.data, self._jacp, None,
                         np.asarray(point, dtype=np.float64), int(body))
         return self._jacp[:, self._dof].copy()
 
     def inverse_mass(self, q: np.ndarray, body: int, point: np.ndarray,
                      normal: np.ndarray) -> float:
         """``n^T J M^-1 J^T n`` (1/kg) at ``point`` on ``body`` along unit ``normal``."""
+        import mujoco
+
         jac = self.point_jacobian(q, body, point)
         row = np.zeros((1, self.model.nv))
         row[0, self._dof] = np.asarray(normal, dtype=np.float64) @ jac
         sol = np.zeros_like(row)
-        self._mj.mj_solveM(self.model, self.data, sol, row)
+        mujoco.mj_solveM(self.model, self.data, sol, row)
         return float(row[0] @ sol[0])
 
     def effective_mass(self, q: np.ndarray, body: int, point: np.ndarray,

@@ -329,3 +329,14 @@ def test_env_reports_contact_onsets_and_counts_pfl_violations(speed):
     # ... and none of the robot's own making: its speed along the normal is 0.
     assert first["contact_robot_energy_j"] == pytest.approx(0.0, abs=1e-12)
     assert info["pfl_robot_violations"] == 0
+
+
+def test_dynamics_survive_a_copy(dyn, bay_q, scene):
+    import copy
+    import pickle
+
+    tip = scene.robot.link_capsules(bay_q)[-1, 1]
+    n = np.array([0.0, 1.0, 0.0])
+    for other in (copy.deepcopy(dyn), pickle.loads(pickle.dumps(dyn))):
+        assert other.effective_mass(bay_q, other.capsule_bodies[-1], tip, n) == \
+            dyn.effective_mass(bay_q, dyn.capsule_bodies[-1], tip, n)
