@@ -151,7 +151,7 @@ class ForecastYield(Controller):
     """Speed-scale cap in [0, 1] while the shield slows for a forecast collision
     (``ShieldConfig.slow_cap``; a collision closer than ``stop_ttc`` still stops)."""
     forecaster: str = "sesgcn"
-    """Forecaster the env runs (one of ``hrc_env.config.FORECASTERS``, or a checkpoint path)."""
+    """Forecaster the env runs (a ``forecaster.registry`` name, or a checkpoint path)."""
     margin_rate: float = 0.0
     """Detector margin per second of look-ahead, m/s (``DetectorConfig.margin_rate``; 0: the
     paper's fixed threshold)."""
@@ -183,7 +183,7 @@ class PPOController(Controller):
     """A trained PPO policy (folder from ``chico-hrc train ppo``), loaded on first use."""
 
     path: str = ""
-    """Policy folder holding model.zip, vecnormalize.pkl and policy.json."""
+    """Policy folder holding model.zip, spaces.npz, vecnormalize.npz and policy.json."""
     name: ClassVar[str] = "ppo"
     _policy: list = field(default_factory=list, init=False, repr=False, compare=False)
 

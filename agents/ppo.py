@@ -7,8 +7,8 @@ validation and per-episode safety metrics, and writes a policy folder that
 rl-baselines3-zoo style YAML file (``agents/hyperparams/ppo.yml``), so the zoo trains the same
 setup. The run folder::
 
-    OUT/model.zip, vecnormalize.pkl, policy.json   the final policy (agents.policy)
-    OUT/checkpoints/ppo_N_steps.zip (+ ppo_vecnormalize_N_steps.pkl)   for --resume
+    OUT/model.zip, spaces.npz, vecnormalize.npz, policy.json   the final policy (agents.policy)
+    OUT/checkpoints/ppo_N_steps.zip (+ ppo_vecnormalize_N_steps.npz)   for --resume
     OUT/monitor/*.monitor.csv    one row per episode: reward, length, cost, collisions, ...
     OUT/logs/progress.csv, OUT/logs/events.*   SB3 logger (CSV and TensorBoard; a resume
                                  from step N logs into OUT/logs_resume_N)
@@ -33,7 +33,18 @@ from typing import Any
 import yaml
 
 from agents.lagrange import LagrangeConfig, load_lagrange_state
-from agents.policy import PolicyMetadata, encode_kwargs, save_policy
+from agents.policy import (
+    POLICY_CLASSES,
+    PolicyError,
+    PolicyMetadata,
+    build_normalizer,
+    check_ppo_archive,
+    encode_kwargs,
+    load_ppo,
+    read_normalizer,
+    save_normalizer,
+    save_policy,
+)
 from agents.wrappers import MONITOR_KEYWORDS, CostPenalty, ProceduralSplit
 from hrc_env import ENV_ID
 from hrc_env.errors import ConfigError, choices
@@ -151,6 +162,10 @@ def load_hyperparams(path: str | Path | None = None, env_id: str = ENV_ID) -> Hy
     for key in ("learning_rate", "clip_range"):
         if isinstance(ppo_kwargs.get(key), str):
             ppo_kwargs[key] = _schedule(ppo_kwargs[key], path)
+    policy = str(entry.get("policy", "MlpPolicy"))
+    if policy not in POLICY_CLASSES:
+        raise ConfigError(f"{path}: policy {policy!r} is not one of {choices(POLICY_CLASSES)} "
+                          f"(the env's observations are one vector)")
     normalize = entry.get("normalize", False)
     if normalize is True:
         normalize = {}
@@ -161,7 +176,7 @@ def load_hyperparams(path: str | Path | None = None, env_id: str = ENV_ID) -> Hy
                           f"arguments, got {normalize!r}")
     try:
         return Hyperparams(
-            policy=str(entry.get("policy", "MlpPolicy")),
+            policy=policy,
             n_timesteps=int(float(entry.get("n_timesteps", 1_000_000))),
             n_envs=int(entry.get("n_envs", 1)), normalize=normalize,
             env_kwargs=dict(entry.get("env_kwargs") or {}),
@@ -276,12 +291,12 @@ def _indexed(i: int, env_kwargs, wrappers, monitor_dir, episode_steps, torch_thr
 
 
 def latest_checkpoint(out: str | Path) -> tuple[int, Path, Path] | None:
-    """Newest ``(steps, model.zip, vecnormalize.pkl)`` in ``out/checkpoints`` with both files."""
+    """Newest ``(steps, model.zip, vecnormalize.npz)`` in ``out/checkpoints`` with both files."""
     folder = Path(out) / "checkpoints"
     found = []
     for model in folder.glob(f"{CHECKPOINT_PREFIX}_*_steps.zip"):
         match = re.fullmatch(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip", model.name)
-        stats = folder / f"{CHECKPOINT_PREFIX}_vecnormalize_{match.group(1)}_steps.pkl" \
+        stats = folder / f"{CHECKPOINT_PREFIX}_vecnormalize_{match.group(1)}_steps.npz" \
             if match else None
         if match and stats.is_file():
             found.append((int(match.group(1)), model, stats))
@@ -312,7 +327,7 @@ def train(cfg: TrainConfig, callbacks: tuple = ()) -> TrainResult:
     """
     import torch
     from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+    from stable_baselines3.common.callbacks import EvalCallback
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -328,36 +343,45 @@ def train(cfg: TrainConfig, callbacks: tuple = ()) -> TrainResult:
     if cfg.resume and checkpoint is None:
         raise ConfigError(f"nothing to resume: no {CHECKPOINT_PREFIX}_N_steps.zip with its "
                           f"VecNormalize file in {out / 'checkpoints'}")
+    if checkpoint is not None:
+        _check_checkpoint(checkpoint, hp)  # before anything in the run folder is written
     for sub in ("checkpoints", "monitor", "logs", "eval"):
         (out / sub).mkdir(parents=True, exist_ok=True)
-    _write_json(out / "train_config.json", {
-        "train": asdict(cfg), "env_kwargs": env_kwargs, "env_wrapper": wrappers,
-        "hyperparams": {**asdict(hp), "ppo_kwargs": {k: repr(v) if callable(v) else v
-                                                     for k, v in hp.ppo_kwargs.items()}},
-    })
     factory = functools.partial(_indexed, env_kwargs=env_kwargs, wrappers=tuple(wrappers),
                                 monitor_dir=str(out / "monitor"),
                                 episode_steps=cfg.episode_steps, torch_threads=cfg.torch_threads,
                                 append=checkpoint is not None)
     venv = _vec_env(cfg, n_envs, factory)
     if checkpoint is not None:
-        venv = VecNormalize.load(str(checkpoint[2]), venv) if hp.normalize is not None else venv
-        model = PPO.load(checkpoint[1], env=venv, device="cpu")
+        try:
+            if hp.normalize is not None:
+                stats = read_normalizer(checkpoint[2], venv.observation_space.shape)
+                venv = build_normalizer(stats, venv.observation_space, venv.action_space, venv,
+                                        training=True)
+            model = load_ppo(checkpoint[1], venv.observation_space, venv.action_space,
+                             hp.policy, env=venv, settings=_schedules(hp))
+        except PolicyError as exc:
+            venv.close()
+            raise PolicyError(f"cannot resume from {checkpoint[1].name}: {exc}") from None
     else:
         if hp.normalize is not None:
             gamma = hp.ppo_kwargs.get("gamma", 0.99)
             venv = VecNormalize(venv, **{"gamma": gamma, **hp.normalize})
         model = PPO(hp.policy, venv, seed=cfg.seed, device="cpu", verbose=cfg.verbose,
                     **hp.ppo_kwargs)
+    _write_json(out / "train_config.json", {
+        "train": asdict(cfg), "env_kwargs": env_kwargs, "env_wrapper": wrappers,
+        "hyperparams": {**asdict(hp), "ppo_kwargs": {k: repr(v) if callable(v) else v
+                                                     for k, v in hp.ppo_kwargs.items()}},
+    })
     formats = ["csv", "tensorboard"] + (["stdout"] if cfg.verbose else [])
     logs = out / "logs" if checkpoint is None else out / f"logs_resume_{checkpoint[0]}"
     model.set_logger(configure(str(logs), formats))  # a resume keeps the earlier progress.csv
 
     frame_dt = float(venv.get_attr("config", indices=0)[0].frame_dt)
     metrics = EpisodeMetricsCallback(MONITOR_KEYWORDS, frame_dt)
-    chain = [metrics, CheckpointCallback(max(cfg.checkpoint_freq // n_envs, 1),
-                                         str(out / "checkpoints"), CHECKPOINT_PREFIX,
-                                         save_vecnormalize=True)]
+    chain = [metrics, _checkpoint_callback(max(cfg.checkpoint_freq // n_envs, 1),
+                                           out / "checkpoints")]
     if cfg.lagrangian:
         state = load_lagrange_state(out / LAGRANGE_FILE) if checkpoint is not None else None
         chain.append(LagrangianCallback(cfg.lagrange, out / LAGRANGE_FILE, state))
@@ -388,6 +412,7 @@ def train(cfg: TrainConfig, callbacks: tuple = ()) -> TrainResult:
                                                  if k != "motion"}),  # motion: the eval's
         observation_shape=tuple(venv.observation_space.shape),
         observation_structure={k: (s.start, s.stop) for k, s in structure.items()},
+        policy_class=hp.policy,
         train={"timesteps": int(model.num_timesteps), "seed": cfg.seed, "n_envs": n_envs,
                "cost_weight": weight, "lagrangian": cfg.lagrangian,
                "episode_steps": cfg.episode_steps, "motion": list(cfg.motion or ()),
@@ -428,8 +453,44 @@ def _save_checkpoint(model, out: Path) -> Path:
     model.save(path)
     vec = model.get_vec_normalize_env()
     if vec is not None:
-        vec.save(str(folder / f"{CHECKPOINT_PREFIX}_vecnormalize_{n}_steps.pkl"))
+        save_normalizer(folder / f"{CHECKPOINT_PREFIX}_vecnormalize_{n}_steps.npz", vec)
     return path
+
+
+def _check_checkpoint(checkpoint: tuple[int, Path, Path], hp: Hyperparams) -> None:
+    """Raise PolicyError unless the resume checkpoint's model and statistics both load."""
+    steps, model, stats = checkpoint
+    hint = (f"; delete {model.name} and {stats.name} from {model.parent} to resume from the "
+            f"previous checkpoint, or train into a new --out")
+    try:
+        check_ppo_archive(model)
+        if hp.normalize is not None:
+            read_normalizer(stats, None)
+    except PolicyError as exc:
+        raise PolicyError(f"cannot resume from step {steps}: {exc}{hint}") from None
+
+
+def _schedules(hp: Hyperparams) -> dict[str, Any]:
+    """The run's learning-rate and clip settings, which a resumed model gets back (the zip
+    stores schedules as pickles, which are not read)."""
+    return {k: hp.ppo_kwargs[k] for k in ("learning_rate", "clip_range", "clip_range_vf")
+            if k in hp.ppo_kwargs}
+
+
+def _checkpoint_callback(save_freq: int, folder: Path):
+    """SB3's CheckpointCallback, with the VecNormalize statistics saved as plain arrays
+    (:func:`agents.policy.save_normalizer`) instead of SB3's pickle."""
+    from stable_baselines3.common.callbacks import CheckpointCallback
+
+    class ArrayCheckpoint(CheckpointCallback):
+        def _on_step(self) -> bool:
+            keep_going = super()._on_step()
+            vec = self.model.get_vec_normalize_env()
+            if self.n_calls % self.save_freq == 0 and vec is not None:
+                save_normalizer(self._checkpoint_path("vecnormalize_", extension="npz"), vec)
+            return keep_going
+
+    return ArrayCheckpoint(save_freq, str(folder), CHECKPOINT_PREFIX, save_vecnormalize=False)
 
 
 def _write_json(path: Path, data: dict) -> None:

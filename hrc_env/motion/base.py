@@ -23,11 +23,16 @@ class Motion:
             that the source does not record hold filled-in values (see ``valid``), never NaN.
         valid: ``(T, 15)`` bool, True where the position was measured (or generated) rather than
             filled in; metrics and training losses ignore invalid entries.
-        fps: frames per second (25 for every loader's output).
+        fps: frames per second (25 for every loader's output; the env resamples a motion at
+            another rate to its own, see :meth:`resampled`).
         source: the spec string it was loaded from, e.g. ``"procedural:hammer:0"``.
         action: the task the operator performs, if known (CHICO action stem or clip label).
         robot_points: ``(T, 9, 3)`` metres, CHICO's recorded robot chain base -> flange, if any.
         metadata: free-form provenance (file, subject, placement transform, gap report...).
+
+    ``positions``, ``valid`` and ``robot_points`` are read-only views (the arrays passed in stay
+    writable for their owner): the env and forecasters can share them without copying, and
+    nothing downstream can edit a motion in place.
     """
 
     positions: np.ndarray
@@ -66,9 +71,16 @@ class Motion:
                 raise MotionError(
                     f"robot_points must have shape ({pos.shape[0]}, 9, 3), got {rp.shape}"
                 )
-            object.__setattr__(self, "robot_points", rp)
-        object.__setattr__(self, "positions", pos)
-        object.__setattr__(self, "valid", valid)
+            object.__setattr__(self, "robot_points", read_only(rp))
+        object.__setattr__(self, "positions", read_only(pos))
+        object.__setattr__(self, "valid", read_only(valid))
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # Unpickled and deep-copied arrays come back writable; keep them read-only.
+        for name, value in state.items():
+            if isinstance(value, np.ndarray) and name in ("positions", "valid", "robot_points"):
+                value = read_only(value)
+            object.__setattr__(self, name, value)
 
     @property
     def num_frames(self) -> int:
@@ -86,6 +98,25 @@ class Motion:
         return Motion(self.positions[sl], self.valid[sl], self.fps, self.source, self.action,
                       rp, dict(self.metadata))
 
+    def resampled(self, fps: float) -> "Motion":
+        """This motion at ``fps`` frames per second (itself when already there): positions and
+        robot points linearly interpolated at ``t = k / fps`` over the motion's span, a frame
+        valid where both source frames it lies between are (see
+        :func:`hrc_env.motion.processing.resample`). ``metadata["resampled_from_fps"]`` keeps
+        the original rate."""
+        from hrc_env.motion.processing import resample
+
+        fps = float(fps)
+        if abs(self.fps - fps) <= 1e-9 * fps:
+            return self
+        positions, valid = resample(self.positions, self.valid, self.fps, fps)
+        rp = None
+        if self.robot_points is not None:
+            rp, _ = resample(self.robot_points, None, self.fps, fps)
+        meta = dict(self.metadata)
+        meta.setdefault("resampled_from_fps", float(self.fps))
+        return Motion(positions, valid, fps, self.source, self.action, rp, meta)
+
     def transformed(self, rotation: np.ndarray, translation: np.ndarray) -> "Motion":
         """Rigidly moved copy: ``p' = R p + t`` for joints and robot points."""
         r = np.asarray(rotation, dtype=np.float64)
@@ -93,3 +124,10 @@ class Motion:
         rp = None if self.robot_points is None else self.robot_points @ r.T + t
         return Motion(self.positions @ r.T + t, self.valid, self.fps, self.source, self.action,
                       rp, dict(self.metadata))
+
+
+def read_only(array) -> np.ndarray:
+    """A non-writable view of ``array`` (the caller's array keeps its own flags)."""
+    view = np.asarray(array).view()
+    view.setflags(write=False)
+    return view

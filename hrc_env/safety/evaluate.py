@@ -29,9 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
+import forecaster
+from forecaster import ForecasterError, registry
 from hrc_env.errors import ConfigError, MotionError, choices
 from hrc_env.geometry import capsule_axes, closest_capsule_pairs
 from hrc_env.motion import Motion, expand, load
+from hrc_env.motion.base import read_only
 from hrc_env.robot import CHICO_LINK_RADIUS, GEOMETRIES, Iiwa14
 from hrc_env.safety.detector import (
     CHICO_CHAIN_POINTS,
@@ -41,10 +44,11 @@ from hrc_env.safety.detector import (
 )
 from hrc_env.skeleton import LIMB_JOINTS, LIMB_RADII, NUM_LIMBS, limb_axes
 
-#: Forecasters the benchmark knows; ``oracle`` forecasts the true future (the ceiling).
-FORECASTERS = ("sesgcn", "sts", "zero_velocity", "const_velocity", "oracle")
+#: Forecasters the benchmark knows (``forecaster.registry.NAMES``); ``oracle`` forecasts the
+#: true future (the ceiling).
+FORECASTERS = registry.NAMES
 #: Learnt forecasters: they need trained weights (shipped, or a checkpoint).
-LEARNT = ("sesgcn", "sts")
+LEARNT = registry.LEARNT
 #: Default operators: every procedural action, two operators each, 60 s per clip. Seeds 100 and
 #: 101 are people (a seed fixes the operator's build) that the forecaster's training runs
 #: (seeds 0, 1, ...) do not see, so learnt models are scored on unseen operators.
@@ -311,15 +315,13 @@ def load_windows(specs: Sequence[str], config: CollisionEvalConfig) -> list[Wind
 def resolve_forecaster(name: str, checkpoints: dict[str, str] | None = None):
     """A ready forecaster by benchmark name (``oracle`` -> None: the truth is used).
 
-    Learnt models load ``checkpoints[name]`` if given, else the shipped weights (the env's
-    ``forecaster=`` names, :func:`hrc_env.safety.layer.make_forecaster`).
+    Learnt models load ``checkpoints[name]`` if given, else the shipped weights
+    (:func:`forecaster.registry.resolve`).
     """
-    import forecaster
     from hrc_env.safety.layer import make_forecaster
 
     checkpoints = checkpoints or {}
-    if name not in FORECASTERS:
-        raise ConfigError(f"unknown forecaster {name!r}; valid: {choices(FORECASTERS)}")
+    _check_name(name)
     if name == "oracle":
         return None
     if name in checkpoints:
@@ -327,11 +329,18 @@ def resolve_forecaster(name: str, checkpoints: dict[str, str] | None = None):
     return make_forecaster(name)
 
 
+def _check_name(name: str) -> None:
+    try:
+        registry.check(name, checkpoints=False)
+    except ForecasterError as exc:
+        raise ConfigError(str(exc)) from None
+
+
 def _forecast(model, past: np.ndarray, horizon: int, batch: int) -> np.ndarray:
     """Batched forecasts ``(W, horizon, 15, 3)``; ForecastError on a malformed output."""
     parts = []
     for lo in range(0, past.shape[0], batch):
-        chunk = past[lo:lo + batch]
+        chunk = read_only(past[lo:lo + batch])  # one model cannot edit the next one's input
         name = getattr(model, "name", type(model).__name__)
         parts.append(validate_forecast_batch(model.predict(chunk), chunk.shape[0], horizon, name))
     return np.concatenate(parts, axis=0)
@@ -341,6 +350,7 @@ def _latency_ms(model, past: np.ndarray, repeats: int) -> float:
     """Median wall time of one batch-1 forecast, ms."""
     if model is None:
         return 0.0
+    past = read_only(past)
     model.predict(past[:1])  # warm-up (lazy sessions, caches)
     times = []
     for i in range(repeats):
@@ -402,8 +412,7 @@ def evaluate_collisions(data: Sequence[str] = DEFAULT_DATA,
     explicit = forecasters is not None
     names = list(forecasters) if explicit else list(FORECASTERS)
     for name in names:
-        if name not in FORECASTERS:
-            raise ConfigError(f"unknown forecaster {name!r}; valid: {choices(FORECASTERS)}")
+        _check_name(name)
     windows = load_windows(data, config)
     scores: list[DetectionScore] = []
     for name in names:
