@@ -47,11 +47,17 @@ def test_cap_keeps_the_contact_at_the_allowed_share_of_the_limit(setup):
         assert res.separation == pytest.approx(float(pair.distance))
         limit = fraction * REGIONS[res.region].transient_energy
         assert res.limit == pytest.approx(limit)
-        mu = 1.0 / (1.0 / REGIONS[res.region].effective_mass + 1.0 / res.robot_mass)
-        assert res.reduced_mass == pytest.approx(mu)
-        assert res.permissible_speed == pytest.approx(math.sqrt(2.0 * limit / mu))
         assert res.full_speed > 0
-        assert res.cap == pytest.approx(min(1.0, res.permissible_speed / res.full_speed))
+        m_h = REGIONS[res.region].effective_mass
+        if res.robot_mass == math.inf:  # too slow to need a cap even at mu = m_H: not computed
+            assert res.cap == 1.0
+            assert res.full_speed <= math.sqrt(2.0 * fraction * REGIONS[res.region]
+                                               .quasi_static_energy / m_h)
+        else:
+            mu = 1.0 / (1.0 / m_h + 1.0 / res.robot_mass)
+            assert res.reduced_mass == pytest.approx(mu)
+            assert res.permissible_speed == pytest.approx(math.sqrt(2.0 * limit / mu))
+            assert res.cap == pytest.approx(min(1.0, res.permissible_speed / res.full_speed))
         if res.cap < 1.0:  # at the capped speed the contact carries exactly the allowed energy
             assert 0.5 * mu * (res.cap * res.full_speed) ** 2 == pytest.approx(limit)
         caps[fraction] = res.cap

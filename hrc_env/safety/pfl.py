@@ -26,8 +26,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hrc_env.contact import (
-    REGIONS,
+    REGION_MASS,
     REGION_NAMES,
+    REGION_QUASI_STATIC,
+    REGION_TRANSIENT,
+    REGIONS,
     ContactConfig,
     RobotDynamics,
     clamp_state,
@@ -37,7 +40,7 @@ from hrc_env.contact import (
     reduced_mass,
 )
 from hrc_env.errors import ConfigError, choices
-from hrc_env.geometry import capsule_distances, min_capsule_distance
+from hrc_env.geometry import capsule_distances, min_capsule_distance, segment_closest_points
 from hrc_env.skeleton import LIMB_RADII, NUM_JOINTS, limb_segments
 from hrc_env.workcell import DEFAULT_WORKCELL, Workcell
 
@@ -92,7 +95,8 @@ class PFLCap:
         limit: ``fraction`` x the region's permissible energy, J.
         robot_mass: robot effective mass at the closest link point along the separation, kg.
         reduced_mass: mu, kg.
-        permissible_speed: v_max, m/s.
+        permissible_speed: v_max, m/s. (Where the point moves slower than the region's lowest
+            possible v_max, the cap is 1 without the mass: robot_mass inf, mu = m_H, v_max inf.)
         full_speed: that point's speed along the separation at speed scale 1, m/s.
         separation: surface distance of the limb and robot capsule the cap is for, m.
         link: index of that robot capsule.
@@ -143,46 +147,68 @@ def pfl_speed_cap(q: np.ndarray, qd: np.ndarray, operator: np.ndarray, robot,
                           f"{op.shape}")
     links = robot.link_capsules(q)
     limbs = limb_segments(op)
+    radii = robot.capsule_radii
     if config.pairs == "closest":
-        pair = min_capsule_distance(limbs, LIMB_RADII, links, robot.capsule_radii)
-        pairs = [(int(pair.index_a), int(pair.index_b), float(pair.distance))]
+        pair = min_capsule_distance(limbs, LIMB_RADII, links, radii)
+        li, ki = np.array([int(pair.index_a)]), np.array([int(pair.index_b)])
+        gaps = np.array([float(pair.distance)])
     else:
-        dist = capsule_distances(limbs, LIMB_RADII, links, robot.capsule_radii)   # (L, K)
-        nearest = dist.argmin(axis=0)
-        # One pair per robot capsule (a fixed handful, each needing its own MuJoCo Jacobian).
-        pairs = [(int(nearest[k]), k, float(dist[nearest[k], k]))
-                 for k in range(links.shape[0])]
-    caps = [_pair_cap(li, ki, gap, q, qd, limbs, links, robot.capsule_radii, dynamics, config,
-                      workcell) for li, ki, gap in pairs]
-    return min(caps, key=lambda c: (c.cap, c.separation))
+        dist = capsule_distances(limbs, LIMB_RADII, links, radii)              # (L, K)
+        ki = np.arange(links.shape[0])
+        li = dist.argmin(axis=0)
+        gaps = dist[li, ki]
+    # Every pair at once: closest axis points, normals (robot -> limb), surface points and the
+    # points' speeds along them at scale 1; only pairs fast enough to need a cap go further.
+    a, b = limbs[li], links[ki]                                                # (P, 2, 3)
+    s, t = segment_closest_points(a[:, 0], a[:, 1], b[:, 0], b[:, 1])
+    on_link = b[:, 0] + t[:, None] * (b[:, 1] - b[:, 0])
+    gap = a[:, 0] + s[:, None] * (a[:, 1] - a[:, 0]) - on_link
+    norm = np.linalg.norm(gap, axis=1)
+    normal = gap / np.maximum(norm, 1e-12)[:, None]
+    point = on_link + radii[ki, None] * normal
+    bodies = dynamics.capsule_bodies[ki]
+    jac = np.stack([dynamics.point_jacobian(q, bodies[i], point[i]) for i in range(len(ki))])
+    velocities = np.einsum("pij,nj->pni", jac, qd)                             # (P, N, 3)
+    crossed = norm <= 1e-9
+    if crossed.any():  # axes cross (deep overlap): size for the fastest motion of that point
+        for i in np.flatnonzero(crossed):
+            fastest = velocities[i, np.argmax(np.linalg.norm(velocities[i], axis=1))]
+            _, normal[i], _ = closest_normal(a[i], b[i], fallback=fastest)
+            point[i] = on_link[i] + radii[ki[i]] * normal[i]
+            velocities[i] = qd @ dynamics.point_jacobian(q, bodies[i], point[i]).T
+    full_speed = np.maximum(np.einsum("pni,pi->pn", velocities, normal).max(axis=1), 0.0)
+    regions = limb_region(li, s)
+    # The lowest v_max a region can have (quasi-static limit if it may clamp, mu at most m_H):
+    # a point slower than that needs no cap whatever the clamp test and the mass say.
+    floor = config.fraction * (REGION_QUASI_STATIC if config.clamped_limits
+                               else REGION_TRANSIENT)[regions]
+    fast = full_speed > permissible_speed(floor, REGION_MASS[regions])
+    caps = [_pair_cap(int(li[i]), int(ki[i]), float(gaps[i]), int(regions[i]), normal[i],
+                      point[i], float(full_speed[i]), q, limbs, links, radii, dynamics, config,
+                      workcell) for i in np.flatnonzero(fast)]
+    if caps:
+        return min(caps, key=lambda c: (c.cap, c.separation))
+    i = int(np.argmin(gaps))  # no cap anywhere: report the closest pair
+    reg = REGIONS[REGION_NAMES[int(regions[i])]]
+    return PFLCap(cap=1.0, region=reg.name, clamped=False,
+                  limit=config.fraction * reg.transient_energy, robot_mass=math.inf,
+                  reduced_mass=reg.effective_mass, permissible_speed=math.inf,
+                  full_speed=float(full_speed[i]), separation=float(gaps[i]), link=int(ki[i]))
 
 
-def _pair_cap(li: int, ki: int, gap: float, q, qd, limbs, links, link_radii,
-              dynamics: RobotDynamics, config: PFLConfig, workcell: Workcell) -> PFLCap:
-    """The cap for limb ``li`` and robot capsule ``ki`` at surface distance ``gap`` (m)."""
-    body = int(dynamics.capsule_bodies[ki])
-    s, normal, t = closest_normal(limbs[li], links[ki])
-    axis_point = links[ki, 0] + t * (links[ki, 1] - links[ki, 0])
-    point = axis_point + link_radii[ki] * normal
-    velocities = qd @ dynamics.point_jacobian(q, body, point).T          # (N, 3)
-    if gap + link_radii[ki] + LIMB_RADII[li] <= 1e-9:
-        # Axes cross (deep overlap): no separation direction; size for the fastest motion.
-        fastest = velocities[np.argmax(np.linalg.norm(velocities, axis=1))]
-        _, normal, _ = closest_normal(limbs[li], links[ki], fallback=fastest)
-        point = axis_point + link_radii[ki] * normal
-        velocities = qd @ dynamics.point_jacobian(q, body, point).T
-    full_speed = float(max(0.0, (velocities @ normal).max(initial=0.0)))
-    reg = REGIONS[REGION_NAMES[int(limb_region(li, s))]]
+def _pair_cap(li: int, ki: int, gap: float, region: int, normal, point, full_speed: float, q,
+              limbs, links, link_radii, dynamics: RobotDynamics, config: PFLConfig,
+              workcell: Workcell) -> PFLCap:
+    """The cap for limb ``li`` and robot capsule ``ki`` (surface distance ``gap``, m) whose
+    contact point moves at ``full_speed`` (m/s) along ``normal`` at speed scale 1."""
+    reg = REGIONS[REGION_NAMES[region]]
     clamped = bool(config.clamped_limits and clamp_state(
         limbs[li], float(LIMB_RADII[li]), normal, links, link_radii, ki, config.contact,
         workcell, links_too=False))
     limit = config.fraction * reg.energy_limit(clamped)
-    if full_speed == 0.0:  # no motion towards the body: nothing to cap (mass not needed)
-        m_r, mu, v_max = math.inf, reg.effective_mass, math.inf
-    else:
-        m_r, _ = dynamics.effective_mass(q, body, point, normal)
-        mu = float(reduced_mass(reg.effective_mass, m_r))
-        v_max = float(permissible_speed(limit, mu))
+    m_r, _ = dynamics.effective_mass(q, int(dynamics.capsule_bodies[ki]), point, normal)
+    mu = float(reduced_mass(reg.effective_mass, m_r))
+    v_max = float(permissible_speed(limit, mu))
     cap = 1.0 if full_speed <= v_max else v_max / full_speed
     return PFLCap(cap=float(cap), region=reg.name, clamped=clamped, limit=float(limit),
                   robot_mass=m_r, reduced_mass=mu, permissible_speed=v_max,
