@@ -66,8 +66,8 @@ def _eval_curves(args: argparse.Namespace) -> int:
 
     output_dir(args.out)
     if args.replot:
-        summarise(args.out)
-        for y in Y_METRICS:
+        summary = summarise(args.out)
+        for y in (y for y in Y_METRICS if y in summary[0]):
             print(plot_curves(args.out, y))
         return 0
     cfg = CurveConfig(
@@ -175,7 +175,8 @@ def register(groups) -> None:
     p.add_argument("--policy", nargs="+", help="PPO policy folders (one point each)")
     p.add_argument("--controllers",
                    help="comma-separated controller names (each sweeps its knob) or specs such "
-                        "as fixed_speed:0.5 (default: full_speed,fixed_speed,ssm,forecast_yield)")
+                        "as fixed_speed:0.5 (default: full_speed,fixed_speed,ssm,pfl,"
+                        "forecast_yield)")
     p.add_argument("--seconds", type=float, default=60.0, help="episode length (default 60 s)")
     p.add_argument("--workers", type=int, default=1, help="episode processes (default 1)")
     p.add_argument("--seed", type=int, default=0,

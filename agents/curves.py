@@ -11,6 +11,8 @@ Throughput is completed pick-and-place cycles per minute of episode time; collis
 count contact onsets (each one triggers the robot's 1 s protective stop). "Moving" collisions
 are the onsets at which the robot was moving: an operator walking into a parked robot counts as
 a collision but no controller can avoid it (ISO/TS 15066 permits contact with a stopped robot).
+PFL violations are the collisions at which a contact onset transferred more energy than its
+body region permits (ISO/TS 15066 power and force limiting, :mod:`hrc_env.contact`).
 """
 
 from __future__ import annotations
@@ -38,9 +40,11 @@ CURVES_FILE = "curves.csv"
 PLOT_FILE = "curves.png"
 #: Per-episode metrics summarised per point (mean, CI low, CI high).
 METRICS = ("throughput_cpm", "collisions_per_hour", "moving_collisions_per_hour",
-           "min_separation_m", "time_stopped_s", "safety_interventions", "episode_cost")
+           "pfl_violations_per_hour", "pfl_robot_violations_per_hour", "min_separation_m",
+           "time_stopped_s", "safety_interventions", "episode_cost")
 #: Collision rates a curve can be plotted (and its Pareto front computed) against.
-Y_METRICS = ("collisions_per_hour", "moving_collisions_per_hour")
+Y_METRICS = ("collisions_per_hour", "moving_collisions_per_hour",
+             "pfl_violations_per_hour")
 #: Envs a worker keeps built (tasks arrive grouped by point, so two avoid most rebuilds).
 _ENV_CACHE_SIZE = 2
 
@@ -111,6 +115,10 @@ class EpisodeResult:
     collisions_per_hour: float
     moving_collisions: int
     moving_collisions_per_hour: float
+    pfl_violations: int
+    pfl_violations_per_hour: float
+    pfl_robot_violations: int
+    pfl_robot_violations_per_hour: float
     min_separation_m: float
     time_stopped_s: float
     safety_interventions: int
@@ -268,12 +276,12 @@ def summarise(out: str | Path) -> list[dict[str, Any]]:
     for (curve, point), members in groups.items():
         entry: dict[str, Any] = {"curve": curve, "point": point, "episodes": len(members),
                                  "hours": sum(float(m["duration_s"]) for m in members) / 3600.0}
-        for metric in METRICS:
+        for metric in (m for m in METRICS if m in members[0]):  # older files lack the PFL ones
             est = bootstrap_ci([float(m[metric]) for m in members])
             entry[metric], entry[f"{metric}_low"], entry[f"{metric}_high"] = \
                 est.mean, est.low, est.high
         summary.append(entry)
-    for y in Y_METRICS:
+    for y in (y for y in Y_METRICS if y in summary[0]):
         front = pareto_front([s["throughput_cpm"] for s in summary], [s[y] for s in summary])
         for entry, on_front in zip(summary, front):
             entry[_pareto_key(y)] = bool(on_front)
@@ -304,6 +312,9 @@ def plot_curves(out: str | Path, y: str = "collisions_per_hour") -> Path:
     rows = read_csv(out / CURVES_FILE)
     if not rows:
         raise ConfigError(f"{out / CURVES_FILE} holds no points")
+    if y not in rows[0]:
+        raise ConfigError(f"{out / CURVES_FILE} has no {y!r} column (written before it "
+                          "existed); rerun the curves to plot it")
     val = {k: np.array([float(r[k]) for r in rows])
            for k in ("throughput_cpm", "throughput_cpm_low", "throughput_cpm_high",
                      y, f"{y}_low", f"{y}_high")}

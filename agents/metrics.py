@@ -48,7 +48,9 @@ def episode_metrics(info: Mapping[str, Any], duration_s: float,
     ``collisions_per_hour``, ``moving_collisions`` (contact while the robot moved, the ones that
     count against the robot) and ``moving_collisions_per_hour``, ``stopped_contacts`` (the
     operator touching a robot that had already stopped), ``time_stopped_s``,
-    ``safety_interventions``; with ``totals`` also ``min_separation_m`` and ``episode_cost``.
+    ``safety_interventions``, ``pfl_violations`` / ``pfl_robot_violations`` and their rates
+    per hour (ISO/TS 15066 PFL, see ``docs/iso_ts_15066.md``); with ``totals`` also
+    ``min_separation_m`` and ``episode_cost``.
     Keys missing from ``info`` (a Monitor record without them) count as 0.
     """
     cycles = int(info.get("cycles_completed", 0))
@@ -63,6 +65,13 @@ def episode_metrics(info: Mapping[str, Any], duration_s: float,
         "moving_collisions": moving,
         "moving_collisions_per_hour": per_hour(moving, duration_s),
         "stopped_contacts": collisions - moving,
+        # ISO/TS 15066 PFL: collisions whose onset energy exceeded the body region's limit, and
+        # those where the robot's own speed alone did (hrc_env.contact).
+        "pfl_violations": int(info.get("pfl_violations", 0)),
+        "pfl_violations_per_hour": per_hour(int(info.get("pfl_violations", 0)), duration_s),
+        "pfl_robot_violations": int(info.get("pfl_robot_violations", 0)),
+        "pfl_robot_violations_per_hour": per_hour(int(info.get("pfl_robot_violations", 0)),
+                                                  duration_s),
         "time_stopped_s": float(info.get("time_stopped_s", 0.0)),
         "safety_interventions": int(info.get("safety_interventions", 0)),
     }

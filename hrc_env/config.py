@@ -25,7 +25,7 @@ from hrc_env.errors import ConfigError, choices
 from hrc_env.motion import Motion
 from hrc_env.workcell import Workcell
 
-SAFETY_MODES = ("none", "ssm", "forecast")
+SAFETY_MODES = ("none", "ssm", "pfl", "forecast")
 #: The ``forecaster=`` names (``forecaster.registry.NAMES``).
 FORECASTERS = registry.NAMES
 
@@ -156,6 +156,8 @@ NESTED_CONFIGS: dict[str, tuple[str, str]] = {
     "detector": ("hrc_env.safety.detector", "DetectorConfig"),
     "shield": ("hrc_env.safety.shield", "ShieldConfig"),
     "ssm": ("hrc_env.safety.ssm", "SSMConfig"),
+    "pfl": ("hrc_env.safety.pfl", "PFLConfig"),
+    "contact": ("hrc_env.contact", "ContactConfig"),
 }
 
 
@@ -196,8 +198,9 @@ class EnvConfig:
     per reset with the env's seed). ``"procedural:ACTION"`` without a seed gets a fresh seed
     from the env's RNG at every reset."""
     safety: str = "none"
-    """Safety layer: ``"none"``, ``"ssm"`` (ISO/TS 15066 separation monitoring) or
-    ``"forecast"`` (forecast collision detector; adds the forecast to the observation)."""
+    """Safety layer: ``"none"``, ``"ssm"`` (ISO/TS 15066 separation monitoring), ``"pfl"``
+    (ISO/TS 15066 power and force limiting) or ``"forecast"`` (forecast collision detector;
+    adds the forecast to the observation)."""
     forecaster: Any = "sesgcn"
     """Forecaster for ``safety="forecast"``: one of FORECASTERS, a checkpoint path (``*.pt``) or
     an object with ``predict``."""
@@ -217,7 +220,7 @@ class EnvConfig:
     """Reward and cost terms (a :class:`RewardConfig` or a dict of its fields)."""
     scene: Any = None
     """:class:`hrc_env.scene.SceneConfig` (or a dict of its fields), None for its defaults.
-    The same holds for the five nested configs below."""
+    The same holds for the seven nested configs below."""
     task: Any = None
     """:class:`hrc_env.task.TaskConfig` or None for its defaults."""
     planner: Any = None
@@ -228,6 +231,10 @@ class EnvConfig:
     """:class:`hrc_env.safety.shield.ShieldConfig` or None for its defaults."""
     ssm: Any = None
     """:class:`hrc_env.safety.ssm.SSMConfig` or None for its defaults."""
+    pfl: Any = None
+    """:class:`hrc_env.safety.pfl.PFLConfig` or None for its defaults."""
+    contact: Any = None
+    """:class:`hrc_env.contact.ContactConfig` (how contact onsets are judged) or None."""
 
     def __post_init__(self) -> None:
         """Check every field's type, finiteness and range; dicts for ``workcell``, ``reward``
