@@ -114,24 +114,40 @@ class SSM(Controller):
 
 @dataclass(frozen=True)
 class ForecastYield(Controller):
-    """The paper's pipeline: full speed command, forecast detector + shield yield on alarms."""
+    """Full speed command under the forecast shield: the verified failsafe shield (default) or
+    the paper's pipeline (``shield=threshold``: detector threshold, slow/stop on alarms)."""
 
     threshold: float = 0.13
-    """Detector threshold (m): forecast separation below which an alarm is raised (paper 13 cm)."""
+    """Threshold shield: detector threshold (m): forecast separation below which an alarm is
+    raised (paper 13 cm)."""
     slowdown: float = 0.3
-    """Speed-scale cap in [0, 1] while the shield slows for a forecast collision
+    """Threshold shield: speed-scale cap in [0, 1] while slowing for a forecast collision
     (``ShieldConfig.slow_cap``; a collision closer than ``stop_ttc`` still stops)."""
     forecaster: str = "sesgcn"
     """Forecaster the env runs (one of ``hrc_env.config.FORECASTERS``, or a checkpoint path)."""
     margin_rate: float = 0.0
-    """Detector margin per second of look-ahead, m/s (``DetectorConfig.margin_rate``; 0: the
-    paper's fixed threshold)."""
+    """Threshold shield: detector margin per second of look-ahead, m/s
+    (``DetectorConfig.margin_rate``; 0: the paper's fixed threshold)."""
+    shield: str = "verified"
+    """``verified`` (minimal intervention, calibrated margins, backing off) or ``threshold``
+    (the paper's fixed detector threshold; ``ShieldConfig.kind``)."""
+    alpha: float = 0.1
+    """Verified: miscoverage of the calibrated forecast margins (``ShieldConfig.alpha``)."""
+    clearance: float = 0.02
+    """Verified: separation kept beyond the inflated limbs, m (``ShieldConfig.clearance``)."""
     name: ClassVar[str] = "forecast_yield"
-    SWEEP: ClassVar = tuple({"threshold": t, "slowdown": 0.3} for t in (0.05, 0.13, 0.25, 0.4))
+    SWEEP: ClassVar = tuple({"alpha": a} for a in (0.5, 0.3, 0.2, 0.1, 0.05)) + tuple(
+        {"shield": "threshold", "threshold": t, "slowdown": 0.3} for t in (0.05, 0.13, 0.25))
 
     def __post_init__(self) -> None:
         from hrc_env.config import check_forecaster_name
+        from hrc_env.safety.shield import SHIELD_KINDS
 
+        if self.shield not in SHIELD_KINDS:
+            raise ConfigError(f"forecast_yield shield must be one of {choices(SHIELD_KINDS)}, "
+                              f"got {self.shield!r}")
+        _check_range("forecast_yield alpha", self.alpha, 1e-6, 1.0 - 1e-6)
+        _check_range("forecast_yield clearance", self.clearance, 0.0, 1.0)
         _check_range("forecast_yield threshold", self.threshold, 1e-3, 5.0)
         _check_range("forecast_yield slowdown", self.slowdown, 0.0, 1.0)
         _check_range("forecast_yield margin_rate", self.margin_rate, 0.0, 1.0)
@@ -146,7 +162,8 @@ class ForecastYield(Controller):
 
         return {"safety": "forecast", "forecaster": self.forecaster,
                 "detector": DetectorConfig(threshold=self.threshold, margin_rate=self.margin_rate),
-                "shield": ShieldConfig(slow_cap=self.slowdown)}
+                "shield": ShieldConfig(kind=self.shield, alpha=self.alpha,
+                                       clearance=self.clearance, slow_cap=self.slowdown)}
 
 
 @dataclass(frozen=True)

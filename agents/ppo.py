@@ -237,7 +237,8 @@ def _env_setup(cfg: TrainConfig, hp: Hyperparams) -> tuple[dict[str, Any], list]
     if not cfg.shield:
         from hrc_env.safety.shield import ShieldConfig
 
-        env_kwargs["shield"] = ShieldConfig(stop_ttc=0.0, slow_ttc=0.0)  # alarms never act
+        env_kwargs["shield"] = ShieldConfig(kind="threshold", stop_ttc=0.0,
+                                             slow_ttc=0.0)  # alarms never act
     if cfg.cost_moving_only:
         from hrc_env.config import RewardConfig
 

@@ -146,7 +146,7 @@ class ChicoHRCEnv(gym.Env):
         )
         self._base = cfg.workcell.robot_base_transform()
         self._future_times = cfg.frame_dt * np.arange(1, cfg.horizon + 1)
-        self.safety = _make_safety(cfg, self.robot)
+        self.safety = _make_safety(cfg, self.robot, self.program)
         self._build_spaces()
         self.clock = StageClock()  # per-stage timing for `chico-hrc bench env`; off by default
         self._viewer = None
@@ -198,7 +198,8 @@ class ChicoHRCEnv(gym.Env):
         self._t = self.config.history - 1
         self.program.reset()
         self.scene.reset(self.program.q)
-        self.safety.reset()
+        self.safety.reset(self._safety_input())
+        self.safety.observe(self._safety_input())
         self._speed = 0.0
         self._collisions = 0
         self._moving_collisions = 0
@@ -214,8 +215,11 @@ class ChicoHRCEnv(gym.Env):
         cfg, clock = self.config, self.clock
         clock.start()
         speed_command, invalid = _speed_from_action(action)
-        cap = self.safety.speed_cap(self, speed_command)  # forecast / SSM shield: 1.0 when off
-        self._speed = min(speed_command, cap)
+        # The layer decides on the forecast made after the previous step's physics (the one
+        # the agent observed); the program executes the command: the shield can only slow
+        # the robot or back it off, never speed it up.
+        command = self.safety.decide(self._safety_input(speed_command))
+        self._speed = self._execute(command, speed_command)
         clock.lap("safety")
         reference = self.program.advance(self._speed, cfg.substeps)
         clock.lap("planner")
@@ -224,6 +228,8 @@ class ChicoHRCEnv(gym.Env):
         self._t += 1
         self._separation = self._measure_separation()
         clock.lap("separation")
+        self.safety.observe(self._safety_input())  # one forecast per step, after physics
+        clock.lap("forecast")
         contact = self._register_contact()
         terms = self._reward_terms(contact)
         reward = terms["reward_progress"] + terms["reward_time"] + terms["reward_cost"]
@@ -255,6 +261,24 @@ class ChicoHRCEnv(gym.Env):
         if spec not in self._motion_cache:  # recorded files are read once per env
             self._motion_cache[spec] = motion_sources.load(spec)
         return self._motion_cache[spec]
+
+    def _execute(self, command, requested: float) -> float:
+        """Hand the safety command to the robot program; the forward speed scale executed."""
+        if command.mode == "retreat":
+            self.program.retreat(command.retreat_q, command.speed_cap)
+            return 0.0
+        if self.program.retreating:
+            self.program.cancel_retreat()
+        return min(requested, command.speed_cap)
+
+    def _safety_input(self, requested: float | None = None):
+        from hrc_env.safety.layer import SafetyInput
+
+        q, qd = self.robot_state()
+        past = self.operator_past().copy()  # a copy: no layer or forecaster edits the motion
+        past.setflags(write=False)
+        future = self.operator_future() if self.safety.needs_future else None
+        return SafetyInput(past, q, qd, requested, future)
 
     def operator_past(self) -> np.ndarray:
         """``(history, 15, 3)`` operator frames up to now (world frame, m)."""
@@ -418,8 +442,8 @@ def _speed_from_action(action) -> tuple[float, bool]:
     return float(np.clip((a[0] + 1.0) / 2.0, 0.0, 1.0)), False
 
 
-def _make_safety(cfg: EnvConfig, robot: Iiwa14):
+def _make_safety(cfg: EnvConfig, robot: Iiwa14, program):
     from hrc_env.safety.layer import make_safety_layer
 
-    return make_safety_layer(cfg, robot)
+    return make_safety_layer(cfg, robot, program)
 

@@ -186,14 +186,14 @@ def _closest_pairs_kernel(a_all, radius_a, b_all, radius_b, out_dist,
             for x in range(3):
                 mid_a[i, x] = a_all[h, i, x] + 0.5 * a_all[h, nl + i, x]
             reach_a[i] = 0.5 * math.sqrt(a_all[h, nl + i, 0] ** 2 + a_all[h, nl + i, 1] ** 2
-                                         + a_all[h, nl + i, 2] ** 2) + radius_a[i]
+                                         + a_all[h, nl + i, 2] ** 2) + radius_a[h, i]
         for j in range(nk):
             for x in range(3):
                 mid_b[j, x] = b_all[h, j, x] + 0.5 * b_all[h, nk + j, x]
             reach_b[j] = 0.5 * math.sqrt(b_all[h, nk + j, 0] ** 2 + b_all[h, nk + j, 1] ** 2
                                          + b_all[h, nk + j, 2] ** 2) + radius_b[j]
         si, sj = seed // nk, seed % nk
-        best = _axis_distance(a_all, b_all, h, si, sj, nl, nk) - radius_a[si] - radius_b[sj]
+        best = _axis_distance(a_all, b_all, h, si, sj, nl, nk) - radius_a[h, si] - radius_b[sj]
         best_index = seed
         for i in range(nl):
             for j in range(nk):
@@ -203,7 +203,7 @@ def _closest_pairs_kernel(a_all, radius_a, b_all, radius_b, out_dist,
                 gz = mid_a[i, 2] - mid_b[j, 2]
                 if bound < 0.0 or gx * gx + gy * gy + gz * gz > bound * bound:
                     continue  # the spheres, hence the capsules, are farther apart than best
-                d = _axis_distance(a_all, b_all, h, i, j, nl, nk) - radius_a[i] - radius_b[j]
+                d = _axis_distance(a_all, b_all, h, i, j, nl, nk) - radius_a[h, i] - radius_b[j]
                 k = i * nk + j
                 if d < best or (d == best and k < best_index):  # ties: the first pair, as argmin
                     best, best_index = d, k
@@ -218,7 +218,8 @@ def closest_capsule_pairs(a_all: np.ndarray, radius_a: np.ndarray, b_all: np.nda
 
     Args:
         a_all: ``(H, 2La, 3)`` capsule axis starts then directions of set A (the layout of
-            :func:`axis_distances`); ``radius_a`` ``(La,)``.
+            :func:`axis_distances`); ``radius_a`` ``(La,)``, or ``(H, La)`` for radii that
+            differ per batch element (the shield's forecast margins grow with look-ahead).
         b_all: ``(H, 2Lb, 3)`` the same for set B; ``radius_b`` ``(Lb,)``.
 
     Returns:
@@ -240,11 +241,14 @@ def closest_capsule_pairs(a_all: np.ndarray, radius_a: np.ndarray, b_all: np.nda
             a_all.shape[2] != 3 or b_all.shape[2] != 3 or a_all.shape[1] % 2 or b_all.shape[1] % 2:
         raise ValueError(f"expected (H, 2La, 3) and (H, 2Lb, 3) capsule arrays, got {a_all.shape} "
                          f"and {b_all.shape}")
-    radius_a = np.ascontiguousarray(radius_a, dtype=np.float64)
+    radius_a = np.asarray(radius_a, dtype=np.float64)
     radius_b = np.ascontiguousarray(radius_b, dtype=np.float64)
-    if radius_a.shape != (a_all.shape[1] // 2,) or radius_b.shape != (b_all.shape[1] // 2,):
-        raise ValueError(f"expected {a_all.shape[1] // 2} and {b_all.shape[1] // 2} radii, got "
-                         f"{radius_a.shape} and {radius_b.shape}")
+    na = a_all.shape[1] // 2
+    if radius_a.shape not in ((na,), (a_all.shape[0], na)) or \
+            radius_b.shape != (b_all.shape[1] // 2,):
+        raise ValueError(f"expected {na} (or ({a_all.shape[0]}, {na})) and "
+                         f"{b_all.shape[1] // 2} radii, got {radius_a.shape} and {radius_b.shape}")
+    radius_a = np.ascontiguousarray(np.broadcast_to(radius_a, (a_all.shape[0], na)))
     dist = np.empty(a_all.shape[0])
     index = np.empty(a_all.shape[0], dtype=np.intp)
     _closest_pairs_kernel(a_all, radius_a, b_all, radius_b, dist, index)

@@ -156,6 +156,7 @@ class Mode(enum.Enum):
     DWELLING = "dwelling"                # at rest at the active goal, dwell time running
     STOPPING = "stopping"                # braking to rest (speed 0, or goals cleared)
     STOPPED = "stopped"                  # at rest, paused by speed 0
+    RETREATING = "retreating"            # backing off to a detour configuration
     PROTECTIVE_STOP = "protective_stop"  # braking or holding after a protective stop
     FAULT = "fault"                      # a ruckig error: stopped until the command changes
 
@@ -212,6 +213,8 @@ class _Cursor:
     kind: str = ""                    # "goal", "stop" or "pstop" while traj is set
     q: tuple[float, ...] = field(default=(0.0,) * N_JOINTS)  # rest position when traj is None
     arrived: bool = False             # at the active goal, dwelling
+    detour: Goal | None = None        # a back-off goal reached before the active one (not counted)
+    parked: bool = False              # at rest at the detour, until the back-off is cancelled
     dwell_left: float = 0.0
     protective: bool = False
     hold_left: float = 0.0
@@ -370,28 +373,48 @@ class Planner:
         Walks the current command through the goal queue (dwell times included) without changing
         the planner; ``speed_scale`` previews a hypothetical command instead (e.g. 0: the stop).
         """
-        ts = np.asarray(times, dtype=float)
-        tl = ts.tolist() if ts.ndim == 1 else None
-        # Plain-Python checks: cheaper than numpy calls for the detector's 25 times.
-        if tl is None or not all(map(math.isfinite, tl)) or (tl and tl[0] < 0) or tl != sorted(tl):
-            raise ConfigError(
-                f"preview times must be a 1-D non-decreasing array >= 0, got {times!r}"
-            )
-        c = self._cur.copy()
-        scale = self._scale if speed_scale is None else self._effective_scale(speed_scale)
-        if scale != self._scale:
-            c.fault = False
-            self._apply_command(c, scale)
-        flat: list[float] = []
-        prev = 0.0
-        for ti in tl:
-            dt, prev = ti - prev, ti
-            if c.traj is not None and c.t + dt < c.traj.duration:
-                c.t += dt
-            else:
-                self._elapse(c, dt, scale)
-            flat.extend(c.traj.at_time(c.t)[0] if c.traj is not None else c.q)
-        return np.fromiter(flat, float, N_JOINTS * len(tl)).reshape(len(tl), N_JOINTS)
+        branch = self.branch()
+        if speed_scale is not None:
+            branch.command(speed_scale)
+        return branch.sample(times)
+
+    def branch(self) -> Branch:
+        """A what-if copy of the executed timeline (see :class:`Branch`); the planner is not
+        changed by anything done to it."""
+        return Branch(self, self._cur.copy(), self._scale)
+
+    def retreat(self, q: Sequence[float], speed_scale: float = 1.0) -> None:
+        """Back off: move to ``q`` (jerk-limited, velocity limits scaled by ``speed_scale``) before
+        the active goal, then wait at rest there until :meth:`cancel_retreat`. The detour is not
+        a goal: goal and cycle counts are unchanged. Replans only when ``q`` or the scale
+        change."""
+        c = self._cur
+        target = self._check_q("retreat q", q)
+        s = self._effective_scale(speed_scale)
+        if c.detour is not None and c.detour.q == target and s == self._scale:
+            return
+        self._scale = s
+        c.detour, c.parked, c.arrived, c.dwell_left, c.fault = (
+            Goal(target, 0.0, "retreat"), False, False, 0.0, False)
+        self._apply_command(c, s)
+
+    def cancel_retreat(self) -> None:
+        """End a back-off: head for the active goal again at the current speed scale."""
+        c = self._cur
+        if c.detour is not None:
+            c.detour, c.parked, c.fault = None, False, False
+            self._apply_command(c, self._scale)
+
+    @property
+    def retreating(self) -> bool:
+        """True while backing off or waiting at the back-off configuration."""
+        return self._cur.detour is not None
+
+    @property
+    def detour_q(self) -> np.ndarray | None:
+        """The back-off configuration being reached or held (None when not backing off)."""
+        d = self._cur.detour
+        return None if d is None else np.array(d.q)
 
     # ------------------------------------------------------------------------------- state
     @property
@@ -452,10 +475,12 @@ class Planner:
         if c.protective:
             return Mode.PROTECTIVE_STOP
         if c.traj is not None:
-            return Mode.MOVING if c.kind == "goal" else Mode.STOPPING
+            if c.kind == "goal":
+                return Mode.RETREATING if c.detour is not None else Mode.MOVING
+            return Mode.STOPPING
         if self._goal(c.head) is None:
             return Mode.IDLE
-        if self._scale == 0.0:
+        if self._scale == 0.0 or c.parked:
             return Mode.STOPPED
         return Mode.DWELLING if c.arrived else Mode.MOVING
 
@@ -477,6 +502,10 @@ class Planner:
     # ---------------------------------------------------------------------------- internals
     def _goal(self, index: int) -> Goal | None:
         return self._goals[index] if index < len(self._goals) else None
+
+    def _target(self, c: _Cursor) -> Goal | None:
+        """Where a cursor is heading: its back-off detour if any, else its active goal."""
+        return c.detour if c.detour is not None else self._goal(c.head)
 
     def _trim(self) -> None:
         """Forget completed goals now and then (cursor heads index into the list)."""
@@ -582,11 +611,11 @@ class Planner:
 
     def _apply_command(self, c: _Cursor, scale: float, state=None) -> None:
         """Replan from the cursor's current state (or ``state``, a moving one) after a change."""
-        if c.protective:
-            return  # commands wait for the end of the hold
+        if c.protective or c.parked:
+            return  # commands wait for the end of the hold / of the back-off
         moving = c.traj is not None or state is not None
         state = self._state(c) if state is None else state
-        goal = self._goal(c.head)
+        goal = self._target(c)
         if scale == 0.0 or goal is None or c.arrived:
             if moving:
                 self._stop(c, state, protective=False)
@@ -609,7 +638,7 @@ class Planner:
                 dt -= left
                 self._finish(c)
                 continue
-            if c.fault or (scale == 0.0 and not c.protective):
+            if c.fault or c.parked or (scale == 0.0 and not c.protective):
                 return  # paused at rest
             if c.protective:
                 if dt < c.hold_left:
@@ -618,7 +647,7 @@ class Planner:
                 dt -= c.hold_left
                 c.protective, c.hold_left = False, 0.0
                 continue
-            goal = self._goal(c.head)
+            goal = self._target(c)
             if goal is None:
                 return  # idle
             if c.arrived:
@@ -638,7 +667,9 @@ class Planner:
 
     def _finish(self, c: _Cursor) -> None:
         """A trajectory ended: come to rest at its end (exactly at the goal for a goal)."""
-        if c.kind == "goal":
+        if c.kind == "goal" and c.detour is not None:
+            c.q, c.parked = c.detour.q, True  # backed off: wait there for cancel_retreat()
+        elif c.kind == "goal":
             goal = self._goals[c.head]
             c.q, c.arrived, c.dwell_left = goal.q, True, goal.dwell
         else:
@@ -646,4 +677,84 @@ class Planner:
         c.traj, c.t, c.kind = None, 0.0, ""
 
 
-__all__ = ["Goal", "Mode", "Planner", "PlannerConfig", "PlannerStatus", "Reference", "N_JOINTS"]
+class Branch:
+    """A what-if copy of a planner's timeline: apply commands, let time pass, sample positions.
+
+    The safety shield tries "this command for one step, then the fallback" on branches and only
+    then tells the planner what to execute; nothing done to a branch changes the planner (the
+    ruckig trajectory objects are shared read-only, cursors are copied). Times are relative to
+    the branch's own clock, which starts at the planner's present.
+    """
+
+    def __init__(self, planner: Planner, cursor: _Cursor, scale: float) -> None:
+        self._p, self._c, self._scale = planner, cursor, scale
+        self.elapsed = 0.0
+        """Seconds this branch has been walked ahead of the planner."""
+
+    def command(self, speed_scale: float) -> Branch:
+        """Speed scale in [0, 1] from here on (0: jerk-limited stop, then rest); ends a back-off
+        like the executed planner does only through :meth:`cancel_retreat`."""
+        s = self._p._effective_scale(speed_scale)
+        if s != self._scale:
+            self._scale = s
+            self._c.fault = False
+            self._p._apply_command(self._c, s)
+        return self
+
+    def stop(self) -> Branch:
+        """Brake to rest with the nominal limits (the shield's fallback) and stay there."""
+        return self.command(0.0)
+
+    def retreat(self, q: Sequence[float], speed_scale: float = 1.0) -> Branch:
+        """Back off to ``q`` and wait there (as :meth:`Planner.retreat`)."""
+        c, s = self._c, self._p._effective_scale(speed_scale)
+        c.detour, c.parked, c.arrived, c.dwell_left, c.fault = (
+            Goal(self._p._check_q("retreat q", q), 0.0, "retreat"), False, False, 0.0, False)
+        self._scale = s
+        self._p._apply_command(c, s)
+        return self
+
+    def cancel_retreat(self) -> Branch:
+        """Head for the active goal again (as :meth:`Planner.cancel_retreat`)."""
+        c = self._c
+        if c.detour is not None:
+            c.detour, c.parked, c.fault = None, False, False
+            self._p._apply_command(c, self._scale)
+        return self
+
+    def sample(self, times) -> np.ndarray:
+        """Joint positions ``(N, 7)`` at ``times`` s from the branch's present (1-D,
+        non-decreasing, >= 0); the branch is walked to the last time."""
+        ts = np.asarray(times, dtype=float)
+        tl = ts.tolist() if ts.ndim == 1 else None
+        # Plain-Python checks: cheaper than numpy calls for the detector's 25 times.
+        if tl is None or not all(map(math.isfinite, tl)) or (tl and tl[0] < 0) or tl != sorted(tl):
+            raise ConfigError(
+                f"preview times must be a 1-D non-decreasing array >= 0, got {times!r}"
+            )
+        c, scale, elapse = self._c, self._scale, self._p._elapse
+        flat: list[float] = []
+        prev = 0.0
+        for ti in tl:
+            dt, prev = ti - prev, ti
+            if c.traj is not None and c.t + dt < c.traj.duration:
+                c.t += dt
+            else:
+                elapse(c, dt, scale)
+            flat.extend(c.traj.at_time(c.t)[0] if c.traj is not None else c.q)
+        self.elapsed += prev
+        return np.fromiter(flat, float, N_JOINTS * len(tl)).reshape(len(tl), N_JOINTS)
+
+    @property
+    def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, qd, qdd) of the branch now."""
+        q, qd, qdd = self._p._state(self._c)
+        return np.array(q), np.array(qd), np.array(qdd)
+
+    @property
+    def retreating(self) -> bool:
+        return self._c.detour is not None
+
+
+__all__ = ["Branch", "Goal", "Mode", "Planner", "PlannerConfig", "PlannerStatus", "Reference",
+           "N_JOINTS"]

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hrc_env.errors import ConfigError, HRCError
-from hrc_env.planner import Mode, Planner, PlannerConfig, PlannerStatus, Reference
+from hrc_env.planner import Branch, Mode, Planner, PlannerConfig, PlannerStatus, Reference
 from hrc_env.robot import JOINT_RANGE, Iiwa14
 from hrc_env.workcell import DEFAULT_WORKCELL, Workcell
 
@@ -229,11 +229,28 @@ class RobotProgram:
         self.planner.set_speed_scale(speed_scale)
         reference = self.planner.advance(n_substeps)
         self._refill()
+        self.update_progress()
         return reference
 
     def preview(self, times, speed_scale: float | None = None) -> np.ndarray:
         """``(N, 7)`` planned joint positions at ``times`` s from now (see Planner.preview)."""
         return self.planner.preview(times, speed_scale)
+
+    def branch(self) -> Branch:
+        """A what-if copy of the planner's timeline (see :class:`hrc_env.planner.Branch`)."""
+        return self.planner.branch()
+
+    def retreat(self, q, speed_scale: float = 1.0) -> None:
+        """Back off to ``q`` before the current segment's goal (not counted as a segment)."""
+        self.planner.retreat(q, speed_scale)
+
+    def cancel_retreat(self) -> None:
+        """Resume the cycle after a back-off."""
+        self.planner.cancel_retreat()
+
+    @property
+    def retreating(self) -> bool:
+        return self.planner.retreating
 
     def protective_stop(self, hold_s: float | None = None) -> None:
         """Halt as fast as the stop limits allow; hold ``hold_s`` s after standstill."""
@@ -260,14 +277,20 @@ class RobotProgram:
             done = float(np.clip(fraction, 0.0, 1.0)) * self._motion_durations[index]
         return float((self._offsets[index] + done) / self.cycle_time)
 
-    @property
-    def cycle_progress(self) -> float:
-        """Cycles done as a real number (completed cycles + fraction of the current one);
-        never decreases (a replanned path may briefly move away from its goal)."""
+    def update_progress(self) -> float:
+        """Measure the cycle progress after the planner advanced (call once per step) and
+        return :attr:`cycle_progress`."""
         n = len(self.task.segments)
         completed = self.planner.goals_completed
         value = completed // n + self._cycle_fraction(completed % n)
         self._progress = max(self._progress, value)
+        return self._progress
+
+    @property
+    def cycle_progress(self) -> float:
+        """Cycles done as a real number (completed cycles + fraction of the current one), as
+        of the last :meth:`update_progress`; never decreases (a back-off or a replanned path
+        moves away from the goal for a while, and the same ground is not paid twice)."""
         return self._progress
 
     @property

@@ -1,15 +1,19 @@
-"""The env's safety layer for each ``safety=`` mode, behind one small interface.
+"""The env's safety layer for each ``safety=`` mode, behind one small one-way interface.
 
-Each layer has ``reset()``; ``speed_cap(env, requested) -> float``, called once per step before
-the robot moves with the agent's requested speed (the env executes ``min(requested, cap)``);
-``info() -> dict``; and the last forecast and detection (None when not forecasting). ``env`` is
-read through its named queries only: ``operator_past()``, ``operator_future()``,
-``operator_now()``, ``plan_preview()``, ``robot_state()``.
+Each step the env hands the layer a frozen :class:`SafetyInput` (operator past, robot state, the
+agent's request, and the true future only for a layer that declares ``needs_future``), and the
+layer returns a :class:`~hrc_env.safety.shield.SafetyCommand` (mode, speed, back-off target,
+reason) that the robot program executes. ``observe(input)`` runs after physics: a forecasting
+layer forecasts there, once per step, and that one forecast serves the observation and the next
+decision. A layer reads the robot program only through its planner branch API (what-if copies),
+never through the env.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -17,7 +21,15 @@ import numpy as np
 from hrc_env.config import is_checkpoint_path
 from hrc_env.errors import ConfigError, choices
 from hrc_env.safety.detector import DetectorConfig, ForecastCollisionDetector
-from hrc_env.safety.shield import ForecastShield, Shield, ShieldConfig
+from hrc_env.safety.shield import (
+    NOMINAL,
+    CheckedForecast,
+    ForecastShield,
+    SafetyCommand,
+    Shield,
+    ShieldConfig,
+    checked_forecast,
+)
 from hrc_env.safety.ssm import SSMConfig, SSMMonitor
 
 LEARNT_FORECASTERS = ("sesgcn", "sts")
@@ -26,17 +38,45 @@ STS_WEIGHTS = "sts_gcn.pt"
 BASELINE_FORECASTERS = ("zero_velocity", "const_velocity")
 
 
+@dataclass(frozen=True)
+class SafetyInput:
+    """What a safety layer sees of one step (arrays read-only, world frame, SI units).
+
+    Attributes:
+        operator_past: ``(history, 15, 3)`` operator frames up to now, oldest first, m.
+        robot_q, robot_qd: ``(7,)`` measured joint positions (rad) and velocities (rad/s).
+        requested: the agent's speed scale in [0, 1] (None after physics, in ``observe``).
+        operator_future: ``(horizon, 15, 3)`` true future frames, only for layers with
+            ``needs_future`` (the oracle), else None.
+    """
+
+    operator_past: np.ndarray
+    robot_q: np.ndarray
+    robot_qd: np.ndarray
+    requested: float | None = None
+    operator_future: np.ndarray | None = None
+
+    @property
+    def operator_now(self) -> np.ndarray:
+        """``(15, 3)`` the operator's current frame."""
+        return self.operator_past[-1]
+
+
 class NoSafety:
     """``safety="none"``: the agent's speed command is executed as is."""
 
     last_forecast = None
     last_detection = None
+    needs_future = False
 
-    def reset(self) -> None:
+    def reset(self, inp: SafetyInput) -> None:
         pass
 
-    def speed_cap(self, env, requested: float) -> float:
-        return 1.0
+    def observe(self, inp: SafetyInput) -> None:
+        pass
+
+    def decide(self, inp: SafetyInput) -> SafetyCommand:
+        return NOMINAL
 
     def info(self) -> dict[str, Any]:
         return {"safety_mode": "nominal", "safety_interventions": 0, "forecast_alarm": False,
@@ -50,14 +90,13 @@ class SSMSafety(NoSafety):
         self.monitor, self.shield, self.dt = monitor, shield, frame_dt
         self.last_verdict = None
 
-    def reset(self) -> None:
+    def reset(self, inp: SafetyInput) -> None:
         self.shield.reset()
         self.last_verdict = None
 
-    def speed_cap(self, env, requested: float) -> float:
-        q, qd = env.robot_state()
-        self.last_verdict = self.monitor.assess(env.operator_now(), q, qd)
-        return self.shield.from_ssm(self.last_verdict, self.dt).speed_cap
+    def decide(self, inp: SafetyInput) -> SafetyCommand:
+        self.last_verdict = self.monitor.assess(inp.operator_now, inp.robot_q, inp.robot_qd)
+        return self.shield.from_ssm(self.last_verdict, self.dt)
 
     def info(self) -> dict[str, Any]:
         info = super().info()
@@ -71,35 +110,53 @@ class SSMSafety(NoSafety):
 class OracleForecaster:
     """The true future as a "forecast": the upper bound of what forecasting can do.
 
-    The layer hands it the true future before each step (:meth:`set_future`); before that it
-    repeats the last observed frame (as zero velocity would).
+    It declares ``needs_future``: the safety layer passes the true future frames with the
+    history (``predict(past, future)``); without them it repeats the last observed frame (as
+    zero velocity would).
     """
 
-    def __init__(self) -> None:
-        self._future: np.ndarray | None = None
-        self.horizon = 25
+    needs_future = True
 
-    def set_future(self, future: np.ndarray) -> None:
-        self._future = np.asarray(future, dtype=np.float64)
+    def __init__(self, horizon: int = 25) -> None:
+        self.horizon = horizon
 
-    def predict(self, past: np.ndarray) -> np.ndarray:
+    def predict(self, past: np.ndarray, future: np.ndarray | None = None) -> np.ndarray:
         past = np.asarray(past, dtype=np.float64)
-        if self._future is None:
+        if future is None:
             return np.repeat(past[:, -1:], self.horizon, axis=1)
-        return np.broadcast_to(self._future, (past.shape[0],) + self._future.shape).copy()
+        future = np.asarray(future, dtype=np.float64)
+        return np.broadcast_to(future, (past.shape[0],) + future.shape).copy()
 
 
 class ForecastSafety(NoSafety):
-    """``safety="forecast"``: forecast -> detector against the robot's plan -> shield."""
+    """``safety="forecast"``: forecast once per step, then the verified (failsafe) shield or
+    the paper's threshold shield decides the next step's command.
+
+    Args:
+        forecaster: object with ``predict(past (B, history, 15, 3)) -> (B, H, 15, 3)``.
+        detector: the forecast collision detector (the observation's time to collision and
+            minimum forecast separation, and the threshold shield's alarms).
+        shield: the threshold shield's hysteresis.
+        program: the robot program, read through its branch API (plans, what-if branches).
+        failsafe: the verified shield (None for ``ShieldConfig(kind="threshold")``).
+    """
 
     def __init__(self, forecaster, detector: ForecastCollisionDetector, shield: Shield,
-                 frame_dt: float) -> None:
-        self.oracle = forecaster if isinstance(forecaster, OracleForecaster) else None
+                 program, failsafe=None) -> None:
         self.pipeline = ForecastShield(forecaster, detector, shield)
-        self.dt = frame_dt
+        self.forecaster = forecaster
+        self.needs_future = bool(getattr(forecaster, "needs_future", False))
+        self.program = program
+        self.failsafe = failsafe
+        self.times = detector.config.times
+        self._checked: CheckedForecast | None = None
+        self._command = NOMINAL
 
-    def reset(self) -> None:
+    def reset(self, inp: SafetyInput) -> None:
         self.pipeline.reset()
+        self._command = NOMINAL
+        if self.failsafe is not None:
+            self.failsafe.reset(self.program.q)
 
     @property
     def last_forecast(self):
@@ -109,21 +166,61 @@ class ForecastSafety(NoSafety):
     def last_detection(self):
         return self.pipeline.last_detection
 
-    def speed_cap(self, env, requested: float) -> float:
-        # The plan checked is the one the agent asks for (not the shield's current slowdown or
-        # stop), so a stopped robot resumes exactly when its requested motion is clear.
-        if self.oracle is not None:
-            self.oracle.set_future(env.operator_future())
-        plan = env.plan_preview(requested)
-        command = self.pipeline.step(env.operator_past(), plan_q=plan, dt=self.dt)
-        return command.speed_cap
+    def observe(self, inp: SafetyInput) -> None:
+        """Forecast from the history ending now, and check it against the plan being executed
+        (the observation's forecast entries); the next :meth:`decide` uses the same forecast."""
+        horizon = self.pipeline.detector.config.horizon
+        past = inp.operator_past[None]
+        try:
+            if self.needs_future:
+                raw = self.forecaster.predict(past, inp.operator_future)
+            else:
+                raw = self.forecaster.predict(past)
+            checked = checked_forecast(raw, horizon)
+        except Exception as err:  # noqa: BLE001 - a failing model must stop the robot
+            checked = CheckedForecast(None, f"forecaster raised {type(err).__name__}: {err}")
+        self._checked = checked
+        if not checked.ok:
+            self.pipeline.last_forecast, self.pipeline.last_detection = None, None
+            return
+        self.pipeline.last_forecast = checked.forecast
+        self.pipeline.last_detection = self.pipeline.detector.detect(
+            checked.forecast, self.program.preview(self.times))
+        if self.failsafe is not None:
+            self.failsafe.record(self.program.q, self.program.retreating)
+
+    def decide(self, inp: SafetyInput) -> SafetyCommand:
+        checked = self._checked
+        shield = self.pipeline.shield
+        if checked is None or not checked.ok:
+            reason = "no forecast yet" if checked is None else checked.reason
+            self._command = shield.fault(reason)
+            return self._command
+        if self.failsafe is not None:
+            self._command = self.failsafe.decide(checked.forecast, inp.requested, self.program)
+            return self._command
+        # Threshold shield: the plan checked is the one the agent asks for (not the shield's
+        # current slowdown or stop), so a stopped robot resumes exactly when its requested
+        # motion is clear.
+        det = self.pipeline.detector.detect(checked.forecast,
+                                            self.program.preview(self.times, inp.requested))
+        self._command = shield.from_detection(det)
+        return self._command
 
     def info(self) -> dict[str, Any]:
         det = self.pipeline.last_detection
-        shield = self.pipeline.shield
+        cmd = self._command
+        if self.failsafe is not None:
+            mode, interventions = self.failsafe.mode, self.failsafe.interventions
+        else:
+            mode = self.pipeline.shield.mode
+            interventions = self.pipeline.shield.stats.interventions
         return {
-            "safety_mode": shield.mode,
-            "safety_interventions": shield.stats.interventions,
+            "safety_mode": mode,
+            "safety_interventions": interventions,
+            "safety_speed": float(cmd.speed_cap),
+            "safety_clearance_m": float(cmd.clearance),
+            "safety_margin_m": float(cmd.margin),
             "forecast_alarm": bool(det is not None and det.alarm),
             "time_to_collision_s": float(det.time_to_collision) if det is not None else math.inf,
             "forecast_min_separation_m": float(det.min_separation) if det is not None else math.inf,
@@ -144,9 +241,7 @@ def make_forecaster(name_or_model, horizon: int = 25):
         except ForecasterError as exc:
             raise ConfigError(f"forecaster {name_or_model!r}: {exc}") from None
     if name_or_model == "oracle":
-        oracle = OracleForecaster()
-        oracle.horizon = horizon
-        return oracle
+        return OracleForecaster(horizon)
     import forecaster
 
     if name_or_model == "sesgcn":
@@ -166,9 +261,35 @@ def make_forecaster(name_or_model, horizon: int = 25):
     raise ConfigError(f"unknown forecaster {name_or_model!r}; valid: {choices(valid)}")
 
 
-def make_safety_layer(cfg, robot):
-    """Build the layer for an :class:`~hrc_env.config.EnvConfig`."""
-    shield = Shield(cfg.shield if cfg.shield is not None else ShieldConfig(step_time=cfg.frame_dt))
+def shield_margins(shield_cfg: ShieldConfig, forecaster_spec, horizon: int,
+                   dt: float) -> np.ndarray:
+    """``(horizon, 17)`` limb margins (m) of the verified shield: from ``shield_cfg.calibration``
+    or the forecaster's shipped calibration at ``shield_cfg.alpha``; zero for the oracle (its
+    forecast is the truth); otherwise the documented default margin, with a warning."""
+    from forecaster import calibration as cal
+
+    if shield_cfg.calibration is not None:
+        return cal.load(shield_cfg.calibration, horizon=horizon, dt=dt).limb_margins(
+            shield_cfg.alpha)
+    if forecaster_spec == "oracle":
+        return np.zeros((horizon, len(cal.limb_joint_dependence())))
+    found = cal.calibration_for(forecaster_spec, horizon=horizon, dt=dt) \
+        if isinstance(forecaster_spec, str) else None
+    if found is not None:
+        return found.limb_margins(shield_cfg.alpha)
+    name = forecaster_spec if isinstance(forecaster_spec, str) else type(forecaster_spec).__name__
+    warnings.warn(f"forecaster {name!r} has no calibration file: the verified shield uses the "
+                  f"default margin ({cal.DEFAULT_MARGIN_M} m per {cal.DEFAULT_MARGIN_AT_S} s of "
+                  "look-ahead); run `chico-hrc forecaster calibrate` and pass "
+                  "ShieldConfig(calibration=...)", stacklevel=3)
+    return cal.default_limb_margins(horizon, dt)
+
+
+def make_safety_layer(cfg, robot, program):
+    """Build the layer for an :class:`~hrc_env.config.EnvConfig` (``program``: the env's
+    :class:`~hrc_env.task.RobotProgram`)."""
+    shield_cfg = cfg.shield if cfg.shield is not None else ShieldConfig(step_time=cfg.frame_dt)
+    shield = Shield(shield_cfg)
     if cfg.safety == "none":
         return NoSafety()
     if cfg.safety == "ssm":
@@ -180,5 +301,11 @@ def make_safety_layer(cfg, robot):
     # The "chico" geometry preset (8 cm capsules, the paper's model) builds its own robot.
     detector = ForecastCollisionDetector(
         det_cfg, robot=robot if det_cfg.geometry == "robot" else None, workcell=cfg.workcell)
-    return ForecastSafety(make_forecaster(cfg.forecaster, cfg.horizon), detector, shield,
-                          cfg.frame_dt)
+    forecaster = make_forecaster(cfg.forecaster, cfg.horizon)
+    failsafe = None
+    if shield_cfg.kind == "verified":
+        from hrc_env.safety.failsafe import FailsafeShield
+
+        margins = shield_margins(shield_cfg, cfg.forecaster, cfg.horizon, cfg.frame_dt)
+        failsafe = FailsafeShield(shield_cfg, robot, det_cfg.times, margins)
+    return ForecastSafety(forecaster, detector, shield, program, failsafe)

@@ -30,8 +30,12 @@ from hrc_env.safety.detector import (
 from hrc_env.safety.ssm import SSMVerdict
 from hrc_env.skeleton import NUM_JOINTS
 
-#: Shield modes, least to most restrictive.
+#: Shield modes, least to most restrictive ("retreat": backing off, failsafe shield only).
 MODES = ("nominal", "slow", "stop")
+SAFETY_MODES = MODES + ("retreat",)
+#: Shield kinds: the failsafe shield verified every step (default), or the paper's fixed
+#: detector threshold with time-to-collision rules and hysteresis.
+SHIELD_KINDS = ("verified", "threshold")
 _RANK = {m: i for i, m in enumerate(MODES)}
 
 #: Frames of operator history a forecaster observes (the paper's 400 ms).
@@ -40,8 +44,34 @@ OBSERVED_FRAMES = 10
 
 @dataclass(frozen=True)
 class ShieldConfig:
-    """When and how hard the shield intervenes (SI units)."""
+    """When and how hard the shield intervenes (SI units).
 
+    ``kind="verified"`` (default) is the minimal-intervention failsafe shield of
+    :mod:`hrc_env.safety.failsafe` (fields ``alpha`` .. ``path_memory``);
+    ``kind="threshold"`` is the paper's detector-threshold shield (fields ``slow_cap`` ..
+    ``hold_time``, with the detector's ``threshold``)."""
+
+    kind: str = "verified"
+    """``"verified"`` or ``"threshold"`` (see the class docstring)."""
+    alpha: float = 0.1
+    """Verified: miscoverage of the calibrated forecast margins (the limb radius that covers
+    the true pose with probability 1 - alpha per look-ahead frame); the knob of its curve. Must
+    be one of the levels in the forecaster's calibration file."""
+    clearance: float = 0.02
+    """Verified: separation kept beyond the inflated limbs, m (covers the 40 ms between checked
+    frames, at most 1 cm of robot motion at nominal speed, and servo error)."""
+    speed_fractions: tuple[float, ...] = (0.75, 0.5, 0.25)
+    """Verified: slowed candidates, as fractions of the requested speed, tried when the request
+    itself is not clear."""
+    retreat_distances: tuple[float, ...] = (0.05, 0.1, 0.2, 0.35, 0.5)
+    """Verified: back-off candidates, rad of executed path back (largest joint)."""
+    retreat_speed: float = 1.0
+    """Verified: speed scale of a back-off (fraction of the nominal velocity limits)."""
+    path_memory: int = 400
+    """Verified: executed path points remembered for backing off."""
+    calibration: str | None = None
+    """Verified: calibration JSON of the forecast margins; None: the forecaster's shipped file
+    (a documented default margin, with a warning, when it has none)."""
     slow_cap: float = 0.3
     """Speed cap while slowing, as a fraction of the nominal velocity limits."""
     stop_ttc: float = 0.5
@@ -56,6 +86,29 @@ class ShieldConfig:
     """Default seconds between updates: one env step (one CHICO frame)."""
 
     def __post_init__(self) -> None:
+        if self.kind not in SHIELD_KINDS:
+            raise ConfigError(f"unknown shield kind {self.kind!r}; valid: {choices(SHIELD_KINDS)}")
+        if not (isinstance(self.alpha, (int, float)) and 0.0 < self.alpha < 1.0):
+            raise ConfigError(f"ShieldConfig.alpha must be in (0, 1), got {self.alpha!r}")
+        if not (isinstance(self.clearance, (int, float)) and np.isfinite(self.clearance)
+                and self.clearance >= 0):
+            raise ConfigError(f"ShieldConfig.clearance must be a finite distance >= 0 m, got "
+                              f"{self.clearance!r}")
+        for name in ("speed_fractions", "retreat_distances"):
+            values = np.asarray(getattr(self, name), dtype=float)
+            if values.ndim != 1 or not np.all(np.isfinite(values)) or np.any(values <= 0) or \
+                    (name == "speed_fractions" and np.any(values >= 1)):
+                raise ConfigError(f"ShieldConfig.{name} must be a list of positive numbers"
+                                  f"{' below 1' if name == 'speed_fractions' else ''}, got "
+                                  f"{getattr(self, name)!r}")
+            order = np.sort(values)[::-1] if name == "speed_fractions" else np.sort(values)
+            object.__setattr__(self, name, tuple(float(v) for v in order))
+        if not (isinstance(self.retreat_speed, (int, float)) and 0.0 < self.retreat_speed <= 1.0):
+            raise ConfigError(f"ShieldConfig.retreat_speed must be in (0, 1], got "
+                              f"{self.retreat_speed!r}")
+        if not (isinstance(self.path_memory, (int, np.integer)) and self.path_memory >= 2):
+            raise ConfigError(f"ShieldConfig.path_memory must be an integer >= 2, got "
+                              f"{self.path_memory!r}")
         if not (np.isfinite(self.slow_cap) and 0.0 <= self.slow_cap <= 1.0):
             raise ConfigError(f"ShieldConfig.slow_cap must be in [0, 1], got {self.slow_cap!r}")
         for name in ("stop_ttc", "slow_ttc", "hold_time"):
@@ -75,14 +128,21 @@ class SafetyCommand:
     """What the safety layer tells the robot program this step.
 
     Attributes:
-        speed_cap: upper bound on the speed scale, in [0, 1].
-        mode: ``"nominal"``, ``"slow"`` or ``"stop"``.
+        speed_cap: upper bound on the speed scale, in [0, 1] (the back-off speed for
+            ``"retreat"``).
+        mode: ``"nominal"``, ``"slow"``, ``"stop"`` or ``"retreat"``.
         reason: why (empty when nominal and nothing is pending).
+        retreat_q: ``(7,)`` configuration to back off to (``"retreat"`` only).
+        clearance: verified clearance of the chosen plan, m (inf when not verified).
+        margin: the largest calibrated limb margin at the horizon's end, m (0 when unused).
     """
 
     speed_cap: float
     mode: str
     reason: str = ""
+    retreat_q: np.ndarray | None = None
+    clearance: float = float("inf")
+    margin: float = 0.0
 
 
 NOMINAL = SafetyCommand(1.0, "nominal", "")

@@ -1,0 +1,223 @@
+"""The minimal-intervention shield: a failsafe trajectory verified against the forecast each step.
+
+Every step (one 40 ms operator frame) the shield lets the requested motion run for one more step
+only if, from the state it leads to, a jerk-limited fallback (brake to a stop) keeps the robot's
+capsules clear of the forecast operator over the whole horizon, with each limb inflated by its
+calibrated forecast margin for that look-ahead (:mod:`forecaster.calibration`) plus a fixed
+clearance. This is the structure of verified safety shields for manipulators (a failsafe
+trajectory checked every control cycle), with the forecast in place of worst-case reachable sets.
+
+Candidates, tried in two batched checks (one forward-kinematics call and one distance call
+each, never a Python loop over candidates for the geometry):
+
+1. the request: ``speed`` for one step, then brake;
+2. if that is not clear: the request slowed to each of ``ShieldConfig.speed_fractions`` (then
+   brake), braking now, and backing off along the robot's own executed path to configurations
+   ``ShieldConfig.retreat_distances`` back (jerk-limited, then wait there).
+
+The executed command is the fastest clear slowed candidate ("slow"), else braking ("stop") if
+clear, else the nearest clear back-off ("retreat"); when nothing is clear, the candidate of
+largest clearance among braking and backing off. The shield resumes as soon as a check passes,
+and it can only slow or back the robot off relative to the request, never speed it up.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hrc_env.geometry import capsule_axes, closest_capsule_pairs
+from hrc_env.safety.shield import SafetyCommand
+from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, limb_axes
+
+#: Joint moves (rad, largest joint) smaller than this do not extend the path memory.
+_PATH_STEP = 1e-3
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """One candidate set's check: ``clearance`` ``(N,)`` m (min over the horizon of the
+    inflated-capsule distance; > 0 = clear), and the limb and link of each candidate's
+    tightest pair."""
+
+    clearance: np.ndarray
+    limb: tuple[str, ...]
+    link: tuple[str, ...]
+
+
+class PathMemory:
+    """The robot's executed joint path (reference positions), for backing off along it.
+
+    Points are appended while the robot moves forward; backing off to a point forgets the path
+    beyond it, so the robot re-records it when it moves forward again.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = int(capacity)
+        self.reset(None)
+
+    def reset(self, q0) -> None:
+        self._points: list[np.ndarray] = [] if q0 is None else [np.array(q0, dtype=float)]
+
+    def __len__(self) -> int:
+        return len(self._points)
+
+    def record(self, q: np.ndarray) -> None:
+        if not self._points or np.max(np.abs(q - self._points[-1])) > _PATH_STEP:
+            self._points.append(np.array(q, dtype=float))
+            if len(self._points) > self.capacity:
+                del self._points[0]
+
+    def targets(self, distances: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """Points ``(M, 7)`` at least each of ``distances`` (rad of path, largest joint) back
+        from the newest point (the oldest point where the path is shorter; duplicates dropped),
+        and their indices."""
+        if len(self._points) < 2:
+            return np.empty((0, 7)), np.empty(0, dtype=np.intp)
+        pts = np.asarray(self._points)
+        back = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(pts[::-1], axis=0)).max(axis=1))])
+        rev = np.searchsorted(back, np.asarray(distances, dtype=float))
+        rev = np.unique(np.minimum(rev, len(pts) - 1))
+        rev = rev[rev > 0]
+        idx = len(pts) - 1 - rev
+        return pts[idx], idx
+
+    def truncate(self, index: int) -> None:
+        """Forget the path after point ``index`` (the robot backs off to it)."""
+        del self._points[int(index) + 1:]
+
+
+class FailsafeShield:
+    """Chooses each step's command by verifying candidate plans against the forecast.
+
+    Args:
+        config: a :class:`~hrc_env.safety.shield.ShieldConfig` (its failsafe fields).
+        robot: the kinematic model (``link_capsules``, ``capsule_radii``, ``capsule_names``).
+        times: ``(H,)`` look-ahead of the forecast frames, s (frame k at ``times[k]``).
+        margins: ``(H, 17)`` calibrated margin of each limb at each look-ahead, m.
+    """
+
+    def __init__(self, config, robot, times: np.ndarray, margins: np.ndarray) -> None:
+        self.config = config
+        self.robot = robot
+        self.times = np.asarray(times, dtype=float)
+        self.dt = float(self.times[0])
+        self.link_radii = np.asarray(robot.capsule_radii, dtype=np.float64)
+        self.link_names = tuple(robot.capsule_names)
+        margins = np.asarray(margins, dtype=np.float64)
+        if margins.shape != (len(self.times), len(LIMB_NAMES)) or not np.all(np.isfinite(margins)) \
+                or np.any(margins < 0):
+            raise ValueError(f"margins must be finite, >= 0 and of shape ({len(self.times)}, "
+                             f"{len(LIMB_NAMES)}), got {margins.shape}")
+        self.margins = margins
+        # Inflated limb radii per look-ahead frame: the capsules the robot must stay clear of.
+        self._limb_radii = LIMB_RADII[None, :] + margins + float(config.clearance)
+        self.path = PathMemory(config.path_memory)
+        self.reset(None)
+
+    def reset(self, q0) -> None:
+        self.path.reset(q0)
+        self.interventions = 0
+        self._mode = "nominal"
+        self._retreat_index: int | None = None
+
+    # ------------------------------------------------------------------ geometry
+    def check(self, forecast: np.ndarray, plans: np.ndarray) -> Verdict:
+        """Clearance of each candidate plan ``(N, H, 7)`` against ``forecast`` ``(H, 15, 3)``:
+        one batched forward-kinematics call and one distance call for all N x H frames."""
+        n, h = plans.shape[:2]
+        caps = self.robot.link_capsules(plans.reshape(n * h, 7))
+        limbs = np.broadcast_to(limb_axes(forecast), (n,) + (h, 2 * len(LIMB_NAMES), 3))
+        radii = np.broadcast_to(self._limb_radii, (n, h, len(LIMB_NAMES)))
+        dist, pair = closest_capsule_pairs(limbs.reshape(n * h, -1, 3),
+                                           radii.reshape(n * h, -1),
+                                           capsule_axes(caps), self.link_radii)
+        dist = dist.reshape(n, h)
+        worst = dist.argmin(axis=1)
+        tight = pair.reshape(n, h)[np.arange(n), worst]
+        nk = len(self.link_names)
+        return Verdict(dist[np.arange(n), worst],
+                       tuple(LIMB_NAMES[i // nk] for i in tight),
+                       tuple(self.link_names[i % nk] for i in tight))
+
+    # ------------------------------------------------------------------ candidates
+    def _go_then_brake(self, program, speed: float) -> np.ndarray:
+        """``speed`` for one step (ending any back-off), then the jerk-limited stop."""
+        branch = program.branch().cancel_retreat()
+        if speed <= 0.0:
+            return branch.stop().sample(self.times)
+        first = branch.command(speed).sample(self.times[:1])
+        rest = branch.stop().sample(self.times[1:] - self.dt)
+        return np.concatenate([first, rest])
+
+    def _retreat(self, program, q_back: np.ndarray) -> np.ndarray:
+        return program.branch().retreat(q_back, self.config.retreat_speed).sample(self.times)
+
+    # ------------------------------------------------------------------ decision
+    def decide(self, forecast: np.ndarray, requested: float, program) -> SafetyCommand:
+        """The command for this step, given the forecast ``(H, 15, 3)`` of the operator (world
+        frame), the agent's requested speed scale and the robot program (read through its
+        branch API only)."""
+        cfg = self.config
+        margin = float(self.margins[-1].max())
+        if requested > 0.0:
+            first = self.check(forecast, self._go_then_brake(program, requested)[None])
+            if first.clearance[0] > 0.0:
+                return self._command("nominal", requested, float(first.clearance[0]), margin)
+        speeds = [requested * f for f in cfg.speed_fractions
+                  if requested * f >= program.planner.config.min_speed_scale]
+        targets, index = self.path.targets(cfg.retreat_distances)
+        if program.retreating and program.planner.detour_q is not None:
+            targets = np.concatenate([program.planner.detour_q[None], targets])
+            index = np.concatenate([[-1], index])
+        plans = [self._go_then_brake(program, s) for s in speeds]
+        plans.append(self._go_then_brake(program, 0.0))
+        plans += [self._retreat(program, q) for q in targets]
+        verdict = self.check(forecast, np.asarray(plans))
+        clear = verdict.clearance > 0.0
+        ns = len(speeds)
+        for i in range(ns):  # fastest slowed request first
+            if clear[i]:
+                return self._command("slow", speeds[i], float(verdict.clearance[i]), margin,
+                                     verdict, i)
+        if clear[ns]:
+            return self._command("stop", 0.0, float(verdict.clearance[ns]), margin, verdict, ns)
+        fallback = np.flatnonzero(clear[ns + 1:])
+        if fallback.size:
+            i = ns + 1 + int(fallback[0])  # the nearest clear back-off
+        else:
+            i = ns + int(np.argmax(verdict.clearance[ns:]))  # best effort: the most clearance
+        if i == ns:
+            return self._command("stop", 0.0, float(verdict.clearance[ns]), margin, verdict, ns)
+        k = i - ns - 1
+        if index[k] >= 0:
+            self.path.truncate(int(index[k]))
+        return self._command("retreat", cfg.retreat_speed, float(verdict.clearance[i]), margin,
+                             verdict, i, retreat_q=targets[k])
+
+    def _command(self, mode: str, speed: float, clearance: float, margin: float,
+                 verdict: Verdict | None = None, i: int = 0,
+                 retreat_q: np.ndarray | None = None) -> SafetyCommand:
+        if mode != "nominal" and self._mode == "nominal":
+            self.interventions += 1
+        self._mode = mode
+        reason = ""
+        if verdict is not None:
+            state = "clear" if clearance > 0 else "not clear"
+            reason = (f"{mode}: {verdict.limb[i]} vs {verdict.link[i]}, {state} by "
+                      f"{clearance:.3f} m with margins")
+        return SafetyCommand(speed_cap=float(speed), mode=mode, reason=reason,
+                             retreat_q=retreat_q, clearance=clearance, margin=margin)
+
+    def record(self, q: np.ndarray, retreating: bool) -> None:
+        """After the step: extend the path memory while the robot moves forward."""
+        if not retreating:
+            self.path.record(q)
+
+    @property
+    def mode(self) -> str:
+        return self._mode
+
+
+__all__ = ["FailsafeShield", "PathMemory", "Verdict"]
