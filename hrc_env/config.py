@@ -80,9 +80,13 @@ class EnvConfig:
     """Forecaster for ``safety="forecast"``: one of FORECASTERS, a checkpoint path (``*.pt``) or
     an object with ``predict``."""
     frame_dt: float = 0.04
-    """One env step = one operator frame at CHICO's 25 fps."""
-    substeps: int = 20
-    """Physics substeps per env step (0.04 s / 20 = 2 ms, i.e. 500 Hz)."""
+    """One env step = one operator frame at CHICO's 25 fps. The one source of the step time:
+    forecast frames, the detector, the shield and the planner's preview all use it."""
+    substeps: int | None = None
+    """Physics substeps per env step; None: ``frame_dt`` over the scene's timestep (0.04 s /
+    2 ms = 20, i.e. 500 Hz). When given, the physics timestep and the planner's control period
+    become ``frame_dt / substeps`` (a scene or planner config that says otherwise is an
+    error), so the robot always runs on operator time."""
     history: int = 10
     """Observed operator frames in the observation (0.4 s)."""
     horizon: int = 25
@@ -113,20 +117,47 @@ class EnvConfig:
             check_forecaster_name(self.forecaster)
         if not isinstance(self.forecaster, str) and not hasattr(self.forecaster, "predict"):
             raise ConfigError("forecaster must be a name or an object with a predict(past) method")
-        if not (isinstance(self.substeps, int) and self.substeps >= 1):
-            raise ConfigError(f"substeps must be a positive integer, got {self.substeps!r}")
         if not (np.isfinite(self.frame_dt) and self.frame_dt > 0):
             raise ConfigError(f"frame_dt must be a positive number, got {self.frame_dt!r}")
-        if self.frame_dt / self.substeps > 0.002 + 1e-12:
-            raise ConfigError(
-                f"physics must run at >= 500 Hz: frame_dt / substeps = "
-                f"{self.frame_dt / self.substeps:.4f} s; raise substeps"
-            )
+        self._resolve_time()
         if not (np.isfinite(self.protective_stop_s) and self.protective_stop_s >= 0):
             raise ConfigError(f"protective_stop_s must be >= 0, got {self.protective_stop_s!r}")
         if self.history < 2 or self.horizon < 1:
             raise ConfigError("history must be >= 2 and horizon >= 1 frames")
         self.motion = _as_motion_list(self.motion)
+
+    def _resolve_time(self) -> None:
+        """Tie physics timestep, planner period and substeps to ``frame_dt`` (see substeps)."""
+        from dataclasses import replace
+
+        from hrc_env.planner import PlannerConfig
+        from hrc_env.scene import SceneConfig
+
+        if self.substeps is None:
+            timestep = (self.scene or SceneConfig()).timestep
+            ratio = self.frame_dt / timestep
+            if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+                raise ConfigError(f"frame_dt ({self.frame_dt} s) must be a whole number of "
+                                  f"physics timesteps ({timestep} s)")
+            self.substeps = int(round(ratio))
+        if isinstance(self.substeps, bool) or not (
+                isinstance(self.substeps, (int, np.integer)) and self.substeps >= 1):
+            raise ConfigError(f"substeps must be a positive integer, got {self.substeps!r}")
+        self.substeps = int(self.substeps)
+        physics_dt = self.frame_dt / self.substeps
+        if physics_dt > 0.002 + 1e-12:
+            raise ConfigError(f"physics must run at >= 500 Hz: frame_dt / substeps = "
+                              f"{physics_dt:.4f} s; raise substeps")
+        for name, cls, attr in (("scene", SceneConfig, "timestep"),
+                                ("planner", PlannerConfig, "control_period")):
+            given = getattr(self, name)
+            if given is None:
+                setattr(self, name, replace(cls(), **{attr: physics_dt}))
+            elif abs(getattr(given, attr) - physics_dt) > 1e-12:
+                raise ConfigError(
+                    f"{cls.__name__}.{attr} = {getattr(given, attr)} s does not match frame_dt / "
+                    f"substeps = {self.frame_dt} / {self.substeps} = {physics_dt} s: the robot "
+                    "would not run on operator time")
 
     @classmethod
     def from_kwargs(cls, **kwargs: Any) -> "EnvConfig":

@@ -221,7 +221,8 @@ class ChicoHRCEnv(gym.Env):
         command = self.safety.decide(self._safety_input(speed_command))
         self._speed = self._execute(command, speed_command)
         clock.lap("safety")
-        reference = self.program.advance(self._speed, cfg.substeps)
+        planner_speed = command.speed_cap if command.mode == "retreat" else self._speed
+        reference = self.program.advance(planner_speed, cfg.substeps)
         clock.lap("planner")
         self.scene.follow(reference.q, reference.qd)  # one servo target per 2 ms substep
         clock.lap("physics")
@@ -263,13 +264,16 @@ class ChicoHRCEnv(gym.Env):
         return self._motion_cache[spec]
 
     def _execute(self, command, requested: float) -> float:
-        """Hand the safety command to the robot program; the forward speed scale executed."""
+        """Hand the safety command to the robot program; the forward speed scale executed (0
+        while backing off)."""
         if command.mode == "retreat":
             self.program.retreat(command.retreat_q, command.speed_cap)
             return 0.0
-        if self.program.retreating:
+        speed = min(requested, command.speed_cap)
+        if self.program.retreating and speed > 0.0:
+            self.program.set_speed(speed)  # the new speed first: no replan at the back-off's
             self.program.cancel_retreat()
-        return min(requested, command.speed_cap)
+        return speed
 
     def _safety_input(self, requested: float | None = None):
         from hrc_env.safety.layer import SafetyInput

@@ -224,6 +224,10 @@ class RobotProgram:
             self._queued += 1
 
     # ------------------------------------------------------------------ commands
+    def set_speed(self, speed_scale: float) -> None:
+        """Command a speed scale in [0, 1] now (``advance`` does this too)."""
+        self.planner.set_speed_scale(speed_scale)
+
     def advance(self, speed_scale: float, n_substeps: int) -> Reference:
         """Run ``n_substeps`` control periods at ``speed_scale`` in [0, 1]; servo references."""
         self.planner.set_speed_scale(speed_scale)

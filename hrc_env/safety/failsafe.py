@@ -103,8 +103,12 @@ class FailsafeShield:
         self.robot = robot
         self.times = np.asarray(times, dtype=float)
         self.dt = float(self.times[0])
-        self.link_radii = np.asarray(robot.capsule_radii, dtype=np.float64)
-        self.link_names = tuple(robot.capsule_names)
+        # The base capsule never moves: no command changes its clearance, so it is left out of
+        # the check (contact with it is contact with a stopped robot part, counted by the env).
+        keep = np.array([n != "base" for n in robot.capsule_names])
+        self._links = np.flatnonzero(keep)
+        self.link_radii = np.asarray(robot.capsule_radii, dtype=np.float64)[keep]
+        self.link_names = tuple(n for n, k in zip(robot.capsule_names, keep) if k)
         margins = np.asarray(margins, dtype=np.float64)
         if margins.shape != (len(self.times), len(LIMB_NAMES)) or not np.all(np.isfinite(margins)) \
                 or np.any(margins < 0):
@@ -127,7 +131,7 @@ class FailsafeShield:
         """Clearance of each candidate plan ``(N, H, 7)`` against ``forecast`` ``(H, 15, 3)``:
         one batched forward-kinematics call and one distance call for all N x H frames."""
         n, h = plans.shape[:2]
-        caps = self.robot.link_capsules(plans.reshape(n * h, 7))
+        caps = self.robot.link_capsules(plans.reshape(n * h, 7))[:, self._links]
         limbs = np.broadcast_to(limb_axes(forecast), (n,) + (h, 2 * len(LIMB_NAMES), 3))
         radii = np.broadcast_to(self._limb_radii, (n, h, len(LIMB_NAMES)))
         dist, pair = closest_capsule_pairs(limbs.reshape(n * h, -1, 3),
@@ -143,11 +147,12 @@ class FailsafeShield:
 
     # ------------------------------------------------------------------ candidates
     def _go_then_brake(self, program, speed: float) -> np.ndarray:
-        """``speed`` for one step (ending any back-off), then the jerk-limited stop."""
-        branch = program.branch().cancel_retreat()
+        """``speed`` for one step (ending any back-off), then the jerk-limited stop; for speed
+        0 the stop right away (a back-off in progress brakes where it is)."""
         if speed <= 0.0:
-            return branch.stop().sample(self.times)
-        first = branch.command(speed).sample(self.times[:1])
+            return program.branch().stop().sample(self.times)
+        branch = program.branch().command(speed).cancel_retreat()
+        first = branch.sample(self.times[:1])
         rest = branch.stop().sample(self.times[1:] - self.dt)
         return np.concatenate([first, rest])
 

@@ -302,6 +302,13 @@ def make_safety_layer(cfg, robot, program):
     detector = ForecastCollisionDetector(
         det_cfg, robot=robot if det_cfg.geometry == "robot" else None, workcell=cfg.workcell)
     forecaster = make_forecaster(cfg.forecaster, cfg.horizon)
+    layout = getattr(forecaster, "layout", None)  # the frames a trained forecaster was made for
+    if layout is not None and (layout.input_frames, layout.output_frames) != (cfg.history,
+                                                                               cfg.horizon):
+        raise ConfigError(
+            f"the forecaster observes {layout.input_frames} frames and forecasts "
+            f"{layout.output_frames}, but the env has history={cfg.history} and "
+            f"horizon={cfg.horizon}; pass matching history/horizon")
     failsafe = None
     if shield_cfg.kind == "verified":
         from hrc_env.safety.failsafe import FailsafeShield

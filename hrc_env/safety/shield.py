@@ -299,6 +299,7 @@ def _probe_history() -> np.ndarray:
     ])
     history = np.repeat(pose[None], OBSERVED_FRAMES, axis=0)
     history[:, 11, 1] += 0.01 * np.arange(OBSERVED_FRAMES)  # 0.25 m/s reach with the right hand
+    history.setflags(write=False)  # forecasters get read-only input, as in the env
     return history[None]
 
 

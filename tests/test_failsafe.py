@@ -1,0 +1,293 @@
+"""The verified (failsafe) shield and the seams it stands on: contracts that a mutation breaks.
+
+Each contract test here failed on a mutation that left the rest of the suite green: checking
+the current plan instead of the requested one, observing the last frame instead of the
+forecast, a constant time-to-collision observation, and ``substeps`` running the robot off
+operator time.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import hrc_env  # noqa: F401  (registers the env)
+from hrc_env.config import EnvConfig
+from hrc_env.env import ChicoHRCEnv
+from hrc_env.errors import ConfigError
+from hrc_env.motion import Motion, load
+from hrc_env.planner import PlannerConfig
+from hrc_env.robot import Iiwa14
+from hrc_env.safety.failsafe import FailsafeShield, PathMemory
+from hrc_env.safety.layer import SafetyInput
+from hrc_env.safety.shield import ShieldConfig
+from hrc_env.skeleton import NUM_JOINTS, NUM_LIMBS
+from hrc_env.task import RobotProgram
+from hrc_env.workcell import DEFAULT_WORKCELL
+
+TIMES = 0.04 * np.arange(1, 26)
+FULL = np.ones(1, np.float32)
+
+
+def pose_at(point: np.ndarray) -> np.ndarray:
+    """``(15, 3)`` a standing operator pose whose right wrist is at ``point``."""
+    base = load("procedural:hammer:0").positions[0]
+    return base + (np.asarray(point) - base[11])
+
+
+def shield_and_program(**cfg):
+    robot = Iiwa14(DEFAULT_WORKCELL.robot_base_transform())
+    program = RobotProgram(robot=robot)
+    config = ShieldConfig(**cfg)
+    margins = np.zeros((len(TIMES), NUM_LIMBS))
+    return FailsafeShield(config, robot, TIMES, margins), program, robot
+
+
+def tool_point(robot, q) -> np.ndarray:
+    return robot.flange_pose(q)[:3, 3]
+
+
+# ---------------------------------------------------------------------------------- contracts
+def cluster(point) -> np.ndarray:
+    """``(25, 15, 3)`` a forecast of every joint at ``point``: limb capsules become spheres."""
+    return np.broadcast_to(np.asarray(point, dtype=float), (25, NUM_JOINTS, 3)).copy()
+
+
+def test_the_verified_shield_checks_the_requested_plan():
+    """Its nominal verdict is the clearance of "the request for one step, then brake", not of
+    the plan in force (here: slowed to 0.25)."""
+    shield, program, robot = shield_and_program()
+    program.advance(1.0, 20 * 50)
+    program.advance(0.25, 20 * 25)
+    tip = tool_point(robot, program.q)
+    ahead = tool_point(robot, program.preview([0.5], 1.0)[0])
+    forecast = cluster(tip + 0.8 * (ahead - tip) / np.linalg.norm(ahead - tip))
+    command = shield.decide(forecast, 1.0, program)
+    requested = shield.check(forecast, shield._go_then_brake(program, 1.0)[None]).clearance[0]
+    current = shield.check(forecast, program.preview(TIMES)[None]).clearance[0]
+    assert command.mode == "nominal" and command.speed_cap == 1.0
+    assert command.clearance == requested and requested != current
+
+
+def test_the_threshold_shield_checks_the_requested_plan():
+    """The resume contract: the plan checked is the agent's request, not the shield's current
+    slowdown or stop, so a stopped robot resumes exactly when its requested motion is clear."""
+    env = ChicoHRCEnv(motion="procedural:place-lp:101", safety="forecast",
+                      forecaster="oracle", shield=ShieldConfig(kind="threshold"))
+    env.reset(seed=0)
+    checked = []
+    preview = env.program.preview
+
+    def spy(times, speed_scale=None):
+        checked.append(speed_scale)
+        return preview(times, speed_scale)
+
+    env.program.preview = spy
+    for k in range(300):
+        action = np.array([0.2 if k % 2 else 1.0], np.float32)
+        checked.clear()
+        *_, info = env.step(action)
+        assert checked[0] == pytest.approx((action[0] + 1) / 2)  # the decision: the request
+        assert checked[1] is None  # the observation: the plan in force
+    assert env.safety.pipeline.shield.stats.interventions >= 1
+
+
+def oracle_env(motion, **kwargs):
+    return ChicoHRCEnv(motion=motion, safety="forecast", forecaster="oracle", **kwargs)
+
+
+def test_forecast_observation_is_the_next_frames_not_the_last_one():
+    motion = load("procedural:place-lp:101")
+    env = oracle_env(motion)
+    env.reset(seed=0)
+    rot, origin = env._base[:3, :3], env._base[:3, 3]
+    sl = env.observation_structure["forecast"]
+    for _ in range(30):
+        obs, *_ = env.step(FULL)
+    t = env._t
+    observed = obs[sl].reshape(25, NUM_JOINTS, 3)
+    truth = (motion.positions[t + 1:t + 26] - origin) @ rot
+    np.testing.assert_allclose(observed, truth, atol=1e-5)
+    assert not np.allclose(observed[0], (motion.positions[t] - origin) @ rot, atol=1e-3)
+
+
+def test_time_to_collision_observation_follows_the_forecast():
+    env = oracle_env("procedural:place-lp:101", shield=ShieldConfig(kind="threshold"))
+    env.reset(seed=0)
+    sl = env.observation_structure["time_to_collision"]
+    seen = []
+    for _ in range(400):
+        obs, *_, info = env.step(FULL)
+        ttc = float(obs[sl][0])
+        if info["forecast_alarm"]:
+            assert ttc == pytest.approx(info["time_to_collision_s"], abs=1e-6)
+            seen.append(ttc)
+        else:
+            assert ttc == -1.0
+    assert len(seen) > 5 and 0.0 < min(seen) < 1.0
+
+
+@pytest.mark.parametrize("substeps", [20, 40])
+def test_the_robot_runs_on_operator_time_at_any_substeps(substeps):
+    env = ChicoHRCEnv(motion="procedural:span_light:1", substeps=substeps)
+    env.reset(seed=0)
+    for _ in range(25):
+        env.step(FULL)
+    assert env.program.time == pytest.approx(25 * 0.04)
+    assert env.scene.data.time == pytest.approx(25 * 0.04)
+    assert env.scene.model.opt.timestep == pytest.approx(0.04 / substeps)
+
+
+def test_inconsistent_time_settings_fail_at_construction():
+    with pytest.raises(ConfigError, match="control_period"):
+        EnvConfig(substeps=40, planner=PlannerConfig(control_period=0.002))
+    with pytest.raises(ConfigError, match="whole number of physics timesteps"):
+        EnvConfig(frame_dt=0.041)
+    with pytest.raises(ConfigError, match="observes 10 frames"):
+        ChicoHRCEnv(safety="forecast", forecaster="zero_velocity", history=8)
+
+
+def test_forecasters_get_a_read_only_copy_of_the_history():
+    class Meddler:
+        def predict(self, past):
+            assert not past.flags.writeable
+            return np.repeat(np.array(past)[:, -1:], 25, axis=1)
+
+    motion = load("procedural:span_light:1")
+    before = motion.positions.copy()
+    env = ChicoHRCEnv(motion=motion, safety="forecast", forecaster=Meddler(),
+                      shield=ShieldConfig(kind="threshold"))
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(FULL)
+    np.testing.assert_array_equal(env.motion.positions, before)
+
+
+# ---------------------------------------------------------------------------- the shield
+def test_layer_interface_is_one_way():
+    inp = SafetyInput(np.zeros((10, NUM_JOINTS, 3)), np.zeros(7), np.zeros(7), 1.0)
+    assert inp.operator_now.shape == (NUM_JOINTS, 3)
+    with pytest.raises(AttributeError):
+        inp.requested = 0.5  # frozen
+
+
+def test_check_is_one_batched_call_and_matches_single_checks():
+    shield, program, robot = shield_and_program()
+    program.advance(1.0, 20 * 10)
+    forecast = np.repeat(pose_at(tool_point(robot, program.q) + [0, -0.4, 0])[None], 25, 0)
+    plans = np.stack([shield._go_then_brake(program, s) for s in (1.0, 0.5, 0.0)])
+    batched = shield.check(forecast, plans).clearance
+    single = [shield.check(forecast, p[None]).clearance[0] for p in plans]
+    np.testing.assert_allclose(batched, single, atol=1e-12)
+    assert batched[2] >= batched[0] - 1e-9  # braking now never ends closer than going on
+
+
+def test_go_then_brake_runs_one_step_at_the_speed_then_stops():
+    shield, program, _ = shield_and_program()
+    program.advance(1.0, 20 * 25)
+    plan = shield._go_then_brake(program, 0.5)
+    np.testing.assert_allclose(plan[0], program.branch().command(0.5).sample([0.04])[0])
+    assert np.allclose(plan[-1], plan[-2], atol=1e-9)  # at rest by the end of the horizon
+
+
+def test_path_memory_targets_lie_back_along_the_path():
+    mem = PathMemory(100)
+    mem.reset(np.zeros(7))
+    for k in range(1, 11):
+        mem.record(np.full(7, 0.01 * k))
+    targets, index = mem.targets((0.025, 0.05, 5.0))
+    np.testing.assert_allclose(targets[:, 0], [0.07, 0.05, 0.0])
+    mem.truncate(int(index[0]))
+    assert len(mem) == 8
+
+
+def episode(motion, steps, **kwargs):
+    env = ChicoHRCEnv(motion=motion, **kwargs)
+    env.reset(seed=0)
+    refs, modes, infos = [], [], []
+    advance = env.program.advance
+
+    def recording(speed, n):
+        ref = advance(speed, n)
+        refs.append(ref)
+        return ref
+
+    env.program.advance = recording
+    for _ in range(steps):
+        *_, info = env.step(FULL)
+        modes.append(info["safety_mode"])
+        infos.append(info)
+    return env, refs, modes, infos
+
+
+def test_verified_shield_keeps_the_planner_limits_through_slowdowns_stops_and_retreats():
+    env, refs, modes, infos = episode("procedural:place-lp:101", 500, safety="forecast",
+                                      forecaster="oracle")
+    assert {"stop", "retreat"} <= set(modes) or {"slow", "retreat"} <= set(modes)
+    cfg = env.program.planner.config
+    q = np.concatenate([r.q for r in refs])
+    dt = cfg.control_period
+    qd, qdd = np.diff(q, axis=0) / dt, np.diff(q, n=2, axis=0) / dt ** 2
+    jerk = np.diff(q, n=3, axis=0) / dt ** 3
+    assert np.all(np.abs(qd) <= cfg.nominal_velocity * 1.001 + 1e-6)
+    assert np.all(np.abs(qdd) <= np.asarray(cfg.stop_acceleration) * 1.01 + 1e-3)
+    assert np.all(np.abs(jerk) <= np.asarray(cfg.stop_jerk) * 1.05 + 1.0)
+    # It only slows or backs off relative to the request, and reports its decision.
+    for info in infos:
+        assert info["speed_scale"] <= info["speed_command"] + 1e-12
+        assert info["safety_mode"] in ("nominal", "slow", "stop", "retreat")
+        if info["safety_mode"] == "nominal":
+            assert info["safety_clearance_m"] > 0.0
+    assert infos[-1]["moving_collisions"] == 0
+
+
+def reach(body: np.ndarray, target: np.ndarray, frames: int) -> np.ndarray:
+    """``(frames, 15, 3)``: ``body`` stands still while its right wrist moves in a straight
+    line to ``target`` (the elbow halfway, 5 cm below the line)."""
+    out = np.repeat(body[None], frames, axis=0)
+    s = np.linspace(0.0, 1.0, frames)[:, None]
+    wrist = body[11] + s * (target - body[11])
+    out[:, 11] = wrist
+    out[:, 10] = 0.5 * (body[9] + wrist) - np.array([0.0, 0.0, 0.05])
+    return out
+
+
+def test_backing_off_clears_an_operator_who_reaches_for_the_parked_arm():
+    """The agent stops the robot as it lowers a part into the bay; then the operator's hand
+    moves slowly (10 cm/s) to where the stopped robot's tool is. The threshold shield stays put and is touched at
+    once; the verified shield backs off along the robot's path and is not."""
+    body = pose_at(np.array([0.3, -0.6, 1.0]))  # standing off the bench, out of the robot's way
+    probe = ChicoHRCEnv(motion="procedural:span_light:1")
+    probe.reset(seed=0)
+    run_steps = 0
+    while probe.program.phase.name != "place" or probe.program.planner.arrived:
+        probe.step(FULL)
+        run_steps += 1
+    run_steps += 10  # the robot is on its way down into the bay when the agent stops it
+
+    def run(kind, motion):
+        env = ChicoHRCEnv(motion=motion, safety="forecast", forecaster="oracle",
+                          shield=ShieldConfig(kind=kind))
+        env.reset(seed=0)
+        seps, modes, info = [], [], {}
+        for k in range(motion.num_frames - 11):
+            *_, info = env.step(FULL if k < run_steps else -FULL)
+            seps.append(info["min_separation_m"])
+            modes.append(info["safety_mode"])
+        return env, min(seps[run_steps:]), modes, info
+
+    still = Motion(np.repeat(body[None], run_steps + 20, axis=0),
+                   np.ones((run_steps + 20, NUM_JOINTS), bool), source="still")
+    env, *_ = run("threshold", still)
+    tool = env.robot.link_capsules(env.program.q)[-1].mean(axis=0)  # the parked tool
+    dist = np.linalg.norm(tool - body[11])
+    frames = int(dist / 0.1 * 25)
+    assert dist > 0.5
+    positions = np.concatenate([np.repeat(body[None], run_steps + 20, axis=0),
+                                reach(body, tool, frames),
+                                np.repeat(reach(body, tool, 2)[-1:], 40, axis=0)])
+    motion = Motion(positions, np.ones((len(positions), NUM_JOINTS), bool), source="reach-in")
+    _, held, _, _ = run("threshold", motion)
+    _, backed, modes, info = run("verified", motion)
+    assert held <= 0.0  # the stopped robot is touched
+    assert "retreat" in modes and backed > 0.0 and info["collisions"] == 0
