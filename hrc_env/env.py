@@ -40,9 +40,14 @@ class ChicoHRCEnv(gym.Env):
     operator (15 CHICO joints at 25 fps, shown as capsule limbs) is replayed beside it. The
     agent chooses how fast the robot runs its cycle; collisions (any limb capsule touching any
     robot capsule) trigger the iiwa's protective stop: the robot halts for 1 s before resuming.
-    With ``safety="forecast"`` a pose forecaster predicts the operator's next second, a
-    detector compares it with the robot's planned motion, and a shield slows or stops the
-    robot before a forecast collision. The shield can only slow the robot, never speed it up.
+    With ``safety="forecast"`` a pose forecaster predicts the operator's next second once per
+    step, and a shield decides the next step's motion from it: by default the verified
+    failsafe shield (:mod:`hrc_env.safety.failsafe`: the requested motion runs one more step
+    only if a jerk-limited brake from where it leads stays clear of the forecast operator,
+    inflated by calibrated margins; otherwise the fastest clear slowdown, a stop, or backing off
+    along the robot's path), or with ``ShieldConfig(kind="threshold")`` the paper's detector
+    threshold (slow or stop on a forecast within 13 cm). A shield can only slow the robot or
+    back it off, never speed it up.
 
     ## Action Space
     ``Box(-1, 1, (1,), float32)``.
@@ -68,8 +73,12 @@ class ChicoHRCEnv(gym.Env):
     | 18:468 | operator_history | last 10 operator frames x 15 joints x xyz, oldest first, in the robot base frame | m |
     | 468:469 | min_separation | current minimum human-robot capsule distance (negative: overlap) | m |
     | 469:1594 | forecast | (forecast only) next 25 frames x 15 joints x xyz, robot base frame | m |
-    | 1594:1595 | time_to_collision | (forecast only) forecast time to collision, -1 if none within 1 s | s |
-    | 1595:1596 | forecast_min_separation | (forecast only) minimum forecast separation over 1 s | m |
+    | 1594:1595 | time_to_collision | (forecast only) forecast time to collision against the plan in force, -1 if none within 1 s | s |
+    | 1595:1596 | forecast_min_separation | (forecast only) minimum forecast separation from the plan in force over 1 s | m |
+
+    The forecast is made after each step's physics from the history ending at the current
+    frame, so its first frame is the next operator frame; the same forecast drives the next
+    step's shield decision.
 
     ## Rewards
     ``reward = progress - time_penalty - cost_weight * cost``: progress pays ``reward_per_cycle``
@@ -109,7 +118,8 @@ class ChicoHRCEnv(gym.Env):
     | protective_stop | True while the protective stop holds the robot |
     | forecast_alarm, time_to_collision_s | (forecast) detector verdict, TTC (inf if none) |
     | safety_interventions, time_stopped_s | shield interventions so far; time spent stopped (s) |
-    | safety_mode | shield's mode this step: "nominal", "slow" or "stop" |
+    | safety_mode | shield's mode this step: "nominal", "slow", "stop" or "retreat" (backing off along the robot's path; verified shield) |
+    | safety_speed, safety_clearance_m, safety_margin_m | (forecast) the shield's speed scale (cap, or back-off speed), the verified clearance of the chosen plan (m; inf for the threshold shield), and the largest calibrated limb margin at the horizon's end (m) |
     | reward_progress, reward_time, reward_cost | the reward terms |
     | planner_status | "ok" or the ruckig error the planner fell back from |
     | invalid_action | True if the action was NaN |

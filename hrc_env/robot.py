@@ -23,6 +23,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
+import numba
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -130,10 +133,7 @@ def _local_transform_map(base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ``c y - s x`` (x, y the fixed part's first two columns); the base transform is folded into
     link 1.
     """
-    fixed = np.tile(np.eye(4), (NUM_JOINTS, 1, 1))
-    fixed[:, :3, :3] = [_quat_to_matrix(q) for q in _LINK_QUAT]
-    fixed[:, :3, 3] = _LINK_POS
-    fixed[0] = base @ fixed[0]
+    fixed = _fixed_transforms(base)
     const = fixed.copy()
     const[:, :, :2] = 0.0
     cos_part = np.zeros_like(fixed)
@@ -146,6 +146,54 @@ def _local_transform_map(base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         NUM_JOINTS, 16
     )
     return linear.reshape(2 * NUM_JOINTS, -1), const.reshape(-1)
+
+
+def _fixed_transforms(base: np.ndarray) -> np.ndarray:
+    """``(7, 4, 4)`` fixed placement of links 1..7 in their parents, base folded into link 1."""
+    fixed = np.tile(np.eye(4), (NUM_JOINTS, 1, 1))
+    fixed[:, :3, :3] = [_quat_to_matrix(q) for q in _LINK_QUAT]
+    fixed[:, :3, 3] = _LINK_POS
+    fixed[0] = base @ fixed[0]
+    return fixed
+
+
+@numba.njit(cache=True, nogil=True)
+def _capsules_kernel(q, base, fixed, cap_frame, cap_points, out):  # pragma: no cover
+    # Compiled forward kinematics and capsule end points, one configuration at a time: the
+    # shield checks a few hundred configurations per step, where numpy's per-call overhead and
+    # small BLAS products dominate. frames[f] is the 3 x 4 world pose of LINK_NAMES[f].
+    frames = np.empty((NUM_JOINTS + 1, 3, 4))
+    for r in range(3):
+        for col in range(4):
+            frames[0, r, col] = base[r, col]
+    local = np.empty((3, 4))
+    for m in range(q.shape[0]):
+        for i in range(NUM_JOINTS):
+            c, s = math.cos(q[m, i]), math.sin(q[m, i])
+            for r in range(3):  # fixed_i @ Rz(q_i): the first two columns turn
+                local[r, 0] = c * fixed[i, r, 0] + s * fixed[i, r, 1]
+                local[r, 1] = c * fixed[i, r, 1] - s * fixed[i, r, 0]
+                local[r, 2] = fixed[i, r, 2]
+                local[r, 3] = fixed[i, r, 3]
+            if i == 0:  # the base is folded into link 1's fixed part
+                for r in range(3):
+                    for col in range(4):
+                        frames[1, r, col] = local[r, col]
+                continue
+            for r in range(3):
+                for col in range(4):
+                    v = frames[i, r, 0] * local[0, col] + frames[i, r, 1] * local[1, col] + \
+                        frames[i, r, 2] * local[2, col]
+                    if col == 3:
+                        v += frames[i, r, 3]
+                    frames[i + 1, r, col] = v
+        for k in range(cap_frame.shape[0]):
+            f = cap_frame[k]
+            for e in range(2):
+                for r in range(3):
+                    out[m, k, e, r] = frames[f, r, 0] * cap_points[k, e, 0] + \
+                        frames[f, r, 1] * cap_points[k, e, 1] + \
+                        frames[f, r, 2] * cap_points[k, e, 2] + frames[f, r, 3]
 
 
 def _capsule_map(capsules) -> np.ndarray:
@@ -260,6 +308,9 @@ class Iiwa14:
         self.capsule_radii: np.ndarray = np.array([c.radius for c in self.capsules])
         self.capsule_radii.setflags(write=False)
         self._capsule_map = _capsule_map(self.capsules)
+        self._fixed = _fixed_transforms(base)
+        self._cap_frame = np.array([c.frame for c in self.capsules], dtype=np.intp)
+        self._cap_points = np.array([(c.a, c.b) for c in self.capsules], dtype=np.float64)
 
     # ------------------------------------------------------------------ geometry tables
     def _capsule_specs(self) -> tuple[CapsuleSpec, ...]:
@@ -329,9 +380,17 @@ class Iiwa14:
         Returns:
             ``(..., K, 2, 3)`` metres; radii in :attr:`capsule_radii`, names in
             :attr:`capsule_names`.
+
+        Without ``frames`` one compiled loop (numba) computes kinematics and end points; with
+        them, one linear map of the frames (the same points to rounding, tested).
         """
         if frames is None:
-            frames = self.forward_kinematics(q)
+            q = self._as_q(q)
+            flat = np.ascontiguousarray(q.reshape(-1, NUM_JOINTS))
+            out = np.empty((flat.shape[0], self.num_capsules, 2, 3))
+            _capsules_kernel(flat, self.base_transform, self._fixed, self._cap_frame,
+                             self._cap_points, out)
+            return out.reshape(*q.shape[:-1], self.num_capsules, 2, 3)
         batch = frames.shape[:-3]
         # World end points are linear in the frames' entries: one matrix product for all.
         flat = frames.reshape(-1, (NUM_JOINTS + 1) * 16) @ self._capsule_map

@@ -200,3 +200,14 @@ def test_bad_inputs_raise_clear_errors():
         robot.inverse_kinematics(np.array([0.0, 0.0, 1.2]), np.ones((3, 3)))
     with pytest.raises(ConfigError, match="q_init"):
         robot.inverse_kinematics(np.array([0.0, 0.0, 1.2]), None, np.zeros(3))
+
+
+def test_compiled_capsules_match_the_linear_map_of_the_frames():
+    robot = Iiwa14(Workcell().robot_base_transform())
+    rng = np.random.default_rng(3)
+    q = rng.uniform(JOINT_RANGE[:, 0], JOINT_RANGE[:, 1], size=(4, 6, 7))
+    fast = robot.link_capsules(q)
+    reference = robot.link_capsules(q, frames=robot.forward_kinematics(q))
+    assert fast.shape == (4, 6, robot.num_capsules, 2, 3)
+    np.testing.assert_allclose(fast, reference, atol=1e-12)
+    np.testing.assert_allclose(robot.link_capsules(q[0, 0]), reference[0, 0], atol=1e-12)

@@ -33,6 +33,8 @@ from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, limb_axes
 
 #: Joint moves (rad, largest joint) smaller than this do not extend the path memory.
 _PATH_STEP = 1e-3
+#: A plan moving less than this between forecast frames (rad, largest joint) is at rest.
+_REST = 1e-6
 
 
 @dataclass(frozen=True)
@@ -95,10 +97,14 @@ class FailsafeShield:
         config: a :class:`~hrc_env.safety.shield.ShieldConfig` (its failsafe fields).
         robot: the kinematic model (``link_capsules``, ``capsule_radii``, ``capsule_names``).
         times: ``(H,)`` look-ahead of the forecast frames, s (frame k at ``times[k]``).
-        margins: ``(H, 17)`` calibrated margin of each limb at each look-ahead, m.
+        margins: ``(H, 17)`` calibrated margin of each limb at each look-ahead, m (at
+            ``config.alpha``), for the frames in which a candidate plan still moves.
+        parked_margins: the same at ``config.parked_alpha``, for the frames after a candidate
+            plan has come to rest (default: ``margins``).
     """
 
-    def __init__(self, config, robot, times: np.ndarray, margins: np.ndarray) -> None:
+    def __init__(self, config, robot, times: np.ndarray, margins: np.ndarray,
+                 parked_margins: np.ndarray | None = None) -> None:
         self.config = config
         self.robot = robot
         self.times = np.asarray(times, dtype=float)
@@ -109,16 +115,22 @@ class FailsafeShield:
         self._links = np.flatnonzero(keep)
         self.link_radii = np.asarray(robot.capsule_radii, dtype=np.float64)[keep]
         self.link_names = tuple(n for n, k in zip(robot.capsule_names, keep) if k)
-        margins = np.asarray(margins, dtype=np.float64)
-        if margins.shape != (len(self.times), len(LIMB_NAMES)) or not np.all(np.isfinite(margins)) \
-                or np.any(margins < 0):
-            raise ValueError(f"margins must be finite, >= 0 and of shape ({len(self.times)}, "
-                             f"{len(LIMB_NAMES)}), got {margins.shape}")
-        self.margins = margins
-        # Inflated limb radii per look-ahead frame: the capsules the robot must stay clear of.
-        self._limb_radii = LIMB_RADII[None, :] + margins + float(config.clearance)
+        self.margins = self._checked(margins)
+        parked = self.margins if parked_margins is None else self._checked(parked_margins)
+        # Inflated limb radii per look-ahead frame, while moving and once at rest: the capsules
+        # a candidate plan must stay clear of.
+        base = LIMB_RADII[None, :] + float(config.clearance)
+        self._limb_radii = np.stack([base + self.margins, base + parked])
         self.path = PathMemory(config.path_memory)
         self.reset(None)
+
+    def _checked(self, margins) -> np.ndarray:
+        margins = np.asarray(margins, dtype=np.float64)
+        if margins.shape != (len(self.times), len(LIMB_NAMES)) or \
+                not np.all(np.isfinite(margins)) or np.any(margins < 0):
+            raise ValueError(f"margins must be finite, >= 0 and of shape ({len(self.times)}, "
+                             f"{len(LIMB_NAMES)}), got {margins.shape}")
+        return margins
 
     def reset(self, q0) -> None:
         self.path.reset(q0)
@@ -133,7 +145,12 @@ class FailsafeShield:
         n, h = plans.shape[:2]
         caps = self.robot.link_capsules(plans.reshape(n * h, 7))[:, self._links]
         limbs = np.broadcast_to(limb_axes(forecast), (n,) + (h, 2 * len(LIMB_NAMES), 3))
-        radii = np.broadcast_to(self._limb_radii, (n, h, len(LIMB_NAMES)))
+        # A frame is "at rest" when the plan no longer moves from it to the horizon's end.
+        step = np.abs(np.diff(plans, axis=1)).max(axis=2) > _REST
+        moving = np.concatenate([np.flip(np.cumsum(np.flip(step, 1), 1), 1) > 0,
+                                 step[:, -1:]], axis=1)
+        radii = self._limb_radii[np.where(moving, 0, 1)[..., None], np.arange(h)[:, None],
+                                 np.arange(len(LIMB_NAMES))]
         dist, pair = closest_capsule_pairs(limbs.reshape(n * h, -1, 3),
                                            radii.reshape(n * h, -1),
                                            capsule_axes(caps), self.link_radii)

@@ -262,27 +262,31 @@ def make_forecaster(name_or_model, horizon: int = 25):
 
 
 def shield_margins(shield_cfg: ShieldConfig, forecaster_spec, horizon: int,
-                   dt: float) -> np.ndarray:
-    """``(horizon, 17)`` limb margins (m) of the verified shield: from ``shield_cfg.calibration``
-    or the forecaster's shipped calibration at ``shield_cfg.alpha``; zero for the oracle (its
-    forecast is the truth); otherwise the documented default margin, with a warning."""
+                   dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(horizon, 17)`` limb margins (m) of the verified shield at ``alpha`` and at
+    ``parked_alpha``: from ``shield_cfg.calibration`` or the forecaster's shipped calibration;
+    zero for the oracle (its forecast is the truth); otherwise the documented default margin
+    (for both), with a warning."""
     from forecaster import calibration as cal
 
+    alphas = (shield_cfg.alpha, shield_cfg.parked_alpha)
     if shield_cfg.calibration is not None:
-        return cal.load(shield_cfg.calibration, horizon=horizon, dt=dt).limb_margins(
-            shield_cfg.alpha)
+        found = cal.load(shield_cfg.calibration, horizon=horizon, dt=dt)
+        return tuple(found.limb_margins(a) for a in alphas)
     if forecaster_spec == "oracle":
-        return np.zeros((horizon, len(cal.limb_joint_dependence())))
+        zero = np.zeros((horizon, len(cal.limb_joint_dependence())))
+        return zero, zero
     found = cal.calibration_for(forecaster_spec, horizon=horizon, dt=dt) \
         if isinstance(forecaster_spec, str) else None
     if found is not None:
-        return found.limb_margins(shield_cfg.alpha)
+        return tuple(found.limb_margins(a) for a in alphas)
     name = forecaster_spec if isinstance(forecaster_spec, str) else type(forecaster_spec).__name__
     warnings.warn(f"forecaster {name!r} has no calibration file: the verified shield uses the "
                   f"default margin ({cal.DEFAULT_MARGIN_M} m per {cal.DEFAULT_MARGIN_AT_S} s of "
                   "look-ahead); run `chico-hrc forecaster calibrate` and pass "
                   "ShieldConfig(calibration=...)", stacklevel=3)
-    return cal.default_limb_margins(horizon, dt)
+    default = cal.default_limb_margins(horizon, dt)
+    return default, default
 
 
 def make_safety_layer(cfg, robot, program):
@@ -313,6 +317,6 @@ def make_safety_layer(cfg, robot, program):
     if shield_cfg.kind == "verified":
         from hrc_env.safety.failsafe import FailsafeShield
 
-        margins = shield_margins(shield_cfg, cfg.forecaster, cfg.horizon, cfg.frame_dt)
-        failsafe = FailsafeShield(shield_cfg, robot, det_cfg.times, margins)
+        margins, parked = shield_margins(shield_cfg, cfg.forecaster, cfg.horizon, cfg.frame_dt)
+        failsafe = FailsafeShield(shield_cfg, robot, det_cfg.times, margins, parked)
     return ForecastSafety(forecaster, detector, shield, program, failsafe)

@@ -57,6 +57,11 @@ class ShieldConfig:
     """Verified: miscoverage of the calibrated forecast margins (the limb radius that covers
     the true pose with probability 1 - alpha per look-ahead frame); the knob of its curve. Must
     be one of the levels in the forecaster's calibration file."""
+    parked_alpha: float = 0.5
+    """Verified: miscoverage of the margins for the look-ahead frames after a candidate plan
+    has come to rest (>= alpha; 0.5: the median error). ISO/TS 15066 permits contact with a
+    stopped robot, so these frames need not be covered at 1 - alpha; a stop that the likely
+    forecast reaches still makes the shield back off."""
     clearance: float = 0.02
     """Verified: separation kept beyond the inflated limbs, m (covers the 40 ms between checked
     frames, at most 1 cm of robot motion at nominal speed, and servo error)."""
@@ -90,6 +95,10 @@ class ShieldConfig:
             raise ConfigError(f"unknown shield kind {self.kind!r}; valid: {choices(SHIELD_KINDS)}")
         if not (isinstance(self.alpha, (int, float)) and 0.0 < self.alpha < 1.0):
             raise ConfigError(f"ShieldConfig.alpha must be in (0, 1), got {self.alpha!r}")
+        if not (isinstance(self.parked_alpha, (int, float))
+                and self.alpha <= self.parked_alpha < 1.0):
+            raise ConfigError(f"ShieldConfig.parked_alpha must be in [alpha, 1), got "
+                              f"{self.parked_alpha!r} (alpha {self.alpha!r})")
         if not (isinstance(self.clearance, (int, float)) and np.isfinite(self.clearance)
                 and self.clearance >= 0):
             raise ConfigError(f"ShieldConfig.clearance must be a finite distance >= 0 m, got "
