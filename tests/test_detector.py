@@ -194,3 +194,19 @@ def test_margin_rate_alarms_for_far_frames_only():
     grown = ForecastCollisionDetector(config, robot=SphereOnALine(0.05)).detect(forecast, plan_q)
     assert grown.alarm
     assert grown.time_to_collision == pytest.approx(0.52)    # frame 13 of 25: the first > 0.5 s
+
+
+def test_batched_plans_give_the_single_detections():
+    robot = Iiwa14()
+    detector = ForecastCollisionDetector(DetectorConfig(), robot=robot)
+    rng = np.random.default_rng(5)
+    forecast = np.repeat(t_pose()[None], 25, axis=0) + np.array([0.6, 0.2, 0.0])
+    plans = np.cumsum(rng.normal(0, 0.02, (4, 25, 7)), axis=1)
+    per_frame, alarms = detector.detect_batch(forecast, plans)
+    for i, plan in enumerate(plans):
+        single = detector.detect(forecast, plan)
+        np.testing.assert_allclose(per_frame[i], single.per_frame, atol=1e-9)
+        assert alarms[i] == single.alarm
+    assert detector.config.alarms(per_frame).tolist() == alarms.tolist()
+    with pytest.raises(ConfigError, match=r"\(N, 25, 7\)"):
+        detector.detect_batch(forecast, plans[0])

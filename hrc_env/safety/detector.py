@@ -78,6 +78,11 @@ class DetectorConfig:
         """``(horizon,)`` alarm distance of each forecast frame, m."""
         return self.threshold + self.margin_rate * self.times
 
+    def alarms(self, per_frame: np.ndarray) -> np.ndarray:
+        """The alarm rule, once for the env and the evaluation: ``(..., horizon)`` forecast
+        separations (m) -> ``(...)`` bool, True where any frame is below its threshold."""
+        return (np.asarray(per_frame) < self.thresholds).any(axis=-1)
+
 
 @dataclass(frozen=True)
 class Detection:
@@ -203,6 +208,25 @@ class ForecastCollisionDetector:
                               f"rad (the plan at DetectorConfig.times), got shape {q.shape}")
         capsules = self.robot.link_capsules(q)
         return self.detect_capsules(forecast, capsules, self.link_radii, self.link_names)
+
+    def detect_batch(self, forecast: np.ndarray, plans_q: np.ndarray) -> tuple[np.ndarray,
+                                                                                np.ndarray]:
+        """Check one forecast ``(H, 15, 3)`` against N candidate plans ``(N, H, 7)`` at once
+        (one kinematics and one distance call): ``(N, H)`` per-frame separations (m) and
+        ``(N,)`` alarms."""
+        horizon = self.config.horizon
+        q = np.asarray(plans_q, dtype=np.float64)
+        if q.ndim != 3 or q.shape[1:] != (horizon, 7) or not np.isfinite(q).all():
+            raise ConfigError(f"plans_q must be a finite (N, {horizon}, 7) array of joint angles "
+                              f"in rad, got shape {q.shape}")
+        fc = validate_forecast(forecast, horizon)
+        n = q.shape[0]
+        caps = self.robot.link_capsules(q.reshape(n * horizon, 7))
+        limbs = np.broadcast_to(limb_axes(fc), (n,) + limb_axes(fc).shape)
+        per_frame, _ = closest_capsule_pairs(limbs.reshape(n * horizon, -1, 3), LIMB_RADII,
+                                             capsule_axes(caps), self.link_radii)
+        per_frame = per_frame.reshape(n, horizon)
+        return per_frame, self.config.alarms(per_frame)
 
     def detect_chain(self, forecast: np.ndarray, robot_points: np.ndarray) -> Detection:
         """Check against CHICO's recorded robot chain ``(H, 9, 3)`` m as 8 cm capsules."""

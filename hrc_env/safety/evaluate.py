@@ -115,12 +115,18 @@ class CollisionEvalConfig:
         return self.observed + self.horizon
 
     @property
-    def frame_thresholds(self) -> np.ndarray:
-        """``(horizon,)`` alarm distance of each forecast frame (25 fps), m: the detector's."""
+    def detector_config(self):
+        """The env detector's config with this evaluation's threshold, margin and horizon
+        (25 fps): its alarm rule is the one scored."""
         from hrc_env.safety.detector import DetectorConfig
 
         return DetectorConfig(threshold=self.threshold, margin_rate=self.margin_rate,
-                              horizon=self.horizon, dt=1.0 / 25.0).thresholds
+                              horizon=self.horizon, dt=1.0 / 25.0)
+
+    @property
+    def frame_thresholds(self) -> np.ndarray:
+        """``(horizon,)`` alarm distance of each forecast frame (25 fps), m: the detector's."""
+        return self.detector_config.thresholds
 
 
 @dataclass(frozen=True)
@@ -356,7 +362,7 @@ def score_forecaster(name: str, model, windows: Sequence[Windows],
     """Rows for one forecaster: one per source and the pooled ``"all"``."""
     by_source: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     latency: dict[str, float] = {}
-    thresholds = config.frame_thresholds
+    rule = config.detector_config
     for w in windows:
         if model is None:
             forecast = w.future
@@ -364,7 +370,7 @@ def score_forecaster(name: str, model, windows: Sequence[Windows],
             forecast = _forecast(model, w.past, config.horizon, config.batch)
         sep = window_separation(forecast, w.robot, w.radii, w.limb_mask, config.batch,
                                 per_frame=True)
-        alarm = (sep < thresholds).any(axis=1)
+        alarm = rule.alarms(sep)
         by_source.setdefault(w.source, []).append((w.labels, alarm))
         if w.source not in latency:
             latency[w.source] = _latency_ms(model, w.past, config.timing_repeats)
