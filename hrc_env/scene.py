@@ -32,6 +32,7 @@ import mujoco
 import numpy as np
 
 from hrc_env.errors import ConfigError, MotionError, choices
+from hrc_env.gl import ensure_gl_backend
 from hrc_env.robot import (
     HOME_Q,
     JOINT_NAMES,
@@ -209,13 +210,19 @@ class Scene:
                     " or use meshes='primitives'"
                 )
         self.uses_meshes = mesh_dir is not None
-        self.spec = self._build_spec(mesh_dir)
-        self.model = self.spec.compile()
+        # The spec is not kept: an MjSpec does not pickle, and the compiled model is all the
+        # scene needs (so a Scene, and an env, can be pickled and deep-copied).
+        self.model = self._build_spec(mesh_dir).compile()
         self.data = mujoco.MjData(self.model)
         self._bind_names()
         self._tune_servos()
         self._renderer: mujoco.Renderer | None = None
         self.reset()
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_renderer"] = None  # a GL context does not pickle; the copy makes its own
+        return state
 
     # ------------------------------------------------------------------ building
     def _build_spec(self, mesh_dir: Path | None) -> mujoco.MjSpec:
@@ -565,6 +572,7 @@ class Scene:
             current = self._renderer
             if current is None or (current.height, current.width) != (height, width):
                 self.close()
+                ensure_gl_backend()  # headless without MUJOCO_GL: EGL, else OSMesa
                 self._renderer = mujoco.Renderer(self.model, height, width)
             renderer = self._renderer
         self.update_kinematics()
