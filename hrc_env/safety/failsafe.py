@@ -203,8 +203,9 @@ class FailsafeShield:
             if clear[i]:
                 return self._command("slow", speeds[i], float(verdict.clearance[i]), margin,
                                      verdict, i)
-        if clear[ns]:
-            return self._command("stop", 0.0, float(verdict.clearance[ns]), margin, verdict, ns)
+        if clear[ns]:  # braking now is clear: a stop, or just the request when it is one
+            mode = "stop" if requested > 0.0 else "nominal"
+            return self._command(mode, 0.0, float(verdict.clearance[ns]), margin, verdict, ns)
         fallback = np.flatnonzero(clear[ns + 1:])
         if fallback.size:
             i = ns + 1 + int(fallback[0])  # the nearest clear back-off
