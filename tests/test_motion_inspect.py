@@ -14,39 +14,33 @@ from hrc_env.motion import Motion
 from hrc_env.motion.inspect import inspect_motion, inspect_path
 from hrc_env.skeleton import EDGES, JOINT_INDEX
 
-# A rigid T-pose-ish skeleton (m); only its bone lengths matter here.
-_POSE = np.array([
-    [0, 0, 1.0], [0.1, 0, 1.0], [0.1, 0, 0.55], [0.1, 0, 0.1], [-0.1, 0, 1.0], [-0.1, 0, 0.55],
-    [-0.1, 0, 0.1], [0, 0.1, 1.65], [0, 0, 1.5], [0.18, 0, 1.45], [0.45, 0, 1.45],
-    [0.7, 0, 1.45], [-0.18, 0, 1.45], [-0.45, 0, 1.45], [-0.7, 0, 1.45],
-])
 
-
-def _walking(num_frames: int = 50, speed: float = 1.0) -> Motion:
-    """The rigid skeleton translating along +y at ``speed`` m/s, 25 fps."""
+def _walking(pose: np.ndarray, num_frames: int = 50, speed: float = 1.0) -> Motion:
+    """The rigid skeleton ``pose`` (the T-pose of conftest) translating along +y at ``speed``
+    m/s, 25 fps."""
     t = np.arange(num_frames) / 25.0
-    pos = _POSE[None] + (speed * t)[:, None, None] * np.array([0.0, 1.0, 0.0])
+    pos = pose[None] + (speed * t)[:, None, None] * np.array([0.0, 1.0, 0.0])
     return Motion(pos, np.ones((num_frames, 15), dtype=bool), 25.0, "test:walk")
 
 
-def test_inspect_motion_known_answers():
-    report = inspect_motion(_walking(50, 1.0))
+def test_inspect_motion_known_answers(t_pose):
+    report = inspect_motion(_walking(t_pose, 50, 1.0))
     assert report.frames == 50 and report.duration == pytest.approx(2.0) and report.fps == 25
     assert all(c == 1.0 for c in report.joint_coverage.values())
     assert len(report.bones) == len(EDGES)
     thigh = next(b for b in report.bones if b.name == "r_hip-r_knee")
-    assert thigh.mean == pytest.approx(0.45) and thigh.std == pytest.approx(0.0, abs=1e-12)
+    assert thigh.mean == pytest.approx(0.42) and thigh.std == pytest.approx(0.0, abs=1e-12)
     assert report.max_bone_relative_std == pytest.approx(0.0, abs=1e-9)
     w = report.wrist_speed
     assert (w.p50, w.p99, w.max) == pytest.approx((1.0, 1.0, 1.0)) and w.samples == 2 * 49
-    # the wrists pass the robot base (0.38, 0, 0.85) at 0.6 m height difference and 0.32 m in x
+    # the wrists pass the robot base (0.38, 0, 0.85) at 0.55 m height difference and 0.42 m in x
     reach = report.wrist_to_robot_base
-    assert reach.min == pytest.approx(np.hypot(0.32, 0.6), abs=0.02)
+    assert reach.min == pytest.approx(np.hypot(0.42, 0.55), abs=0.02)
     assert reach.min <= reach.p5 <= reach.p50
 
 
-def test_inspect_motion_respects_the_valid_mask():
-    m = _walking(20)
+def test_inspect_motion_respects_the_valid_mask(t_pose):
+    m = _walking(t_pose, 20)
     pos = m.positions.copy()
     pos[10, JOINT_INDEX["r_wrist"]] += (0.0, 0.0, 0.5)   # a glitch ...
     valid = m.valid.copy()
@@ -65,9 +59,9 @@ def test_inspect_motion_respects_the_valid_mask():
     assert loud.wrist_speed.max > 10 and loud.max_bone_relative_std > 0.1
 
 
-def _chico_file(path, frames=30):
+def _chico_file(pose, path, frames=30):
     rng = np.random.default_rng(0)
-    human = (_POSE + rng.normal(scale=1e-3, size=(frames, 15, 3))) * 1000
+    human = (pose + rng.normal(scale=1e-3, size=(frames, 15, 3))) * 1000
     robot = np.linspace([0, 0, 0], [0, 0, 900.0], 9)[None].repeat(frames, 0)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(pickle.dumps([[h.tolist(), r.tolist()] for h, r in zip(human, robot,
@@ -75,9 +69,9 @@ def _chico_file(path, frames=30):
 
 
 @pytest.fixture
-def folder(tmp_path):
-    _chico_file(tmp_path / "S02" / "hammer.pkl")
-    _chico_file(tmp_path / "S03" / "lift.pkl", 20)
+def folder(tmp_path, t_pose):
+    _chico_file(t_pose, tmp_path / "S02" / "hammer.pkl")
+    _chico_file(t_pose, tmp_path / "S03" / "lift.pkl", 20)
     (tmp_path / "S03" / "polish.pkl").write_bytes(b"\x80\x04broken")
     return tmp_path
 
@@ -99,7 +93,7 @@ def test_cli_text_json_and_exit_codes(folder, capsys):
     assert main(["data", "inspect", str(folder / "S02" / "hammer.pkl")]) == 0
     out = capsys.readouterr().out
     assert "frames 30, 1.20 s at 25 fps" in out and "wrist speed m/s p50" in out
-    assert "r_hip-r_knee 0.450/" in out and "1 motions, 1.2 s, 0 errors" in out
+    assert "r_hip-r_knee 0.420/" in out and "1 motions, 1.2 s, 0 errors" in out
     assert main(["data", "inspect", str(folder), "--json"]) == 1
     data = json.loads(capsys.readouterr().out)
     assert data["ok"] is False and data["motions"] == 2 and len(data["errors"]) == 1
@@ -126,21 +120,21 @@ def test_cli_on_real_clips(shared_motion, capsys):
     assert "r_knee" in report["synthetic_joints"]
 
 
-def test_plausible_bodies_have_no_problems():
-    report = inspect_motion(_walking(50, 1.0))
+def test_plausible_bodies_have_no_problems(t_pose):
+    report = inspect_motion(_walking(t_pose, 50, 1.0))
     assert report.problems == ()
-    # the widest pair: right wrist to left ankle
-    assert report.body_extent == pytest.approx(np.linalg.norm(_POSE[11] - _POSE[6]), rel=1e-9)
+    # the widest pair: the two wrists of the T-pose
+    assert report.body_extent == pytest.approx(np.linalg.norm(t_pose[11] - t_pose[14]), rel=1e-9)
     assert report.max_sustained_speed == pytest.approx(1.0)
     # a one-frame tracking jump that returns is not a sustained speed
-    pos = _walking(50, 1.0).positions.copy()
+    pos = _walking(t_pose, 50, 1.0).positions.copy()
     pos[20, JOINT_INDEX["r_wrist"]] += (0.0, 0.0, 0.6)
     jumpy = inspect_motion(Motion(pos, np.ones((50, 15), bool), 25.0, "test:jump"))
     assert jumpy.wrist_speed.max > 14 and jumpy.problems == ()
 
 
-def test_coordinates_scaled_by_a_million_are_an_error():
-    m = _walking(50, 1.0)
+def test_coordinates_scaled_by_a_million_are_an_error(t_pose):
+    m = _walking(t_pose, 50, 1.0)
     report = inspect_motion(Motion(m.positions * 1e6, m.valid, 25.0, "test:km"))
     text = " | ".join(report.problems)
     assert "bones longer than 0.7 m" in text and "body extent" in text and "m/s" in text
@@ -149,21 +143,21 @@ def test_coordinates_scaled_by_a_million_are_an_error():
     assert any("body extent" in p for p in tiny.problems)
 
 
-def test_too_fast_and_too_short_clips_are_errors():
+def test_too_fast_and_too_short_clips_are_errors(t_pose):
     from hrc_env.config import EnvConfig
 
-    fast = inspect_motion(_walking(50, 15.0))
+    fast = inspect_motion(_walking(t_pose, 50, 15.0))
     assert len(fast.problems) == 1 and "15 m/s" in fast.problems[0]
     need = EnvConfig().min_motion_frames
-    short = inspect_motion(_walking(5))
+    short = inspect_motion(_walking(t_pose, 5))
     assert short.problems == (f"5 frames at 25 fps; the env needs at least {need}",)
-    assert inspect_motion(_walking(need)).problems == ()
-    assert inspect_motion(_walking(need - 1)).problems != ()
+    assert inspect_motion(_walking(t_pose, need)).problems == ()
+    assert inspect_motion(_walking(t_pose, need - 1)).problems != ()
 
 
-def test_cli_counts_implausible_clips_as_errors(tmp_path, capsys):
-    _chico_file(tmp_path / "ok" / "hammer.pkl")
-    _chico_file(tmp_path / "short" / "hammer.pkl", frames=5)
+def test_cli_counts_implausible_clips_as_errors(tmp_path, capsys, t_pose):
+    _chico_file(t_pose, tmp_path / "ok" / "hammer.pkl")
+    _chico_file(t_pose, tmp_path / "short" / "hammer.pkl", frames=5)
     assert main(["data", "inspect", str(tmp_path / "ok")]) == 0
     capsys.readouterr()
     assert main(["data", "inspect", str(tmp_path / "short")]) == 1
@@ -176,9 +170,9 @@ def test_cli_counts_implausible_clips_as_errors(tmp_path, capsys):
     assert [bool(r["problems"]) for r in data["reports"]] == [False, True]
 
 
-def test_cli_flags_a_scaled_chico_file(tmp_path, capsys):
+def test_cli_flags_a_scaled_chico_file(tmp_path, capsys, t_pose):
     path = tmp_path / "S02" / "hammer.pkl"
-    _chico_file(path)
+    _chico_file(t_pose, path)
     frames = pickle.loads(path.read_bytes())
     scaled = [[(np.asarray(h) * 1e6).tolist(), r] for h, r in frames]
     path.write_bytes(pickle.dumps(scaled))
