@@ -116,7 +116,7 @@ class ChicoHRCEnv(gym.Env):
     | min_separation_m | exact minimum limb x link capsule distance (m) |
     | collision | True if in contact this step |
     | collisions | collision events so far: contact onsets more than ``protective_stop_s`` after the previous contact |
-    | moving_collisions | the collisions at which the robot was moving (joint speed > 0.01 rad/s); ISO/TS 15066 SSM permits contact only with a stopped robot |
+    | moving_collisions | the collisions at which the touching robot part was moving (a joint between the base and that link faster than 0.01 rad/s; the fixed base never counts); ISO/TS 15066 SSM permits contact only with a stopped robot |
     | closest_limb, closest_link | names of the closest limb and robot capsule |
     | cycles_completed | pick-and-place cycles done |
     | speed_command, speed_scale | agent's speed command and the speed executed after safety |
@@ -341,6 +341,14 @@ class ChicoHRCEnv(gym.Env):
         counts and the moving-only cost)."""
         return bool(np.max(np.abs(self.scene.robot_qd)) > _MOVING_SPEED)
 
+    def _contact_moving(self) -> bool:
+        """Whether the robot capsule of the closest (touching) pair moves: some joint between the
+        base and that capsule's link turns faster than ``_MOVING_SPEED``. The base capsule never
+        moves, so an operator leaning on the base while the arm moves elsewhere is contact with
+        a stopped robot part, not a collision the robot's motion causes."""
+        frame = self.robot.capsules[int(self._separation.index_b)].frame
+        return frame > 0 and bool(np.max(np.abs(self.scene.robot_qd[:frame])) > _MOVING_SPEED)
+
     def _register_contact(self) -> bool:
         """Contact bookkeeping after the robot moved: protective stop, collision events, time
         stopped. Returns whether limb and robot capsules touch now."""
@@ -351,8 +359,9 @@ class ChicoHRCEnv(gym.Env):
             # hold of an earlier one (a limb resting on the stopped arm) are the same event.
             if self._time_since_contact > cfg.protective_stop_s:
                 self._collisions += 1
-                # ISO/TS 15066 SSM allows contact only with a stopped robot: count the others.
-                if self._robot_moving():
+                # ISO/TS 15066 SSM allows contact only with a stopped robot: count the contacts
+                # with a moving robot part.
+                if self._contact_moving():
                     self._moving_collisions += 1
             self._time_since_contact = 0.0
             self.program.protective_stop(cfg.protective_stop_s)

@@ -291,3 +291,30 @@ def test_backing_off_clears_an_operator_who_reaches_for_the_parked_arm():
     _, backed, modes, info = run("verified", motion)
     assert held <= 0.0  # the stopped robot is touched
     assert "retreat" in modes and backed > 0.0 and info["collisions"] == 0
+
+
+def test_touching_the_fixed_base_is_not_a_moving_collision():
+    """An operator appearing at the robot's base while the arm moves: a collision, but not one
+    of a moving robot part; appearing at the moving tool instead is one."""
+    probe = ChicoHRCEnv(motion="procedural:span_light:1")
+    probe.reset(seed=0)
+    for _ in range(30):
+        probe.step(FULL)
+    caps = probe.robot.link_capsules(probe.program.q)
+    assert np.abs(probe.scene.robot_qd).max() > 0.05  # the arm is moving
+
+    def appear_at(point):
+        far = np.broadcast_to(np.array([0.0, -3.0, 1.0]), (30 + 10, NUM_JOINTS, 3))
+        near = np.broadcast_to(point, (20, NUM_JOINTS, 3))
+        positions = np.concatenate([far, near])
+        env = ChicoHRCEnv(motion=Motion(positions, np.ones((60, NUM_JOINTS), bool), source="x"))
+        env.reset(seed=0)
+        for _ in range(31):
+            *_, info = env.step(FULL)
+        return info
+
+    at_base = appear_at(caps[0].mean(axis=0))
+    assert at_base["collisions"] == 1 and at_base["closest_link"] == "base"
+    assert at_base["moving_collisions"] == 0
+    at_tool = appear_at(caps[-1].mean(axis=0))
+    assert at_tool["collisions"] == 1 and at_tool["moving_collisions"] == 1
