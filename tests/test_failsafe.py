@@ -220,10 +220,8 @@ def episode(motion, steps, **kwargs):
     return env, refs, modes, infos
 
 
-def test_verified_shield_keeps_the_planner_limits_through_slowdowns_stops_and_retreats():
-    env, refs, modes, infos = episode("procedural:place-lp:101", 500, safety="forecast",
-                                      forecaster="oracle")
-    assert {"stop", "retreat"} <= set(modes) or {"slow", "retreat"} <= set(modes)
+def assert_within_limits(env, refs) -> None:
+    """Differentiate the executed references: velocity, acceleration and jerk within limits."""
     cfg = env.program.planner.config
     q = np.concatenate([r.q for r in refs])
     dt = cfg.control_period
@@ -232,6 +230,13 @@ def test_verified_shield_keeps_the_planner_limits_through_slowdowns_stops_and_re
     assert np.all(np.abs(qd) <= cfg.nominal_velocity * 1.001 + 1e-6)
     assert np.all(np.abs(qdd) <= np.asarray(cfg.stop_acceleration) * 1.01 + 1e-3)
     assert np.all(np.abs(jerk) <= np.asarray(cfg.stop_jerk) * 1.05 + 1.0)
+
+
+def test_verified_shield_keeps_the_planner_limits_through_slowdowns_and_stops():
+    env, refs, modes, infos = episode("procedural:place-lp:101", 500, safety="forecast",
+                                      forecaster="oracle")
+    assert {"slow", "stop"} <= set(modes)
+    assert_within_limits(env, refs)
     # It only slows or backs off relative to the request, and reports its decision.
     for info in infos:
         assert info["speed_scale"] <= info["speed_command"] + 1e-12
@@ -269,11 +274,14 @@ def test_backing_off_clears_an_operator_who_reaches_for_the_parked_arm():
         env = ChicoHRCEnv(motion=motion, safety="forecast", forecaster="oracle",
                           shield=ShieldConfig(kind=kind))
         env.reset(seed=0)
-        seps, modes, info = [], [], {}
+        seps, modes, info, refs = [], [], {}, []
+        advance = env.program.advance
+        env.program.advance = lambda speed, n: refs.append(advance(speed, n)) or refs[-1]
         for k in range(motion.num_frames - 11):
             *_, info = env.step(FULL if k < run_steps else -FULL)
             seps.append(info["min_separation_m"])
             modes.append(info["safety_mode"])
+        assert_within_limits(env, refs)  # through the back-off too
         return env, min(seps[run_steps:]), modes, info
 
     still = Motion(np.repeat(body[None], run_steps + 20, axis=0),

@@ -15,9 +15,13 @@ each, never a Python loop over candidates for the geometry):
    brake), braking now, and backing off along the robot's own executed path to configurations
    ``ShieldConfig.retreat_distances`` back (jerk-limited, then wait there).
 
-The executed command is the fastest clear slowed candidate ("slow"), else braking ("stop") if
-clear, else the nearest clear back-off ("retreat"); when nothing is clear, the candidate of
-largest clearance among braking and backing off. The shield resumes as soon as a check passes,
+"Clear" is judged on the frames in which a candidate still moves, with the margins at
+``alpha`` (the hard test: no contact with a moving robot). The frames after it has come to rest
+use the looser margins at ``parked_alpha``: ISO/TS 15066 permits contact with a stopped robot,
+so they only decide whether to back off. The executed command is the fastest clear slowed
+candidate ("slow"); else braking ("stop") when it is clear and its resting robot is too; else
+the nearest back-off clear in both ("retreat"); else braking if it is clear while moving; else
+(nothing clear) the candidate of largest clearance among braking and backing off. The shield resumes as soon as a check passes,
 and it can only slow or back the robot off relative to the request, never speed it up.
 """
 
@@ -39,11 +43,15 @@ _REST = 1e-6
 
 @dataclass(frozen=True)
 class Verdict:
-    """One candidate set's check: ``clearance`` ``(N,)`` m (min over the horizon of the
-    inflated-capsule distance; > 0 = clear), and the limb and link of each candidate's
-    tightest pair."""
+    """One candidate set's check, per candidate: ``clearance`` ``(N,)`` m, the smallest
+    inflated-capsule distance over the frames in which the plan moves (> 0: no contact with a
+    moving robot within the margins; the hard test); ``parked`` ``(N,)`` m, the same over the
+    frames after it has come to rest, with the parked margins (> 0: the likely forecast leaves
+    the stopped robot alone; inf when the plan never rests); and the limb and link of each
+    candidate's tightest moving pair."""
 
     clearance: np.ndarray
+    parked: np.ndarray
     limb: tuple[str, ...]
     link: tuple[str, ...]
 
@@ -155,10 +163,11 @@ class FailsafeShield:
                                            radii.reshape(n * h, -1),
                                            capsule_axes(caps), self.link_radii)
         dist = dist.reshape(n, h)
-        worst = dist.argmin(axis=1)
+        hard = np.where(moving, dist, np.inf)
+        worst = hard.argmin(axis=1)
         tight = pair.reshape(n, h)[np.arange(n), worst]
         nk = len(self.link_names)
-        return Verdict(dist[np.arange(n), worst],
+        return Verdict(hard[np.arange(n), worst], np.where(moving, np.inf, dist).min(axis=1),
                        tuple(LIMB_NAMES[i // nk] for i in tight),
                        tuple(self.link_names[i % nk] for i in tight))
 
@@ -203,16 +212,23 @@ class FailsafeShield:
             if clear[i]:
                 return self._command("slow", speeds[i], float(verdict.clearance[i]), margin,
                                      verdict, i)
-        if clear[ns]:  # braking now is clear: a stop, or just the request when it is one
+        backoffs = np.arange(ns + 1, len(plans))
+        if clear[ns] and verdict.parked[ns] > 0.0:  # braking now is clear, and so is resting
             mode = "stop" if requested > 0.0 else "nominal"
             return self._command(mode, 0.0, float(verdict.clearance[ns]), margin, verdict, ns)
-        fallback = np.flatnonzero(clear[ns + 1:])
-        if fallback.size:
-            i = ns + 1 + int(fallback[0])  # the nearest clear back-off
+        # Braking now would be touched (moving, or once at rest): the nearest back-off that
+        # is clear while moving and at rest; else braking if it is clear while moving; else
+        # the plan of most clearance among braking and the back-offs (best effort).
+        good = backoffs[clear[backoffs] & (verdict.parked[backoffs] > 0.0)]
+        if good.size:
+            i = int(good[0])
+        elif clear[ns]:
+            i = ns
         else:
-            i = ns + int(np.argmax(verdict.clearance[ns:]))  # best effort: the most clearance
+            i = ns + int(np.argmax(verdict.clearance[ns:]))
         if i == ns:
-            return self._command("stop", 0.0, float(verdict.clearance[ns]), margin, verdict, ns)
+            mode = "stop" if requested > 0.0 or not clear[ns] else "nominal"
+            return self._command(mode, 0.0, float(verdict.clearance[ns]), margin, verdict, ns)
         k = i - ns - 1
         if index[k] >= 0:
             self.path.truncate(int(index[k]))
