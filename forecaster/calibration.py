@@ -84,7 +84,7 @@ class CalibrationError(ForecasterError):
 
 # -- the calibration ---------------------------------------------------------------------------
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Calibration:
     """Per-frame, per-joint-group forecast error radii at several miscoverage levels.
 
@@ -98,6 +98,8 @@ class Calibration:
         n_windows: calibration windows.
         sources: clip specs the windows were cut from.
         forecaster: forecaster name or checkpoint file name.
+        checkpoint_sha256: SHA-256 of the checkpoint file calibrated ("" for the baselines);
+            :func:`calibration_for` refuses a file whose checkpoint has changed since.
     """
 
     alphas: tuple[float, ...]
@@ -108,6 +110,7 @@ class Calibration:
     n_windows: int
     sources: tuple[str, ...] = ()
     forecaster: str = ""
+    checkpoint_sha256: str = ""
     _joint_group: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -120,6 +123,17 @@ class Calibration:
         object.__setattr__(self, "sources", tuple(str(s) for s in self.sources))
         _check(self, "<Calibration>")
         object.__setattr__(self, "_joint_group", _joint_group(self.groups))
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Calibration):
+            return NotImplemented
+        return (self.alphas, self.horizon, self.dt, self.groups, self.n_windows, self.sources,
+                self.forecaster, self.checkpoint_sha256) == (
+                    other.alphas, other.horizon, other.dt, other.groups, other.n_windows,
+                    other.sources, other.forecaster, other.checkpoint_sha256) \
+            and np.array_equal(self.radii_m, other.radii_m)
+
+    __hash__ = None  # type: ignore[assignment]  # holds a dict and an array
 
     # -- margins -------------------------------------------------------------------------------
     def alpha_index(self, alpha: float) -> int:
@@ -154,6 +168,7 @@ class Calibration:
     def to_json(self) -> dict:
         return {
             "format": FORMAT, "version": VERSION, "forecaster": self.forecaster,
+            "checkpoint_sha256": self.checkpoint_sha256,
             "alphas": list(self.alphas), "horizon": self.horizon, "dt": self.dt,
             "groups": [{"name": k, "joints": list(v)} for k, v in self.groups.items()],
             # rounded up to the micrometre, so a stored radius never shrinks below its score
@@ -215,6 +230,24 @@ def _check(cal: Calibration, where: str) -> None:
     def bad(fieldname: str, why: str) -> CalibrationError:
         return CalibrationError(f"calibration {where}: field {fieldname!r} {why}")
 
+    _check_scalars(cal, bad)
+    _check_groups(cal.groups, bad)
+    shape = (len(cal.alphas), len(cal.groups), cal.horizon)
+    radii = cal.radii_m
+    if radii.shape != shape:
+        raise bad("radii_m", f"has shape {radii.shape}, expected (alphas, groups, horizon) = "
+                             f"{shape}")
+    if not np.isfinite(radii).all():
+        raise bad("radii_m", "has NaN or infinite radii")
+    if (radii < 0).any():
+        raise bad("radii_m", f"has negative radii (min {radii.min():.4g} m)")
+
+
+def _is_int(value, low: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= low
+
+
+def _check_scalars(cal: Calibration, bad) -> None:
     alphas = cal.alphas
     if not alphas:
         raise bad("alphas", "is empty")
@@ -222,14 +255,22 @@ def _check(cal: Calibration, where: str) -> None:
         raise bad("alphas", f"must all be in (0, 1), got {list(alphas)}")
     if list(alphas) != sorted(set(alphas)):
         raise bad("alphas", f"must be sorted ascending without repeats, got {list(alphas)}")
-    if isinstance(cal.horizon, bool) or not isinstance(cal.horizon, int) or cal.horizon < 1:
+    if not _is_int(cal.horizon, 1):
         raise bad("horizon", f"must be an integer >= 1, got {cal.horizon!r}")
     if not (isinstance(cal.dt, (int, float)) and math.isfinite(cal.dt) and cal.dt > 0):
         raise bad("dt", f"must be a number > 0, got {cal.dt!r}")
-    if not cal.groups:
+    if not _is_int(cal.n_windows, 1):
+        raise bad("n_windows", f"must be an integer >= 1, got {cal.n_windows!r}")
+    if cal.checkpoint_sha256 and not _is_sha256(cal.checkpoint_sha256):
+        raise bad("checkpoint_sha256", f"must be 64 hex digits or empty, got "
+                                       f"{cal.checkpoint_sha256!r}")
+
+
+def _check_groups(groups: Mapping[str, tuple[int, ...]], bad) -> None:
+    if not groups:
         raise bad("groups", "is empty")
     seen: dict[int, str] = {}
-    for name, joints in cal.groups.items():
+    for name, joints in groups.items():
         if not joints:
             raise bad("groups", f"group {name!r} has no joints")
         for j in joints:
@@ -242,17 +283,6 @@ def _check(cal: Calibration, where: str) -> None:
     missing = sorted(set(range(NUM_JOINTS)) - set(seen))
     if missing:
         raise bad("groups", f"joints {missing} are in no group (every joint needs a radius)")
-    shape = (len(alphas), len(cal.groups), cal.horizon)
-    radii = cal.radii_m
-    if radii.shape != shape:
-        raise bad("radii_m", f"has shape {radii.shape}, expected (alphas, groups, horizon) = "
-                             f"{shape}")
-    if not np.isfinite(radii).all():
-        raise bad("radii_m", "has NaN or infinite radii")
-    if (radii < 0).any():
-        raise bad("radii_m", f"has negative radii (min {radii.min():.4g} m)")
-    if isinstance(cal.n_windows, bool) or not isinstance(cal.n_windows, int) or cal.n_windows < 1:
-        raise bad("n_windows", f"must be an integer >= 1, got {cal.n_windows!r}")
 
 
 def _require(data: dict, key: str, where: str, kind, kind_name: str):
@@ -280,6 +310,42 @@ def load(path: str | Path, horizon: int | None = None, dt: float | None = None) 
     """
     path = Path(path)
     where = repr(str(path))
+    data = _read_object(path, where)
+    alphas = _require(data, "alphas", where, list, "a list of numbers")
+    if not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in alphas):
+        raise CalibrationError(f"calibration {where}: field 'alphas' must be a list of numbers")
+    file_horizon = _require(data, "horizon", where, int, "an integer")
+    file_dt = _require(data, "dt", where, (int, float), "a number")
+    groups = _parse_groups(_require(data, "groups", where, list, "a list of {name, joints}"),
+                           where)
+    radii_raw = _require(data, "radii_m", where, list, "a nested list of numbers")
+    try:
+        radii = np.array(radii_raw, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise CalibrationError(f"calibration {where}: field 'radii_m' must be a nested list of "
+                               "numbers of shape (alphas, groups, horizon)") from None
+    n_windows = _require(data, "n_windows", where, int, "an integer")
+    sources = data.get("sources", [])
+    if not isinstance(sources, list) or not all(isinstance(s, str) for s in sources):
+        raise CalibrationError(f"calibration {where}: field 'sources' must be a list of strings")
+    name, sha = data.get("forecaster", ""), data.get("checkpoint_sha256", "")
+    for key, value in (("forecaster", name), ("checkpoint_sha256", sha)):
+        if not isinstance(value, str):
+            raise CalibrationError(f"calibration {where}: field {key!r} must be a string")
+    if horizon is not None and file_horizon != horizon:
+        raise CalibrationError(f"calibration {where}: field 'horizon' is {file_horizon}, but the "
+                               f"forecaster forecasts {horizon} frames; recalibrate it")
+    if dt is not None and abs(float(file_dt) - float(dt)) > 1e-9:
+        raise CalibrationError(f"calibration {where}: field 'dt' is {file_dt} s, expected {dt} s")
+    try:
+        return Calibration(tuple(alphas), file_horizon, float(file_dt), groups, radii, n_windows,
+                           tuple(sources), name, sha)
+    except CalibrationError as exc:  # name the file instead of "<Calibration>"
+        raise CalibrationError(str(exc).replace("<Calibration>", where, 1)) from None
+
+
+def _read_object(path: Path, where: str) -> dict:
+    """The top-level JSON object of a calibration file (format and version checked)."""
     try:
         text = path.read_text()
     except FileNotFoundError:
@@ -295,51 +361,26 @@ def load(path: str | Path, horizon: int | None = None, dt: float | None = None) 
     if data.get("format", FORMAT) != FORMAT:
         raise CalibrationError(f"calibration {where}: field 'format' is {data['format']!r}, "
                                f"expected {FORMAT!r}")
-    if not isinstance(data.get("version", VERSION), int) or data.get("version", VERSION) > VERSION:
-        raise CalibrationError(f"calibration {where}: field 'version' is "
-                               f"{data.get('version')!r}; this chico-hrc reads version "
-                               f"{VERSION} (upgrade it)")
-    alphas = _require(data, "alphas", where, list, "a list of numbers")
-    if not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in alphas):
-        raise CalibrationError(f"calibration {where}: field 'alphas' must be a list of numbers")
-    file_horizon = _require(data, "horizon", where, int, "an integer")
-    file_dt = _require(data, "dt", where, (int, float), "a number")
-    groups_raw = _require(data, "groups", where, list, "a list of {name, joints}")
+    version = data.get("version", VERSION)
+    if not _is_int(version, 1) or version > VERSION:
+        raise CalibrationError(f"calibration {where}: field 'version' is {version!r}; this "
+                               f"chico-hrc reads version {VERSION} (upgrade it)")
+    return data
+
+
+def _parse_groups(items: list, where: str) -> dict[str, tuple[int, ...]]:
     groups: dict[str, tuple[int, ...]] = {}
-    for item in groups_raw:
+    for item in items:
         if (not isinstance(item, dict) or not isinstance(item.get("name"), str)
                 or not isinstance(item.get("joints"), list)
-                or not all(isinstance(j, int) and not isinstance(j, bool)
-                           for j in item["joints"])):
+                or not all(_is_int(j, -(2**62)) for j in item["joints"])):
             raise CalibrationError(f"calibration {where}: field 'groups' must hold "
                                    f"{{\"name\": str, \"joints\": [int, ...]}}, got {item!r}")
         if item["name"] in groups:
             raise CalibrationError(f"calibration {where}: field 'groups' repeats "
                                    f"{item['name']!r}")
         groups[item["name"]] = tuple(item["joints"])
-    radii_raw = _require(data, "radii_m", where, list, "a nested list of numbers")
-    try:
-        radii = np.array(radii_raw, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise CalibrationError(f"calibration {where}: field 'radii_m' must be a nested list of "
-                               "numbers of shape (alphas, groups, horizon)") from None
-    n_windows = _require(data, "n_windows", where, int, "an integer")
-    sources = data.get("sources", [])
-    if not isinstance(sources, list) or not all(isinstance(s, str) for s in sources):
-        raise CalibrationError(f"calibration {where}: field 'sources' must be a list of strings")
-    name = data.get("forecaster", "")
-    if not isinstance(name, str):
-        raise CalibrationError(f"calibration {where}: field 'forecaster' must be a string")
-    if horizon is not None and file_horizon != horizon:
-        raise CalibrationError(f"calibration {where}: field 'horizon' is {file_horizon}, but the "
-                               f"forecaster forecasts {horizon} frames; recalibrate it")
-    if dt is not None and abs(float(file_dt) - float(dt)) > 1e-9:
-        raise CalibrationError(f"calibration {where}: field 'dt' is {file_dt} s, expected {dt} s")
-    try:
-        return Calibration(tuple(alphas), file_horizon, float(file_dt), groups, radii, n_windows,
-                           tuple(sources), name)
-    except CalibrationError as exc:  # name the file instead of "<Calibration>"
-        raise CalibrationError(str(exc).replace("<Calibration>", where, 1)) from None
+    return groups
 
 
 # -- limbs and defaults ------------------------------------------------------------------------
@@ -401,7 +442,10 @@ def calibration_path(name_or_path: str | Path) -> Path | None:
     (e.g. ``"oracle"``)."""
     text = str(name_or_path)
     if text in SHIPPED_FILES:
-        return _assets_dir() / SHIPPED_FILES[text]
+        shipped = _assets_dir() / SHIPPED_FILES[text]
+        beside = Path(__file__).resolve().parents[1] / "assets" / SHIPPED_FILES[text]
+        # a source checkout run with PYTHONPATH may see another install's assets package
+        return beside if not shipped.is_file() and beside.is_file() else shipped
     if text.endswith(".pt"):
         p = Path(text)
         return p.with_name(p.name[:-3] + SUFFIX)
@@ -417,7 +461,43 @@ def calibration_for(name_or_path: str | Path, horizon: int | None = None,
     p = calibration_path(name_or_path)
     if p is None or not p.is_file():
         return None
-    return load(p, horizon=horizon, dt=dt)
+    cal = load(p, horizon=horizon, dt=dt)
+    ckpt = checkpoint_file(name_or_path)
+    if cal.checkpoint_sha256 and ckpt is not None and ckpt.is_file():
+        actual = file_sha256(ckpt)
+        if actual != cal.checkpoint_sha256:
+            raise CalibrationError(
+                f"calibration {str(p)!r}: field 'checkpoint_sha256' is "
+                f"{cal.checkpoint_sha256[:12]}..., but {str(ckpt)!r} is {actual[:12]}...: the "
+                "checkpoint changed after calibration; recalibrate it (`chico-hrc forecaster "
+                "calibrate --checkpoint ... --overwrite`)")
+    return cal
+
+
+def checkpoint_file(name_or_path: str | Path) -> Path | None:
+    """The weights file of a forecaster: the path of a checkpoint, the shipped file of
+    ``sesgcn`` / ``sts``; None for the baselines and the oracle."""
+    text = str(name_or_path)
+    if text.endswith(".pt"):
+        return Path(text)
+    if text == "sesgcn":
+        from forecaster.pretrained import shipped_path
+
+        return shipped_path()
+    if text == "sts":
+        return _assets_dir() / "sts_gcn.pt"
+    return None
+
+
+def file_sha256(path: str | Path) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _is_sha256(text: str) -> bool:
+    return len(text) == 64 and all(c in "0123456789abcdef" for c in text)
 
 
 # -- computing a calibration -------------------------------------------------------------------
@@ -625,7 +705,8 @@ def calibrate(model, windows_or_specs, alphas: Sequence[float] = DEFAULT_ALPHAS,
               groups: Mapping[str, Sequence[int]] | str = DEFAULT_GROUPING, *,
               forecaster_name: str = "", stride: int | Mapping[str, int] | None = None,
               chunk: int = 1024, allow_train: bool = False, progress: bool = False,
-              dt: float = 0.04, joint: bool = True) -> Calibration:
+              dt: float = 0.04, joint: bool = True,
+              checkpoint_sha256: str = "") -> Calibration:
     """Split-conformal radii of ``model``'s forecast error.
 
     Args:
@@ -641,6 +722,7 @@ def calibrate(model, windows_or_specs, alphas: Sequence[float] = DEFAULT_ALPHAS,
         allow_train: accept training-split clips in specs.
         progress: tqdm bars for loading and forecasting.
         dt: frame time of the windows (s).
+        checkpoint_sha256: stored, see :attr:`Calibration.checkpoint_sha256`.
         joint: radii that cover all groups of a window at once (:func:`joint_radii`, the
             default: the shield needs the whole body inside its margins); False: each group's
             own conformal radius (:func:`conformal_radii`), which covers each group alone.
@@ -667,6 +749,10 @@ def calibrate(model, windows_or_specs, alphas: Sequence[float] = DEFAULT_ALPHAS,
     if pred.shape != windows.future.shape:
         raise CalibrationError(f"forecaster {forecaster_name!r} returned {pred.shape}, expected "
                                f"{windows.future.shape}")
+    bad = ~np.isfinite(pred).all(axis=(1, 2, 3))
+    if bad.any():
+        raise CalibrationError(f"forecaster {forecaster_name!r} returned NaN or infinite poses "
+                               f"for {int(bad.sum())} of {len(pred)} windows")
     scores, valid = group_scores(pred, windows.future, windows.mask, groups)
     for g, name in enumerate(groups):
         if not valid[:, g].any():
@@ -676,7 +762,8 @@ def calibrate(model, windows_or_specs, alphas: Sequence[float] = DEFAULT_ALPHAS,
              else conformal_radii(scores, alphas, valid))  # (A, G, T)
     return Calibration(alphas, int(windows.future.shape[1]), float(dt),
                        {k: tuple(v) for k, v in groups.items()}, radii, len(windows),
-                       tuple(c.spec for c in windows.clips), forecaster_name)
+                       tuple(c.spec for c in windows.clips), forecaster_name,
+                       checkpoint_sha256)
 
 
 # -- coverage ----------------------------------------------------------------------------------
@@ -690,8 +777,9 @@ def coverage(cal: Calibration, model, windows, chunk: int = 1024, progress: bool
 
     Returns:
         JSON-ready dict: ``{"forecaster", "horizon", "dt", "alphas", "groups", "sources": {source:
-        {"windows", "clips", "per_alpha": {alpha: {"target", "covered" (T,), "covered_group":
-        {group: (T,)}}}}}}``.
+        {"windows", "clips", "per_alpha": {alpha: {"target", "covered" (T,),
+        "covered_all_frames", "covered_group": {group: (T,)}}}}}}``; "covered_all_frames" is the
+        fraction of windows covered at every frame at once (the radii do not promise that).
     """
     if windows.future.shape[1] != cal.horizon:
         raise CalibrationError(f"windows forecast {windows.future.shape[1]} frames, the "
@@ -761,6 +849,7 @@ def _coverage_report(cal: Calibration, inside: np.ndarray, valid: np.ndarray, wi
             per_alpha[_alpha_key(alpha)] = {
                 "target": round(1.0 - alpha, 6),
                 "covered": [round(float(x), 5) for x in ins.all(axis=1).mean(0)],
+                "covered_all_frames": round(float(ins.all(axis=(1, 2)).mean()), 5),
                 "covered_group": per_group,
             }
         out_sources[source] = {"windows": int(sel.sum()), "clips": len(clips),
@@ -780,8 +869,9 @@ def format_coverage(report: dict, alphas: Sequence[float] | None = None,
     cols = [int(round(s / dt)) - 1 for s in seconds]
     alphas = report["alphas"] if alphas is None else list(alphas)
     head = f"{'source':<14}{'windows':>8}{'alpha':>7}{'target':>8}" + "".join(
-        f"{f'{s * 1000:.0f} ms':>9}" for s in seconds) + f"{'min':>9}"
-    lines = [f"coverage of {report['forecaster']!r} (whole body, per frame)", head]
+        f"{f'{s * 1000:.0f} ms':>9}" for s in seconds) + f"{'min':>9}{'all 25':>9}"
+    lines = [f"coverage of {report['forecaster']!r}: whole body at one frame (min: the worst "
+             "frame; all 25: at every frame of the window at once)", head]
     for source, row in report["sources"].items():
         for alpha in alphas:
             cell = row["per_alpha"].get(_alpha_key(alpha))
@@ -789,7 +879,8 @@ def format_coverage(report: dict, alphas: Sequence[float] | None = None,
                 continue
             cov = cell["covered"]
             lines.append(f"{source:<14}{row['windows']:>8}{alpha:>7g}{cell['target']:>8.3f}"
-                         + "".join(f"{cov[k]:>9.3f}" for k in cols) + f"{min(cov):>9.3f}")
+                         + "".join(f"{cov[k]:>9.3f}" for k in cols) + f"{min(cov):>9.3f}"
+                         + f"{cell['covered_all_frames']:>9.3f}")
     return "\n".join(lines)
 
 
@@ -799,13 +890,14 @@ def resolve_forecaster(name_or_path: str) -> tuple[object, str]:
     """``(model, label)`` for a name (sesgcn: the shipped student, sts: the shipped STS-GCN,
     zero_velocity, const_velocity) or a checkpoint path (``*.pt``)."""
     import forecaster
-    from forecaster.pretrained import shipped_path
 
     text = str(name_or_path)
     if text.endswith(".pt"):
         return forecaster.load(text), Path(text).name
     if text == "sesgcn":
-        return forecaster.load_pretrained(), shipped_path().name
+        from forecaster.pretrained import SHIPPED
+
+        return forecaster.load_pretrained(), SHIPPED
     if text == "sts":
         weights = _assets_dir() / "sts_gcn.pt"
         if not weights.is_file():

@@ -157,6 +157,7 @@ def test_save_load_round_trip_and_no_silent_overwrite(tmp_path):
     cal = _calibration()
     path = cal.save(tmp_path / "c.json")
     back = C.load(path, horizon=25)
+    assert back == cal and back != _calibration(alphas=(0.3,))
     assert back.alphas == cal.alphas and back.groups == cal.groups
     np.testing.assert_allclose(back.radii_m, cal.radii_m)
     assert back.sources == cal.sources and back.forecaster == "test"
@@ -205,6 +206,7 @@ BAD = {
     "unsorted alphas": (_set("alphas", [0.1, 0.05]), "alphas"),
     "horizon not an int": (_set("horizon", "25"), "horizon"),
     "dt negative": (_set("dt", -0.04), "dt"),
+    "bad checkpoint hash": (_set("checkpoint_sha256", "abc"), "checkpoint_sha256"),
 }
 
 
@@ -257,6 +259,14 @@ def test_shipped_files_load_with_horizon_25_and_no_test_data(name):
     assert r.shape == (25, 15) and r[24].min() > r[9].max() > r[0].max() > 0
     # a smaller alpha never gives a smaller radius
     assert (np.diff(cal.radii_m, axis=0) <= 1e-12).all()
+
+
+@pytest.mark.parametrize("name, weights", [("sesgcn", "sesgcn_student.pt"),
+                                           ("sts", "sts_gcn.pt")])
+def test_shipped_files_match_the_shipped_weights(name, weights):
+    cal = C.load(ASSETS / C.SHIPPED_FILES[name])
+    assert cal.forecaster == weights
+    assert cal.checkpoint_sha256 == C.file_sha256(ASSETS / weights)
 
 
 def test_default_margin_bounds_zero_velocity_radii():
@@ -374,3 +384,35 @@ def test_cli_refuses_test_data_and_names_without_out(tmp_path, capsys):
                "operators:validation:1", "--no-progress"])
     assert rc == 2 and "--out FILE.json is needed" in capsys.readouterr().err
     assert not (tmp_path / "x.json").exists()
+
+
+def test_cli_checkpoint_writes_its_calibration_beside_it(tmp_path, capsys):
+    pytest.importorskip("hrc_env.motion.procedural")
+    import shutil
+
+    from hrc_env.cli import main
+
+    ckpt = tmp_path / "sts.pt"
+    shutil.copy(ASSETS / "sts_gcn.pt", ckpt)
+    rc = main(["forecaster", "calibrate", "--checkpoint", str(ckpt), "--data",
+               "operators:validation:1", "--source-stride", "procedural=40", "--alpha", "0.5",
+               "--no-progress"])
+    assert rc == 0
+    assert json.loads(capsys.readouterr().out)["out"] == str(tmp_path / "sts.calibration.json")
+    cal = C.calibration_for(ckpt, horizon=25)
+    assert cal.forecaster == "sts.pt" and cal.alphas == (0.5,)
+    assert cal.checkpoint_sha256 == C.file_sha256(ckpt)
+    ckpt.write_bytes(ckpt.read_bytes() + b"retrained")  # the checkpoint changes afterwards
+    with pytest.raises(C.CalibrationError, match=r"sts\.calibration\.json.*'checkpoint_sha256'"):
+        C.calibration_for(ckpt)
+
+
+def test_calibrate_refuses_non_finite_forecasts():
+    class Broken(ZeroVelocity):
+        def predict(self, past):
+            out = super().predict(past)
+            out[3, 5, 2, 0] = np.nan
+            return out
+
+    with pytest.raises(C.CalibrationError, match="NaN or infinite poses for 1 of 200"):
+        C.calibrate(Broken(), _windows(np.random.default_rng(5), 200), forecaster_name="b")

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from hrc_env.errors import ConfigError, MotionError, choices
-from hrc_env.motion import register_source, split_options
+from hrc_env.motion import register_source, regular_file, split_options
 from hrc_env.motion.base import CHICO_FPS, Motion
 from hrc_env.motion.placement import PlacementConfig, compute_placement
 from hrc_env.skeleton import NUM_JOINTS
@@ -122,8 +122,7 @@ def _resolve(path: str) -> tuple[Path, str, str]:
     """File, subject and stem of a spec argument; checks the layout form's names."""
     p = Path(path)
     if p.suffix == ".pkl":
-        if not p.is_file():
-            raise MotionError(f"CHICO file {path!r} does not exist")
+        regular_file(p, "CHICO file")
         subject = p.parent.name if p.parent.name in SUBJECTS else ""
         return p, subject, p.stem
     subject, stem = p.parent.name, p.name
@@ -134,6 +133,8 @@ def _resolve(path: str) -> tuple[Path, str, str]:
         raise MotionError(f"unknown CHICO action {stem!r} in {path!r}; valid: "
                           f"{choices(FILE_STEMS)}")
     file = p.with_name(stem + ".pkl")
+    if os.path.lexists(file):
+        regular_file(file, "CHICO file")  # a pipe or device is refused, not opened
     if not file.is_file():
         folder = file.parent
         present = sorted(f.stem for f in folder.glob("*.pkl")) if folder.is_dir() else []
@@ -148,12 +149,20 @@ def _frames_to_arrays(frames, name: str) -> tuple[np.ndarray, np.ndarray]:
         raise MotionError(f"{name}: expected a non-empty list of frames, got "
                           f"{type(frames).__name__}" + (" (empty)" if frames == [] else ""))
     try:
-        human = np.array([f[0] for f in frames], dtype=np.float64)
-        robot = np.array([f[1] for f in frames], dtype=np.float64)
+        # no dtype: numpy keeps a string or None visible (as a str/object array) instead of
+        # converting "12.5" silently or failing without saying where
+        human = np.array([f[0] for f in frames])
+        robot = np.array([f[1] for f in frames])
+        numeric = human.dtype.kind in "iuf" and robot.dtype.kind in "iuf"
     except (TypeError, ValueError, IndexError, KeyError) as exc:
-        bad = _first_bad_frame(frames)
+        bad, why = _first_bad_frame(frames)
         raise MotionError(f"{name}: frame {bad} is not [human 15x3, robot 9x3] lists of numbers "
-                          f"({exc})") from None
+                          f"({why or exc})") from None
+    if not numeric:
+        bad, why = _first_bad_frame(frames)
+        raise MotionError(f"{name}: frame {bad} is not [human 15x3, robot 9x3] lists of numbers "
+                          f"({why})")
+    human, robot = human.astype(np.float64), robot.astype(np.float64)
     for label, arr, rows in (("human", human, NUM_JOINTS), ("robot", robot, NUM_ROBOT_POINTS)):
         if arr.ndim != 3 or arr.shape[1:] != (rows, 3):
             raise MotionError(f"{name}: {label} poses must be {rows}x3 per frame, got array shape "
@@ -164,17 +173,25 @@ def _frames_to_arrays(frames, name: str) -> tuple[np.ndarray, np.ndarray]:
     return human, robot
 
 
-def _first_bad_frame(frames) -> int:
-    """Index of the first frame that does not hold a 15x3 and a 9x3 list (error path only)."""
+def _first_bad_frame(frames) -> tuple[int, str]:
+    """Index of the first frame that does not hold a 15x3 and a 9x3 list of numbers, and what
+    is wrong with it (error path only: a loop over frames)."""
     for i, f in enumerate(frames):
         try:
-            ok = (len(f) >= 2 and np.shape(f[0]) == (NUM_JOINTS, 3)
-                  and np.shape(f[1]) == (NUM_ROBOT_POINTS, 3))
-        except (TypeError, ValueError, KeyError, IndexError):
-            ok = False
-        if not ok:
-            return i
-    return -1
+            if len(f) < 2:
+                return i, f"{len(f)} entries instead of 2"
+            for label, part, rows in (("human", f[0], NUM_JOINTS),
+                                      ("robot", f[1], NUM_ROBOT_POINTS)):
+                arr = np.array(part)
+                if arr.dtype.kind not in "iuf":
+                    odd = next((v for v in np.ravel(np.array(part, dtype=object))
+                                if not isinstance(v, (int, float)) or isinstance(v, bool)), None)
+                    return i, f"{label} holds {type(odd).__name__} {odd!r}"
+                if arr.shape != (rows, 3):
+                    return i, f"{label} has shape {arr.shape}, not ({rows}, 3)"
+        except (TypeError, ValueError, KeyError, IndexError) as exc:
+            return i, f"{type(exc).__name__}: {exc}"
+    return -1, ""
 
 
 def load_chico(path: str, placement: PlacementConfig = PlacementConfig()) -> Motion:
