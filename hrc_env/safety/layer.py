@@ -255,9 +255,10 @@ def shield_margins(shield_cfg: ShieldConfig, forecaster_spec, horizon: int,
         return tuple(found.limb_margins(a) for a in alphas)
     name = forecaster_spec if isinstance(forecaster_spec, str) else type(forecaster_spec).__name__
     warnings.warn(f"forecaster {name!r} has no calibration file: the verified shield uses the "
-                  f"default margin ({cal.DEFAULT_MARGIN_M} m per {cal.DEFAULT_MARGIN_AT_S} s of "
-                  "look-ahead); run `chico-hrc forecaster calibrate` and pass "
-                  "ShieldConfig(calibration=...)", stacklevel=3)
+                  f"default margin ({cal.DEFAULT_MARGIN_OFFSET_M} m, growing to "
+                  f"{cal.DEFAULT_MARGIN_M} m at {cal.DEFAULT_MARGIN_AT_S} s of look-ahead); run "
+                  "`chico-hrc forecaster calibrate` and pass ShieldConfig(calibration=...)",
+                  stacklevel=3)
     default = cal.default_limb_margins(horizon, dt)
     return default, default
 
