@@ -135,6 +135,9 @@ class ForecastYield(Controller):
     """Verified: miscoverage of the calibrated forecast margins (``ShieldConfig.alpha``)."""
     clearance: float = 0.02
     """Verified: separation kept beyond the inflated limbs, m (``ShieldConfig.clearance``)."""
+    settle_s: float = 0.4
+    """Verified: seconds of rest after a go or slow plan stops that must be clear too
+    (``ShieldConfig.settle_s``)."""
     name: ClassVar[str] = "forecast_yield"
     SWEEP: ClassVar = tuple({"alpha": a} for a in (0.5, 0.3, 0.2, 0.1, 0.05)) + tuple(
         {"shield": "threshold", "threshold": t, "slowdown": 0.3} for t in (0.05, 0.13, 0.25))
@@ -148,6 +151,7 @@ class ForecastYield(Controller):
                               f"got {self.shield!r}")
         _check_range("forecast_yield alpha", self.alpha, 1e-6, 1.0 - 1e-6)
         _check_range("forecast_yield clearance", self.clearance, 0.0, 1.0)
+        _check_range("forecast_yield settle_s", self.settle_s, 0.0, 10.0)
         _check_range("forecast_yield threshold", self.threshold, 1e-3, 5.0)
         _check_range("forecast_yield slowdown", self.slowdown, 0.0, 1.0)
         _check_range("forecast_yield margin_rate", self.margin_rate, 0.0, 1.0)
@@ -163,7 +167,8 @@ class ForecastYield(Controller):
         return {"safety": "forecast", "forecaster": self.forecaster,
                 "detector": DetectorConfig(threshold=self.threshold, margin_rate=self.margin_rate),
                 "shield": ShieldConfig(kind=self.shield, alpha=self.alpha,
-                                       clearance=self.clearance, slow_cap=self.slowdown)}
+                                       clearance=self.clearance, settle_s=self.settle_s,
+                                       slow_cap=self.slowdown)}
 
 
 @dataclass(frozen=True)

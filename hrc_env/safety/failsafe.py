@@ -52,6 +52,8 @@ class Verdict:
 
     clearance: np.ndarray
     parked: np.ndarray
+    settle: np.ndarray
+    """``(N,)`` m: ``parked`` over the first ``ShieldConfig.settle_s`` of rest only."""
     limb: tuple[str, ...]
     link: tuple[str, ...]
 
@@ -129,6 +131,7 @@ class FailsafeShield:
         # a candidate plan must stay clear of.
         base = LIMB_RADII[None, :] + float(config.clearance)
         self._limb_radii = np.stack([base + self.margins, base + parked])
+        self._settle_frames = int(round(config.settle_s / self.dt))
         self.path = PathMemory(config.path_memory)
         self.reset(None)
 
@@ -167,7 +170,10 @@ class FailsafeShield:
         worst = hard.argmin(axis=1)
         tight = pair.reshape(n, h)[np.arange(n), worst]
         nk = len(self.link_names)
+        rest_start = h - (~moving[:, ::-1]).cumprod(axis=1).sum(axis=1)  # first frame at rest
+        settle = np.arange(h)[None, :] < rest_start[:, None] + self._settle_frames
         return Verdict(hard[np.arange(n), worst], np.where(moving, np.inf, dist).min(axis=1),
+                       np.where(moving | ~settle, np.inf, dist).min(axis=1),
                        tuple(LIMB_NAMES[i // nk] for i in tight),
                        tuple(self.link_names[i % nk] for i in tight))
 
@@ -194,7 +200,7 @@ class FailsafeShield:
         margin = float(self.margins[-1].max())
         if requested > 0.0:
             first = self.check(forecast, self._go_then_brake(program, requested)[None])
-            if first.clearance[0] > 0.0:
+            if first.clearance[0] > 0.0 and first.settle[0] > 0.0:
                 return self._command("nominal", requested, float(first.clearance[0]), margin)
         speeds = [requested * f for f in cfg.speed_fractions
                   if requested * f >= program.planner.config.min_speed_scale]
@@ -209,7 +215,7 @@ class FailsafeShield:
         clear = verdict.clearance > 0.0
         ns = len(speeds)
         for i in range(ns):  # fastest slowed request first
-            if clear[i]:
+            if clear[i] and verdict.settle[i] > 0.0:
                 return self._command("slow", speeds[i], float(verdict.clearance[i]), margin,
                                      verdict, i)
         backoffs = np.arange(ns + 1, len(plans))

@@ -62,6 +62,11 @@ class ShieldConfig:
     has come to rest (>= alpha; 0.5: the median error). ISO/TS 15066 permits contact with a
     stopped robot, so these frames need not be covered at 1 - alpha; a stop that the likely
     forecast reaches still makes the shield back off."""
+    settle_s: float = 0.4
+    """Verified: seconds after a slowed or requested plan has come to rest during which its
+    resting robot must also be clear (at ``parked_alpha``): the robot does not drive to where
+    it would be touched as soon as it stops, before a back-off could get it away (0: only
+    the moving frames count)."""
     clearance: float = 0.02
     """Verified: separation kept beyond the inflated limbs, m (covers the 40 ms between checked
     frames, at most 1 cm of robot motion at nominal speed, and servo error)."""
@@ -112,6 +117,9 @@ class ShieldConfig:
                                   f"{getattr(self, name)!r}")
             order = np.sort(values)[::-1] if name == "speed_fractions" else np.sort(values)
             object.__setattr__(self, name, tuple(float(v) for v in order))
+        if not (isinstance(self.settle_s, (int, float)) and 0.0 <= self.settle_s <= 10.0):
+            raise ConfigError(f"ShieldConfig.settle_s must be in [0, 10] s, got "
+                              f"{self.settle_s!r}")
         if not (isinstance(self.retreat_speed, (int, float)) and 0.0 < self.retreat_speed <= 1.0):
             raise ConfigError(f"ShieldConfig.retreat_speed must be in (0, 1], got "
                               f"{self.retreat_speed!r}")
