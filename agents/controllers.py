@@ -131,7 +131,7 @@ class ForecastYield(Controller):
     shield: str = "verified"
     """``verified`` (minimal intervention, calibrated margins, backing off) or ``threshold``
     (the paper's fixed detector threshold; ``ShieldConfig.kind``)."""
-    alpha: float = 0.1
+    alpha: float = 0.3
     """Verified: miscoverage of the calibrated forecast margins (``ShieldConfig.alpha``)."""
     clearance: float = 0.02
     """Verified: separation kept beyond the inflated limbs, m (``ShieldConfig.clearance``)."""
@@ -139,7 +139,8 @@ class ForecastYield(Controller):
     """Verified: seconds of rest after a go or slow plan stops that must be clear too
     (``ShieldConfig.settle_s``)."""
     name: ClassVar[str] = "forecast_yield"
-    SWEEP: ClassVar = tuple({"alpha": a} for a in (0.5, 0.3, 0.2, 0.1, 0.05)) + tuple(
+    SWEEP: ClassVar = tuple({"alpha": a} for a in (0.5, 0.3, 0.1)) + (
+        {"alpha": 0.3, "settle_s": 0.0},) + tuple(
         {"shield": "threshold", "threshold": t, "slowdown": 0.3} for t in (0.05, 0.13, 0.25))
 
     def __post_init__(self) -> None:
