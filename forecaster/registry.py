@@ -101,9 +101,7 @@ def resolve(name_or_model, horizon: int = 25):
     if info.kind == "oracle":
         from hrc_env.safety.layer import OracleForecaster
 
-        oracle = OracleForecaster()
-        oracle.horizon = horizon
-        return oracle
+        return OracleForecaster(horizon)
     if info.kind == "baseline":
         return forecaster.make(info.name)
     if info.name == "sesgcn":

@@ -42,9 +42,14 @@ class ChicoHRCEnv(gym.Env):
     operator (15 CHICO joints at 25 fps, shown as capsule limbs) is replayed beside it. The
     agent chooses how fast the robot runs its cycle; collisions (any limb capsule touching any
     robot capsule) trigger the iiwa's protective stop: the robot halts for 1 s before resuming.
-    With ``safety="forecast"`` a pose forecaster predicts the operator's next second, a
-    detector compares it with the robot's planned motion, and a shield slows or stops the
-    robot before a forecast collision. The shield can only slow the robot, never speed it up.
+    With ``safety="forecast"`` a pose forecaster predicts the operator's next second once per
+    step, and a shield decides the next step's motion from it: by default the verified
+    failsafe shield (:mod:`hrc_env.safety.failsafe`: the requested motion runs one more step
+    only if a jerk-limited brake from where it leads stays clear of the forecast operator,
+    inflated by calibrated margins; otherwise the fastest clear slowdown, a stop, or backing off
+    along the robot's path), or with ``ShieldConfig(kind="threshold")`` the paper's detector
+    threshold (slow or stop on a forecast within 13 cm). A shield can only slow the robot or
+    back it off, never speed it up.
 
     ## Action Space
     ``Box(-1, 1, (1,), float32)``.
@@ -72,8 +77,12 @@ class ChicoHRCEnv(gym.Env):
     | 18:468 | operator_history | last 10 operator frames x 15 joints x xyz, oldest first, in the robot base frame | m |
     | 468:469 | min_separation | current minimum human-robot capsule distance (negative: overlap) | m |
     | 469:1594 | forecast | (forecast only) next 25 frames x 15 joints x xyz, robot base frame | m |
-    | 1594:1595 | time_to_collision | (forecast only) forecast time to collision, -1 if none within 1 s | s |
-    | 1595:1596 | forecast_min_separation | (forecast only) minimum forecast separation over 1 s | m |
+    | 1594:1595 | time_to_collision | (forecast only) forecast time to collision against the plan in force, -1 if none within 1 s | s |
+    | 1595:1596 | forecast_min_separation | (forecast only) minimum forecast separation from the plan in force over 1 s | m |
+
+    The forecast is made after each step's physics from the history ending at the current
+    frame, so its first frame is the next operator frame; the same forecast drives the next
+    step's shield decision.
 
     ## Rewards
     ``reward = progress - time_penalty - cost_weight * cost``: progress pays ``reward_per_cycle``
@@ -108,7 +117,7 @@ class ChicoHRCEnv(gym.Env):
     | min_separation_m | exact minimum limb x link capsule distance (m) |
     | collision | True if in contact this step |
     | collisions | collision events so far: contact onsets more than ``protective_stop_s`` after the previous contact |
-    | moving_collisions | the collisions at which the robot was moving (joint speed > 0.01 rad/s); ISO/TS 15066 SSM permits contact only with a stopped robot |
+    | moving_collisions | the collisions at which the touching robot part was moving (a joint between the base and that link faster than 0.01 rad/s; the fixed base never counts); ISO/TS 15066 SSM permits contact only with a stopped robot |
     | contact_energy_j, contact_limit_j | on a contact onset (limb and robot touch, untouched the step before): energy 1/2 mu v^2 the contact transfers (ISO/TS 15066 Annex A: relative speed along the contact normal, robot effective mass from MuJoCo's Jacobian and mass matrix) and the region's permissible energy (J); 0 on other steps |
     | contact_region, contact_clamped, contact_speed_mps | on a contact onset: body region touched (``hrc_env.contact.REGION_NAMES``), whether the limb is clamped (against the bench or a second link: quasi-static limit), closing speed (m/s); "", False, 0 on other steps |
     | pfl_violation | True on a contact onset whose energy exceeds its region's limit |
@@ -120,7 +129,8 @@ class ChicoHRCEnv(gym.Env):
     | protective_stop | True while the protective stop holds the robot |
     | forecast_alarm, time_to_collision_s | (forecast) detector verdict, TTC (inf if none) |
     | safety_interventions, time_stopped_s | shield interventions so far; time spent stopped (s) |
-    | safety_mode | shield's mode this step: "nominal", "slow" or "stop" |
+    | safety_mode | shield's mode this step: "nominal", "slow", "stop" or "retreat" (backing off along the robot's path; verified shield) |
+    | safety_speed, safety_clearance_m, safety_margin_m | (forecast) the shield's speed scale (cap, or back-off speed), the verified clearance of the chosen plan (m; inf for the threshold shield), and the largest calibrated limb margin at the horizon's end (m) |
     | reward_progress, reward_time, reward_cost | the reward terms |
     | planner_status | "ok" or the ruckig error the planner fell back from |
     | invalid_action | True if the action was NaN or infinite (the robot then stops) |
@@ -157,9 +167,9 @@ class ChicoHRCEnv(gym.Env):
         )
         self._base = cfg.workcell.robot_base_transform()
         self._future_times = cfg.frame_dt * np.arange(1, cfg.horizon + 1)
-        self.safety = _make_safety(cfg, self.robot)
         self._contact_config = cfg.contact if cfg.contact is not None else ContactConfig()
         self._dynamics = None  # RobotDynamics, built on first use (contact onsets, PFL)
+        self.safety = _make_safety(cfg, self.robot, self.program, self.robot_dynamics)
         self._build_spaces()
         self.clock = StageClock()  # per-stage timing for `chico-hrc bench env`; off by default
         self._viewer = None
@@ -219,7 +229,8 @@ class ChicoHRCEnv(gym.Env):
         self._t = self.config.history - 1
         self.program.reset()
         self.scene.reset(self.program.q)
-        self.safety.reset()
+        self.safety.reset(self._safety_input())
+        self.safety.observe(self._safety_input())
         self._speed = 0.0
         self._collisions = 0
         self._moving_collisions = 0
@@ -240,16 +251,22 @@ class ChicoHRCEnv(gym.Env):
         cfg, clock = self.config, self.clock
         clock.start()
         speed_command, invalid = _speed_from_action(action)
-        cap = self.safety.speed_cap(self, speed_command)  # forecast / SSM shield: 1.0 when off
-        self._speed = min(speed_command, cap)
+        # The layer decides on the forecast made after the previous step's physics (the one
+        # the agent observed); the program executes the command: the shield can only slow
+        # the robot or back it off, never speed it up.
+        command = self.safety.decide(self._safety_input(speed_command))
+        self._speed = self._execute(command, speed_command)
         clock.lap("safety")
-        reference = self.program.advance(self._speed, cfg.substeps)
+        planner_speed = command.speed_cap if command.mode == "retreat" else self._speed
+        reference = self.program.advance(planner_speed, cfg.substeps)
         clock.lap("planner")
         self.scene.follow(reference.q, reference.qd)  # one servo target per 2 ms substep
         clock.lap("physics")
         self._t += 1
         self._separation = self._measure_separation()
         clock.lap("separation")
+        self.safety.observe(self._safety_input())  # one forecast per step, after physics
+        clock.lap("forecast")
         contact = self._register_contact()
         terms = self._reward_terms(contact)
         reward = terms["reward_progress"] + terms["reward_time"] + terms["reward_cost"]
@@ -281,6 +298,27 @@ class ChicoHRCEnv(gym.Env):
         if spec not in self._motion_cache:  # recorded files are read once per env
             self._motion_cache[spec] = motion_sources.load(spec)
         return self._motion_cache[spec]
+
+    def _execute(self, command, requested: float) -> float:
+        """Hand the safety command to the robot program; the forward speed scale executed (0
+        while backing off)."""
+        if command.mode == "retreat":
+            self.program.retreat(command.retreat_q, command.speed_cap)
+            return 0.0
+        speed = min(requested, command.speed_cap)
+        if self.program.retreating and speed > 0.0:
+            self.program.set_speed(speed)  # the new speed first: no replan at the back-off's
+            self.program.cancel_retreat()
+        return speed
+
+    def _safety_input(self, requested: float | None = None):
+        from hrc_env.safety.layer import SafetyInput
+
+        q, qd = self.robot_state()
+        past = self.operator_past().copy()  # a copy: no layer or forecaster edits the motion
+        past.setflags(write=False)
+        future = self.operator_future() if self.safety.needs_future else None
+        return SafetyInput(past, q, qd, requested, future)
 
     def operator_past(self) -> np.ndarray:
         """``(history, 15, 3)`` operator frames up to now (world frame, m)."""
@@ -325,6 +363,14 @@ class ChicoHRCEnv(gym.Env):
         counts and the moving-only cost)."""
         return bool(np.max(np.abs(self.scene.robot_qd)) > _MOVING_SPEED)
 
+    def _contact_moving(self) -> bool:
+        """Whether the robot capsule of the closest (touching) pair moves: some joint between the
+        base and that capsule's link turns faster than ``_MOVING_SPEED``. The base capsule never
+        moves, so an operator leaning on the base while the arm moves elsewhere is contact with
+        a stopped robot part, not a collision the robot's motion causes."""
+        frame = self.robot.capsules[int(self._separation.index_b)].frame
+        return frame > 0 and bool(np.max(np.abs(self.scene.robot_qd[:frame])) > _MOVING_SPEED)
+
     def _register_contact(self) -> bool:
         """Contact bookkeeping after the robot moved: protective stop, collision events, time
         stopped. Returns whether limb and robot capsules touch now."""
@@ -337,8 +383,9 @@ class ChicoHRCEnv(gym.Env):
             if self._time_since_contact > cfg.protective_stop_s:
                 self._collisions += 1
                 self._event_violated = self._event_robot_violated = False
-                # ISO/TS 15066 SSM allows contact only with a stopped robot: count the others.
-                if self._robot_moving():
+                # ISO/TS 15066 SSM allows contact only with a stopped robot: count the contacts
+                # with a moving robot part.
+                if self._contact_moving():
                     self._moving_collisions += 1
             if self._time_since_contact > 0.0:  # a contact onset: measure it (PFL)
                 self._onset = self._assess_contact()
@@ -512,8 +559,8 @@ def _short_repr(value) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def _make_safety(cfg: EnvConfig, robot: Iiwa14):
+def _make_safety(cfg: EnvConfig, robot: Iiwa14, program, dynamics):
     from hrc_env.safety.layer import make_safety_layer
 
-    return make_safety_layer(cfg, robot)
+    return make_safety_layer(cfg, robot, program, dynamics)
 

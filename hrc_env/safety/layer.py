@@ -1,16 +1,20 @@
-"""The env's safety layer for each ``safety=`` mode, behind one small interface.
+"""The env's safety layer for each ``safety=`` mode, behind one small one-way interface.
 
-Each layer has ``reset()``; ``speed_cap(env, requested) -> float``, called once per step before
-the robot moves with the agent's requested speed (the env executes ``min(requested, cap)``);
-``info() -> dict``; and the last forecast and detection (None when not forecasting). ``env`` is
-read through its named queries only: ``operator_past()``, ``operator_future()``,
-``operator_now()``, ``plan_preview()``, ``robot_state()``, ``robot_dynamics()``.
+Each step the env hands the layer a frozen :class:`SafetyInput` (operator past, robot state, the
+agent's request, and the true future only for a layer that declares ``needs_future``), and the
+layer returns a :class:`~hrc_env.safety.shield.SafetyCommand` (mode, speed, back-off target,
+reason) that the robot program executes. ``observe(input)`` runs after physics: a forecasting
+layer forecasts there, once per step, and that one forecast serves the observation and the next
+decision. A layer reads the robot program only through its planner branch API (what-if copies),
+never through the env.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from collections import deque
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -18,8 +22,40 @@ import numpy as np
 from hrc_env.errors import ConfigError
 from hrc_env.safety.detector import DetectorConfig, ForecastCollisionDetector
 from hrc_env.safety.pfl import PFLConfig, pfl_speed_cap
-from hrc_env.safety.shield import ForecastShield, Shield, ShieldConfig
+from hrc_env.safety.shield import (
+    NOMINAL,
+    CheckedForecast,
+    ForecastShield,
+    SafetyCommand,
+    Shield,
+    ShieldConfig,
+    checked_forecast,
+)
 from hrc_env.safety.ssm import SSMConfig, SSMMonitor
+
+
+@dataclass(frozen=True)
+class SafetyInput:
+    """What a safety layer sees of one step (arrays read-only, world frame, SI units).
+
+    Attributes:
+        operator_past: ``(history, 15, 3)`` operator frames up to now, oldest first, m.
+        robot_q, robot_qd: ``(7,)`` measured joint positions (rad) and velocities (rad/s).
+        requested: the agent's speed scale in [0, 1] (None after physics, in ``observe``).
+        operator_future: ``(horizon, 15, 3)`` true future frames, only for layers with
+            ``needs_future`` (the oracle), else None.
+    """
+
+    operator_past: np.ndarray
+    robot_q: np.ndarray
+    robot_qd: np.ndarray
+    requested: float | None = None
+    operator_future: np.ndarray | None = None
+
+    @property
+    def operator_now(self) -> np.ndarray:
+        """``(15, 3)`` the operator's current frame."""
+        return self.operator_past[-1]
 
 
 class NoSafety:
@@ -27,25 +63,28 @@ class NoSafety:
 
     last_forecast = None
     last_detection = None
+    needs_future = False
 
-    def reset(self) -> None:
+    def reset(self, inp: SafetyInput) -> None:
         pass
 
-    def speed_cap(self, env, requested: float) -> float:
-        return 1.0
+    def observe(self, inp: SafetyInput) -> None:
+        pass
+
+    def decide(self, inp: SafetyInput) -> SafetyCommand:
+        return NOMINAL
 
     def info(self) -> dict[str, Any]:
         return {"safety_mode": "nominal", "safety_interventions": 0, "forecast_alarm": False,
                 "time_to_collision_s": math.inf}
 
 
-def full_speed_velocities(env, lookahead: float, frame_dt: float):
-    """The robot's joints now and its joint velocities at speed scale 1 over the next
-    ``lookahead`` s (at least one frame): finite differences of ``env.plan_preview(1.0)``."""
-    q, _ = env.robot_state()
+def full_speed_velocities(q: np.ndarray, program, lookahead: float, frame_dt: float):
+    """The robot's joint velocities at speed scale 1 over the next ``lookahead`` s (at least
+    one frame) from joints ``q``: finite differences of the program's full-speed plan."""
     frames = max(1, int(round(lookahead / frame_dt)))
-    plan = np.concatenate((q[None], env.plan_preview(1.0)[:frames]))
-    return q, np.diff(plan, axis=0) / frame_dt
+    plan = np.concatenate((q[None], program.preview(frame_dt * np.arange(1, frames + 1), 1.0)))
+    return np.diff(plan, axis=0) / frame_dt
 
 
 class CapHold:
@@ -85,24 +124,24 @@ class SSMSafety(NoSafety):
 
     lookahead = 0.5  # s of the full-speed plan the selection is sized for (as PFLConfig's)
 
-    def __init__(self, monitor: SSMMonitor, shield: Shield, frame_dt: float) -> None:
-        self.monitor, self.shield, self.dt = monitor, shield, frame_dt
+    def __init__(self, monitor: SSMMonitor, shield: Shield, frame_dt: float, program) -> None:
+        self.monitor, self.shield, self.dt, self.program = monitor, shield, frame_dt, program
         self.hold = CapHold(shield.config.hold_time, frame_dt)
         self.last_verdict = None
 
-    def reset(self) -> None:
+    def reset(self, inp: SafetyInput) -> None:
         self.shield.reset()
         self.hold.reset()
         self.last_verdict = None
 
-    def speed_cap(self, env, requested: float) -> float:
+    def decide(self, inp: SafetyInput) -> SafetyCommand:
         if self.monitor.config.speed_selection:
-            q, qd = full_speed_velocities(env, self.lookahead, self.dt)
-            self.last_verdict = self.monitor.select_speed(env.operator_now(), q, qd)
-            return self.hold.update(self.last_verdict.scale)
-        q, qd = env.robot_state()
-        self.last_verdict = self.monitor.assess(env.operator_now(), q, qd)
-        return self.shield.from_ssm(self.last_verdict, self.dt).speed_cap
+            qd = full_speed_velocities(inp.robot_q, self.program, self.lookahead, self.dt)
+            self.last_verdict = self.monitor.select_speed(inp.operator_now, inp.robot_q, qd)
+            cap = self.hold.update(self.last_verdict.scale)
+            return SafetyCommand(cap, self.hold.mode, "ssm" if cap < 1.0 else "")
+        self.last_verdict = self.monitor.assess(inp.operator_now, inp.robot_q, inp.robot_qd)
+        return self.shield.from_ssm(self.last_verdict, self.dt)
 
     def info(self) -> dict[str, Any]:
         info = super().info()
@@ -119,23 +158,26 @@ class SSMSafety(NoSafety):
 class PFLSafety(NoSafety):
     """``safety="pfl"``: ISO/TS 15066 power and force limiting: the speed cap of
     :func:`hrc_env.safety.pfl.pfl_speed_cap` for the nearest body region, with the shield's
-    hold time before the cap rises again."""
+    hold time before the cap rises again. ``dynamics`` returns the robot's
+    :class:`hrc_env.contact.RobotDynamics` (built once, on first use)."""
 
     def __init__(self, config: PFLConfig, robot, frame_dt: float, hold_time: float,
-                 workcell) -> None:
+                 workcell, program, dynamics) -> None:
         self.config, self.robot, self.dt, self.workcell = config, robot, frame_dt, workcell
+        self.program, self.dynamics = program, dynamics
         self.hold = CapHold(hold_time, frame_dt)
         self.last_cap = None
 
-    def reset(self) -> None:
+    def reset(self, inp: SafetyInput) -> None:
         self.hold.reset()
         self.last_cap = None
 
-    def speed_cap(self, env, requested: float) -> float:
-        q, qd = full_speed_velocities(env, self.config.lookahead, self.dt)
-        self.last_cap = pfl_speed_cap(q, qd, env.operator_now(), self.robot,
-                                      env.robot_dynamics(), self.config, self.workcell)
-        return self.hold.update(self.last_cap.cap)
+    def decide(self, inp: SafetyInput) -> SafetyCommand:
+        qd = full_speed_velocities(inp.robot_q, self.program, self.config.lookahead, self.dt)
+        self.last_cap = pfl_speed_cap(inp.robot_q, qd, inp.operator_now, self.robot,
+                                      self.dynamics(), self.config, self.workcell)
+        cap = self.hold.update(self.last_cap.cap)
+        return SafetyCommand(cap, self.hold.mode, "pfl" if cap < 1.0 else "")
 
     def info(self) -> dict[str, Any]:
         info = super().info()
@@ -148,35 +190,53 @@ class PFLSafety(NoSafety):
 class OracleForecaster:
     """The true future as a "forecast": the upper bound of what forecasting can do.
 
-    The layer hands it the true future before each step (:meth:`set_future`); before that it
-    repeats the last observed frame (as zero velocity would).
+    It declares ``needs_future``: the safety layer passes the true future frames with the
+    history (``predict(past, future)``); without them it repeats the last observed frame (as
+    zero velocity would).
     """
 
-    def __init__(self) -> None:
-        self._future: np.ndarray | None = None
-        self.horizon = 25
+    needs_future = True
 
-    def set_future(self, future: np.ndarray) -> None:
-        self._future = np.asarray(future, dtype=np.float64)
+    def __init__(self, horizon: int = 25) -> None:
+        self.horizon = horizon
 
-    def predict(self, past: np.ndarray) -> np.ndarray:
+    def predict(self, past: np.ndarray, future: np.ndarray | None = None) -> np.ndarray:
         past = np.asarray(past, dtype=np.float64)
-        if self._future is None:
+        if future is None:
             return np.repeat(past[:, -1:], self.horizon, axis=1)
-        return np.broadcast_to(self._future, (past.shape[0],) + self._future.shape).copy()
+        future = np.asarray(future, dtype=np.float64)
+        return np.broadcast_to(future, (past.shape[0],) + future.shape).copy()
 
 
 class ForecastSafety(NoSafety):
-    """``safety="forecast"``: forecast -> detector against the robot's plan -> shield."""
+    """``safety="forecast"``: forecast once per step, then the verified (failsafe) shield or
+    the paper's threshold shield decides the next step's command.
+
+    Args:
+        forecaster: object with ``predict(past (B, history, 15, 3)) -> (B, H, 15, 3)``.
+        detector: the forecast collision detector (the observation's time to collision and
+            minimum forecast separation, and the threshold shield's alarms).
+        shield: the threshold shield's hysteresis.
+        program: the robot program, read through its branch API (plans, what-if branches).
+        failsafe: the verified shield (None for ``ShieldConfig(kind="threshold")``).
+    """
 
     def __init__(self, forecaster, detector: ForecastCollisionDetector, shield: Shield,
-                 frame_dt: float) -> None:
-        self.oracle = forecaster if isinstance(forecaster, OracleForecaster) else None
+                 program, failsafe=None) -> None:
         self.pipeline = ForecastShield(forecaster, detector, shield)
-        self.dt = frame_dt
+        self.forecaster = forecaster
+        self.needs_future = bool(getattr(forecaster, "needs_future", False))
+        self.program = program
+        self.failsafe = failsafe
+        self.times = detector.config.times
+        self._checked: CheckedForecast | None = None
+        self._command = NOMINAL
 
-    def reset(self) -> None:
+    def reset(self, inp: SafetyInput) -> None:
         self.pipeline.reset()
+        self._command = NOMINAL
+        if self.failsafe is not None:
+            self.failsafe.reset(self.program.q)
 
     @property
     def last_forecast(self):
@@ -186,21 +246,61 @@ class ForecastSafety(NoSafety):
     def last_detection(self):
         return self.pipeline.last_detection
 
-    def speed_cap(self, env, requested: float) -> float:
-        # The plan checked is the one the agent asks for (not the shield's current slowdown or
-        # stop), so a stopped robot resumes exactly when its requested motion is clear.
-        if self.oracle is not None:
-            self.oracle.set_future(env.operator_future())
-        plan = env.plan_preview(requested)
-        command = self.pipeline.step(env.operator_past(), plan_q=plan, dt=self.dt)
-        return command.speed_cap
+    def observe(self, inp: SafetyInput) -> None:
+        """Forecast from the history ending now, and check it against the plan being executed
+        (the observation's forecast entries); the next :meth:`decide` uses the same forecast."""
+        horizon = self.pipeline.detector.config.horizon
+        past = inp.operator_past[None]
+        try:
+            if self.needs_future:
+                raw = self.forecaster.predict(past, inp.operator_future)
+            else:
+                raw = self.forecaster.predict(past)
+            checked = checked_forecast(raw, horizon)
+        except Exception as err:  # noqa: BLE001 - a failing model must stop the robot
+            checked = CheckedForecast(None, f"forecaster raised {type(err).__name__}: {err}")
+        self._checked = checked
+        if not checked.ok:
+            self.pipeline.last_forecast, self.pipeline.last_detection = None, None
+            return
+        self.pipeline.last_forecast = checked.forecast
+        self.pipeline.last_detection = self.pipeline.detector.detect(
+            checked.forecast, self.program.preview(self.times))
+        if self.failsafe is not None:
+            self.failsafe.record(self.program.q, self.program.retreating)
+
+    def decide(self, inp: SafetyInput) -> SafetyCommand:
+        checked = self._checked
+        shield = self.pipeline.shield
+        if checked is None or not checked.ok:
+            reason = "no forecast yet" if checked is None else checked.reason
+            self._command = shield.fault(reason)
+            return self._command
+        if self.failsafe is not None:
+            self._command = self.failsafe.decide(checked.forecast, inp.requested, self.program)
+            return self._command
+        # Threshold shield: the plan checked is the one the agent asks for (not the shield's
+        # current slowdown or stop), so a stopped robot resumes exactly when its requested
+        # motion is clear.
+        det = self.pipeline.detector.detect(checked.forecast,
+                                            self.program.preview(self.times, inp.requested))
+        self._command = shield.from_detection(det)
+        return self._command
 
     def info(self) -> dict[str, Any]:
         det = self.pipeline.last_detection
-        shield = self.pipeline.shield
+        cmd = self._command
+        if self.failsafe is not None:
+            mode, interventions = self.failsafe.mode, self.failsafe.interventions
+        else:
+            mode = self.pipeline.shield.mode
+            interventions = self.pipeline.shield.stats.interventions
         return {
-            "safety_mode": shield.mode,
-            "safety_interventions": shield.stats.interventions,
+            "safety_mode": mode,
+            "safety_interventions": interventions,
+            "safety_speed": float(cmd.speed_cap),
+            "safety_clearance_m": float(cmd.clearance),
+            "safety_margin_m": float(cmd.margin),
             "forecast_alarm": bool(det is not None and det.alarm),
             "time_to_collision_s": float(det.time_to_collision) if det is not None else math.inf,
             "forecast_min_separation_m": float(det.min_separation) if det is not None else math.inf,
@@ -220,22 +320,69 @@ def make_forecaster(name_or_model, horizon: int = 25):
             from None
 
 
-def make_safety_layer(cfg, robot):
-    """Build the layer for an :class:`~hrc_env.config.EnvConfig`."""
-    shield = Shield(cfg.shield if cfg.shield is not None else ShieldConfig(step_time=cfg.frame_dt))
+def shield_margins(shield_cfg: ShieldConfig, forecaster_spec, horizon: int,
+                   dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(horizon, 17)`` limb margins (m) of the verified shield at ``alpha`` and at
+    ``parked_alpha``: from ``shield_cfg.calibration`` or the forecaster's shipped calibration;
+    zero for the oracle (its forecast is the truth); otherwise the documented default margin
+    (for both), with a warning."""
+    from forecaster import calibration as cal
+
+    alphas = (shield_cfg.alpha, shield_cfg.parked_alpha)
+    if shield_cfg.calibration is not None:
+        found = cal.load(shield_cfg.calibration, horizon=horizon, dt=dt)
+        return tuple(found.limb_margins(a) for a in alphas)
+    if forecaster_spec == "oracle":
+        zero = np.zeros((horizon, len(cal.limb_joint_dependence())))
+        return zero, zero
+    found = cal.calibration_for(forecaster_spec, horizon=horizon, dt=dt) \
+        if isinstance(forecaster_spec, str) else None
+    if found is not None:
+        return tuple(found.limb_margins(a) for a in alphas)
+    name = forecaster_spec if isinstance(forecaster_spec, str) else type(forecaster_spec).__name__
+    warnings.warn(f"forecaster {name!r} has no calibration file: the verified shield uses the "
+                  f"default margin ({cal.DEFAULT_MARGIN_OFFSET_M} m, growing to "
+                  f"{cal.DEFAULT_MARGIN_M} m at {cal.DEFAULT_MARGIN_AT_S} s of look-ahead); run "
+                  "`chico-hrc forecaster calibrate` and pass ShieldConfig(calibration=...)",
+                  stacklevel=3)
+    default = cal.default_limb_margins(horizon, dt)
+    return default, default
+
+
+def make_safety_layer(cfg, robot, program, dynamics=None):
+    """Build the layer for an :class:`~hrc_env.config.EnvConfig` (``program``: the env's
+    :class:`~hrc_env.task.RobotProgram`; ``dynamics``: a callable returning the robot's
+    :class:`~hrc_env.contact.RobotDynamics`, for ``safety="pfl"``)."""
+    shield_cfg = cfg.shield if cfg.shield is not None else ShieldConfig(step_time=cfg.frame_dt)
+    shield = Shield(shield_cfg)
     if cfg.safety == "none":
         return NoSafety()
     if cfg.safety == "ssm":
         monitor = SSMMonitor(cfg.ssm if cfg.ssm is not None else SSMConfig(), robot=robot,
                              planner_config=cfg.planner)
-        return SSMSafety(monitor, shield, cfg.frame_dt)
+        return SSMSafety(monitor, shield, cfg.frame_dt, program)
     if cfg.safety == "pfl":
+        if dynamics is None:
+            raise ConfigError("safety='pfl' needs the robot's dynamics (the env passes them)")
         return PFLSafety(cfg.pfl if cfg.pfl is not None else PFLConfig(), robot, cfg.frame_dt,
-                         shield.config.hold_time, cfg.workcell)
+                         shield.config.hold_time, cfg.workcell, program, dynamics)
     det_cfg = cfg.detector if cfg.detector is not None else DetectorConfig(
         horizon=cfg.horizon, dt=cfg.frame_dt)
     # The "chico" geometry preset (8 cm capsules, the paper's model) builds its own robot.
     detector = ForecastCollisionDetector(
         det_cfg, robot=robot if det_cfg.geometry == "robot" else None, workcell=cfg.workcell)
-    return ForecastSafety(make_forecaster(cfg.forecaster, cfg.horizon), detector, shield,
-                          cfg.frame_dt)
+    forecaster = make_forecaster(cfg.forecaster, cfg.horizon)
+    layout = getattr(forecaster, "layout", None)  # the frames a trained forecaster was made for
+    if layout is not None and (layout.input_frames, layout.output_frames) != (cfg.history,
+                                                                               cfg.horizon):
+        raise ConfigError(
+            f"the forecaster observes {layout.input_frames} frames and forecasts "
+            f"{layout.output_frames}, but the env has history={cfg.history} and "
+            f"horizon={cfg.horizon}; pass matching history/horizon")
+    failsafe = None
+    if shield_cfg.kind == "verified":
+        from hrc_env.safety.failsafe import FailsafeShield
+
+        margins, parked = shield_margins(shield_cfg, cfg.forecaster, cfg.horizon, cfg.frame_dt)
+        failsafe = FailsafeShield(shield_cfg, robot, det_cfg.times, margins, parked)
+    return ForecastSafety(forecaster, detector, shield, program, failsafe)

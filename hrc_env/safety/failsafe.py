@@ -1,0 +1,268 @@
+"""The minimal-intervention shield: a failsafe trajectory verified against the forecast each step.
+
+Every step (one 40 ms operator frame) the shield lets the requested motion run for one more step
+only if, from the state it leads to, a jerk-limited fallback (brake to a stop) keeps the robot's
+capsules clear of the forecast operator over the whole horizon, with each limb inflated by its
+calibrated forecast margin for that look-ahead (:mod:`forecaster.calibration`) plus a fixed
+clearance. This is the structure of verified safety shields for manipulators (a failsafe
+trajectory checked every control cycle), with the forecast in place of worst-case reachable sets.
+
+Candidates, tried in two batched checks (one forward-kinematics call and one distance call
+each, never a Python loop over candidates for the geometry):
+
+1. the request: ``speed`` for one step, then brake;
+2. if that is not clear: the request slowed to each of ``ShieldConfig.speed_fractions`` (then
+   brake), braking now, and backing off along the robot's own executed path to configurations
+   ``ShieldConfig.retreat_distances`` back (jerk-limited, then wait there).
+
+"Clear" is judged on the frames in which a candidate still moves, with the margins at
+``alpha`` (the hard test: no contact with a moving robot). The frames after it has come to rest
+use the looser margins at ``parked_alpha``: ISO/TS 15066 permits contact with a stopped robot,
+so they only decide whether to back off. The executed command is the fastest clear slowed
+candidate ("slow"); else braking ("stop") when it is clear and its resting robot is too; else
+the nearest back-off clear in both ("retreat"); else braking if it is clear while moving; else
+(nothing clear) the candidate of largest clearance among braking and backing off. The shield resumes as soon as a check passes,
+and it can only slow or back the robot off relative to the request, never speed it up.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hrc_env.geometry import capsule_axes, closest_capsule_pairs
+from hrc_env.safety.shield import SafetyCommand
+from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, limb_axes
+
+#: Joint moves (rad, largest joint) smaller than this do not extend the path memory.
+_PATH_STEP = 1e-3
+#: A plan moving less than this between forecast frames (rad, largest joint) is at rest.
+_REST = 1e-6
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """One candidate set's check, per candidate: ``clearance`` ``(N,)`` m, the smallest
+    inflated-capsule distance over the frames in which the plan moves (> 0: no contact with a
+    moving robot within the margins; the hard test); ``parked`` ``(N,)`` m, the same over the
+    frames after it has come to rest, with the parked margins (> 0: the likely forecast leaves
+    the stopped robot alone; inf when the plan never rests); and the limb and link of each
+    candidate's tightest moving pair."""
+
+    clearance: np.ndarray
+    parked: np.ndarray
+    settle: np.ndarray
+    """``(N,)`` m: ``parked`` over the first ``ShieldConfig.settle_s`` of rest only."""
+    limb: tuple[str, ...]
+    link: tuple[str, ...]
+
+
+class PathMemory:
+    """The robot's executed joint path (reference positions), for backing off along it.
+
+    Points are appended while the robot moves forward; backing off to a point forgets the path
+    beyond it, so the robot re-records it when it moves forward again.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = int(capacity)
+        self.reset(None)
+
+    def reset(self, q0) -> None:
+        self._points: list[np.ndarray] = [] if q0 is None else [np.array(q0, dtype=float)]
+
+    def __len__(self) -> int:
+        return len(self._points)
+
+    def record(self, q: np.ndarray) -> None:
+        if not self._points or np.max(np.abs(q - self._points[-1])) > _PATH_STEP:
+            self._points.append(np.array(q, dtype=float))
+            if len(self._points) > self.capacity:
+                del self._points[0]
+
+    def targets(self, distances: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """Points ``(M, 7)`` at least each of ``distances`` (rad of path, largest joint) back
+        from the newest point (the oldest point where the path is shorter; duplicates dropped),
+        and their indices."""
+        if len(self._points) < 2:
+            return np.empty((0, 7)), np.empty(0, dtype=np.intp)
+        pts = np.asarray(self._points)
+        back = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(pts[::-1], axis=0)).max(axis=1))])
+        rev = np.searchsorted(back, np.asarray(distances, dtype=float))
+        rev = np.unique(np.minimum(rev, len(pts) - 1))
+        rev = rev[rev > 0]
+        idx = len(pts) - 1 - rev
+        return pts[idx], idx
+
+    def truncate(self, index: int) -> None:
+        """Forget the path after point ``index`` (the robot backs off to it)."""
+        del self._points[int(index) + 1:]
+
+
+class FailsafeShield:
+    """Chooses each step's command by verifying candidate plans against the forecast.
+
+    Args:
+        config: a :class:`~hrc_env.safety.shield.ShieldConfig` (its failsafe fields).
+        robot: the kinematic model (``link_capsules``, ``capsule_radii``, ``capsule_names``).
+        times: ``(H,)`` look-ahead of the forecast frames, s (frame k at ``times[k]``).
+        margins: ``(H, 17)`` calibrated margin of each limb at each look-ahead, m (at
+            ``config.alpha``), for the frames in which a candidate plan still moves.
+        parked_margins: the same at ``config.parked_alpha``, for the frames after a candidate
+            plan has come to rest (default: ``margins``).
+    """
+
+    def __init__(self, config, robot, times: np.ndarray, margins: np.ndarray,
+                 parked_margins: np.ndarray | None = None) -> None:
+        self.config = config
+        self.robot = robot
+        self.times = np.asarray(times, dtype=float)
+        self.dt = float(self.times[0])
+        # The base capsule never moves: no command changes its clearance, so it is left out of
+        # the check (contact with it is contact with a stopped robot part, counted by the env).
+        keep = np.array([n != "base" for n in robot.capsule_names])
+        self._links = np.flatnonzero(keep)
+        self.link_radii = np.asarray(robot.capsule_radii, dtype=np.float64)[keep]
+        self.link_names = tuple(n for n, k in zip(robot.capsule_names, keep) if k)
+        self.margins = self._checked(margins)
+        parked = self.margins if parked_margins is None else self._checked(parked_margins)
+        # Inflated limb radii per look-ahead frame, while moving and once at rest: the capsules
+        # a candidate plan must stay clear of.
+        base = LIMB_RADII[None, :] + float(config.clearance)
+        self._limb_radii = np.stack([base + self.margins, base + parked])
+        self._settle_frames = int(round(config.settle_s / self.dt))
+        self.path = PathMemory(config.path_memory)
+        self.reset(None)
+
+    def _checked(self, margins) -> np.ndarray:
+        margins = np.asarray(margins, dtype=np.float64)
+        if margins.shape != (len(self.times), len(LIMB_NAMES)) or \
+                not np.all(np.isfinite(margins)) or np.any(margins < 0):
+            raise ValueError(f"margins must be finite, >= 0 and of shape ({len(self.times)}, "
+                             f"{len(LIMB_NAMES)}), got {margins.shape}")
+        return margins
+
+    def reset(self, q0) -> None:
+        self.path.reset(q0)
+        self.interventions = 0
+        self._mode = "nominal"
+        self._retreat_index: int | None = None
+
+    # ------------------------------------------------------------------ geometry
+    def check(self, forecast: np.ndarray, plans: np.ndarray) -> Verdict:
+        """Clearance of each candidate plan ``(N, H, 7)`` against ``forecast`` ``(H, 15, 3)``:
+        one batched forward-kinematics call and one distance call for all N x H frames."""
+        n, h = plans.shape[:2]
+        caps = self.robot.link_capsules(plans.reshape(n * h, 7))[:, self._links]
+        limbs = np.broadcast_to(limb_axes(forecast), (n,) + (h, 2 * len(LIMB_NAMES), 3))
+        # A frame is "at rest" when the plan no longer moves from it to the horizon's end.
+        step = np.abs(np.diff(plans, axis=1)).max(axis=2) > _REST
+        moving = np.concatenate([np.flip(np.cumsum(np.flip(step, 1), 1), 1) > 0,
+                                 step[:, -1:]], axis=1)
+        radii = self._limb_radii[np.where(moving, 0, 1)[..., None], np.arange(h)[:, None],
+                                 np.arange(len(LIMB_NAMES))]
+        dist, pair = closest_capsule_pairs(limbs.reshape(n * h, -1, 3),
+                                           radii.reshape(n * h, -1),
+                                           capsule_axes(caps), self.link_radii)
+        dist = dist.reshape(n, h)
+        hard = np.where(moving, dist, np.inf)
+        worst = hard.argmin(axis=1)
+        tight = pair.reshape(n, h)[np.arange(n), worst]
+        nk = len(self.link_names)
+        rest_start = h - (~moving[:, ::-1]).cumprod(axis=1).sum(axis=1)  # first frame at rest
+        settle = np.arange(h)[None, :] < rest_start[:, None] + self._settle_frames
+        return Verdict(hard[np.arange(n), worst], np.where(moving, np.inf, dist).min(axis=1),
+                       np.where(moving | ~settle, np.inf, dist).min(axis=1),
+                       tuple(LIMB_NAMES[i // nk] for i in tight),
+                       tuple(self.link_names[i % nk] for i in tight))
+
+    # ------------------------------------------------------------------ candidates
+    def _go_then_brake(self, program, speed: float) -> np.ndarray:
+        """``speed`` for one step (ending any back-off), then the jerk-limited stop; for speed
+        0 the stop right away (a back-off in progress brakes where it is)."""
+        if speed <= 0.0:
+            return program.branch().stop().sample(self.times)
+        branch = program.branch().command(speed).cancel_retreat()
+        first = branch.sample(self.times[:1])
+        rest = branch.stop().sample(self.times[1:] - self.dt)
+        return np.concatenate([first, rest])
+
+    def _retreat(self, program, q_back: np.ndarray) -> np.ndarray:
+        return program.branch().retreat(q_back, self.config.retreat_speed).sample(self.times)
+
+    # ------------------------------------------------------------------ decision
+    def decide(self, forecast: np.ndarray, requested: float, program) -> SafetyCommand:
+        """The command for this step, given the forecast ``(H, 15, 3)`` of the operator (world
+        frame), the agent's requested speed scale and the robot program (read through its
+        branch API only)."""
+        cfg = self.config
+        margin = float(self.margins[-1].max())
+        if requested > 0.0:
+            first = self.check(forecast, self._go_then_brake(program, requested)[None])
+            if first.clearance[0] > 0.0 and first.settle[0] > 0.0:
+                return self._command("nominal", requested, float(first.clearance[0]), margin)
+        speeds = [requested * f for f in cfg.speed_fractions
+                  if requested * f >= program.planner.config.min_speed_scale]
+        targets, index = self.path.targets(cfg.retreat_distances)
+        if program.retreating and program.planner.detour_q is not None:
+            targets = np.concatenate([program.planner.detour_q[None], targets])
+            index = np.concatenate([[-1], index])
+        plans = [self._go_then_brake(program, s) for s in speeds]
+        plans.append(self._go_then_brake(program, 0.0))
+        plans += [self._retreat(program, q) for q in targets]
+        verdict = self.check(forecast, np.asarray(plans))
+        clear = verdict.clearance > 0.0
+        ns = len(speeds)
+        for i in range(ns):  # fastest slowed request first
+            if clear[i] and verdict.settle[i] > 0.0:
+                return self._command("slow", speeds[i], float(verdict.clearance[i]), margin,
+                                     verdict, i)
+        backoffs = np.arange(ns + 1, len(plans))
+        if clear[ns] and verdict.parked[ns] > 0.0:  # braking now is clear, and so is resting
+            mode = "stop" if requested > 0.0 else "nominal"
+            return self._command(mode, 0.0, float(verdict.clearance[ns]), margin, verdict, ns)
+        # Braking now would be touched (moving, or once at rest): the nearest back-off that
+        # is clear while moving and at rest; else braking if it is clear while moving; else
+        # the plan of most clearance among braking and the back-offs (best effort).
+        good = backoffs[clear[backoffs] & (verdict.parked[backoffs] > 0.0)]
+        if good.size:
+            i = int(good[0])
+        elif clear[ns]:
+            i = ns
+        else:
+            i = ns + int(np.argmax(verdict.clearance[ns:]))
+        if i == ns:
+            mode = "stop" if requested > 0.0 or not clear[ns] else "nominal"
+            return self._command(mode, 0.0, float(verdict.clearance[ns]), margin, verdict, ns)
+        k = i - ns - 1
+        if index[k] >= 0:
+            self.path.truncate(int(index[k]))
+        return self._command("retreat", cfg.retreat_speed, float(verdict.clearance[i]), margin,
+                             verdict, i, retreat_q=targets[k])
+
+    def _command(self, mode: str, speed: float, clearance: float, margin: float,
+                 verdict: Verdict | None = None, i: int = 0,
+                 retreat_q: np.ndarray | None = None) -> SafetyCommand:
+        if mode != "nominal" and self._mode == "nominal":
+            self.interventions += 1
+        self._mode = mode
+        reason = ""
+        if verdict is not None:
+            state = "clear" if clearance > 0 else "not clear"
+            reason = (f"{mode}: {verdict.limb[i]} vs {verdict.link[i]}, {state} by "
+                      f"{clearance:.3f} m with margins")
+        return SafetyCommand(speed_cap=float(speed), mode=mode, reason=reason,
+                             retreat_q=retreat_q, clearance=clearance, margin=margin)
+
+    def record(self, q: np.ndarray, retreating: bool) -> None:
+        """After the step: extend the path memory while the robot moves forward."""
+        if not retreating:
+            self.path.record(q)
+
+    @property
+    def mode(self) -> str:
+        return self._mode
+
+
+__all__ = ["FailsafeShield", "PathMemory", "Verdict"]
