@@ -140,11 +140,11 @@ def test_parked_robot_collisions_are_not_moving_collisions():
     """An operator who walks into a parked robot collides, but the robot did not move."""
     from agents.curves import EpisodeTask, run_episode
 
-    task = EpisodeTask("fixed_speed", "fixed_speed:speed=0.0", "procedural:place-lp:4", 0, 2.0)
+    task = EpisodeTask("fixed_speed", "fixed_speed:speed=0.0", "procedural:span_heavy:2", 0, 2.0)
     parked = run_episode(task)
     assert parked.collisions >= 1 and parked.moving_collisions == 0
-    moving = run_episode(EpisodeTask("full_speed", "full_speed", "procedural:place-lp:4", 0, 2.0))
-    assert moving.moving_collisions >= 1  # in contact from frame 0 while the robot starts off
+    moving = run_episode(EpisodeTask("full_speed", "full_speed", "procedural:span_heavy:2", 0, 2.0))
+    assert moving.moving_collisions >= 1  # the hand meets the tool as it starts off
 
 
 def test_pfl_violations_are_a_safety_axis(sweep_dir):

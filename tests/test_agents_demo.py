@@ -22,7 +22,7 @@ from hrc_env.cli import main
 from hrc_env.errors import ConfigError
 
 torch.set_num_threads(1)
-TOUCH = "procedural:place-lp:4"  # the operator's hand is on the bay from frame 0
+TOUCH = "procedural:span_heavy:2"  # the hand meets the moving tool at once; also the parked one
 SMALL = {"width": 96, "height": 72, "progress": False}
 
 
