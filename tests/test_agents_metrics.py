@@ -13,7 +13,7 @@ from agents.metrics import EpisodeTotals, episode_metrics, per_hour
 from agents.wrappers import CostPenalty
 
 torch.set_num_threads(1)
-MOTION = "procedural:place-lp:4"  # the operator's hand is on the bay from frame 0
+MOTION = "procedural:span_heavy:2"  # the hand meets the moving tool at once
 
 
 def test_rates_from_counters():
