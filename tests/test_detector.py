@@ -186,11 +186,11 @@ def test_margin_rate_alarms_for_far_frames_only(t_pose):
     assert grown.time_to_collision == pytest.approx(0.52)    # frame 13 of 25: the first > 0.5 s
 
 
-def test_batched_plans_give_the_single_detections():
+def test_batched_plans_give_the_single_detections(t_pose):
     robot = Iiwa14()
     detector = ForecastCollisionDetector(DetectorConfig(), robot=robot)
     rng = np.random.default_rng(5)
-    forecast = np.repeat(t_pose()[None], 25, axis=0) + np.array([0.6, 0.2, 0.0])
+    forecast = np.repeat(t_pose[None], 25, axis=0) + np.array([0.6, 0.2, 0.0])
     plans = np.cumsum(rng.normal(0, 0.02, (4, 25, 7)), axis=1)
     per_frame, alarms = detector.detect_batch(forecast, plans)
     for i, plan in enumerate(plans):
