@@ -160,7 +160,7 @@ class ForecastYield(Controller):
     shield: str = "verified"
     """``verified`` (minimal intervention, calibrated margins, backing off) or ``threshold``
     (the paper's fixed detector threshold; ``ShieldConfig.kind``)."""
-    alpha: float = 0.3
+    alpha: float = 0.1
     """Verified: miscoverage of the calibrated forecast margins (``ShieldConfig.alpha``)."""
     clearance: float = 0.02
     """Verified: separation kept beyond the inflated limbs, m (``ShieldConfig.clearance``)."""

@@ -53,11 +53,11 @@ class ShieldConfig:
 
     kind: str = "verified"
     """``"verified"`` or ``"threshold"`` (see the class docstring)."""
-    alpha: float = 0.3
+    alpha: float = 0.1
     """Verified: miscoverage of the calibrated forecast margins (the radius that covers the
-    whole true pose with probability 1 - alpha per look-ahead frame); the knob of its curve.
-    Must be one of the levels in the forecaster's calibration file. 0.3 was chosen on
-    validation-split operators (the threshold shield's moving collisions at more throughput)."""
+    whole true pose with probability 1 - alpha per look-ahead frame); the knob of its curve. Must
+    be one of the levels in the forecaster's calibration file. 0.1 is the calibration's default;
+    0.3 gives more throughput for more moving collisions (docs/results/shield.md)."""
     parked_alpha: float = 0.5
     """Verified: miscoverage of the margins for the look-ahead frames after a candidate plan
     has come to rest (>= alpha; 0.5: the median error). ISO/TS 15066 permits contact with a
