@@ -155,15 +155,14 @@ class FailsafeShield:
         one batched forward-kinematics call and one distance call for all N x H frames."""
         n, h = plans.shape[:2]
         caps = self.robot.link_capsules(plans.reshape(n * h, 7))[:, self._links]
-        limbs = np.broadcast_to(limb_axes(forecast), (n,) + (h, 2 * len(LIMB_NAMES), 3))
+        axes = limb_axes(forecast)
+        limbs = np.ascontiguousarray(np.broadcast_to(axes, (n,) + axes.shape)).reshape(n * h, -1, 3)
         # A frame is "at rest" when the plan no longer moves from it to the horizon's end.
         step = np.abs(np.diff(plans, axis=1)).max(axis=2) > _REST
         moving = np.concatenate([np.flip(np.cumsum(np.flip(step, 1), 1), 1) > 0,
                                  step[:, -1:]], axis=1)
-        radii = self._limb_radii[np.where(moving, 0, 1)[..., None], np.arange(h)[:, None],
-                                 np.arange(len(LIMB_NAMES))]
-        dist, pair = closest_capsule_pairs(limbs.reshape(n * h, -1, 3),
-                                           radii.reshape(n * h, -1),
+        radii = np.where(moving[..., None], self._limb_radii[0], self._limb_radii[1])
+        dist, pair = closest_capsule_pairs(limbs, radii.reshape(n * h, -1),
                                            capsule_axes(caps), self.link_radii)
         dist = dist.reshape(n, h)
         hard = np.where(moving, dist, np.inf)
