@@ -211,17 +211,9 @@ SPACE_KEYS = ("observation_low", "observation_high", "action_low", "action_high"
 
 def regular_file(file: Path, what: str) -> Path:
     """``file`` if it is a regular file; a pipe or device is refused before anything opens it."""
-    import stat
+    from hrc_env.files import regular_file as check
 
-    try:
-        mode = file.stat().st_mode
-    except FileNotFoundError:
-        raise PolicyError(f"{file.parent}: {file.name} is missing ({what})") from None
-    except OSError as exc:
-        raise PolicyError(f"cannot read {file} ({exc.strerror or exc})") from None
-    if not stat.S_ISREG(mode):
-        raise PolicyError(f"{file} is not a regular file ({what}); refusing to read it")
-    return file
+    return check(file, what, PolicyError, missing=f"{file.parent}: {file.name} is missing ({what})")
 
 
 def _read_npz(file: Path, keys: tuple[str, ...], what: str) -> dict[str, np.ndarray]:

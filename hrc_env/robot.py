@@ -21,9 +21,8 @@ Two collision models (``geometry=``):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import math
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -158,7 +157,7 @@ def _fixed_transforms(base: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
-def _capsules_kernel(q, base, fixed, cap_frame, cap_points, out):  # pragma: no cover
+def _capsules_kernel(q, base, fixed, cap_frame, cap_points, out):  # noqa: C901  # pragma: no cover
     # Compiled forward kinematics and capsule end points, one configuration at a time: the
     # shield checks a few hundred configurations per step, where numpy's per-call overhead and
     # small BLAS products dominate. frames[f] is the 3 x 4 world pose of LINK_NAMES[f].

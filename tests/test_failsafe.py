@@ -259,7 +259,8 @@ def reach(body: np.ndarray, target: np.ndarray, frames: int) -> np.ndarray:
 
 def test_backing_off_clears_an_operator_who_reaches_for_the_parked_arm():
     """The agent stops the robot as it lowers a part into the bay; then the operator's hand
-    moves slowly (10 cm/s) to where the stopped robot's tool is. The threshold shield stays put and is touched at
+    moves slowly (10 cm/s) to where the stopped robot's tool is. The threshold shield stays
+    put and is touched at
     once; the verified shield backs off along the robot's path and is not."""
     body = pose_at(np.array([0.3, -0.6, 1.0]))  # standing off the bench, out of the robot's way
     probe = ChicoHRCEnv(motion="procedural:span_light:1")

@@ -18,7 +18,6 @@ from __future__ import annotations
 import glob
 import os
 import re
-import stat
 from collections.abc import Callable
 from importlib import import_module
 from pathlib import Path
@@ -100,36 +99,17 @@ def split_options(argument: str, allowed: tuple[str, ...]) -> tuple[str, dict[st
     return path, options
 
 
-def _file_kind(mode: int) -> str:
-    if stat.S_ISFIFO(mode):
-        return "a named pipe"
-    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
-        return "a device"
-    if stat.S_ISSOCK(mode):
-        return "a socket"
-    return "a folder" if stat.S_ISDIR(mode) else "not a regular file"
-
-
 def regular_file(path: str | os.PathLike, what: str = "motion file") -> Path:
-    """``path`` as a Path if it names a regular file (links followed).
-
-    A named pipe, device or socket is refused from its ``stat`` alone, before anything opens
-    it: reading a pipe blocks until some writer appears, a device may never end.
+    """``path`` as a Path if it names a regular file (links followed); a named pipe, device or
+    socket is refused from its ``stat`` alone, before anything opens it
+    (:func:`hrc_env.files.regular_file`).
 
     Raises:
         MotionError: ``path`` does not exist, cannot be examined, or is not a regular file.
     """
-    p = Path(path)
-    try:
-        mode = p.stat().st_mode
-    except FileNotFoundError:
-        raise MotionError(f"{what} {str(p)!r} does not exist") from None
-    except OSError as exc:
-        raise MotionError(f"cannot read {what} {str(p)!r}: {exc.strerror or exc}") from None
-    if not stat.S_ISREG(mode):
-        raise MotionError(f"{what} {str(p)!r} is {_file_kind(mode)}, not a regular file; "
-                          f"refusing to read it")
-    return p
+    from hrc_env.files import regular_file as check
+
+    return check(path, what, MotionError)
 
 
 def _file_spec(path: str) -> str | None:

@@ -21,7 +21,8 @@ use the looser margins at ``parked_alpha``: ISO/TS 15066 permits contact with a 
 so they only decide whether to back off. The executed command is the fastest clear slowed
 candidate ("slow"); else braking ("stop") when it is clear and its resting robot is too; else
 the nearest back-off clear in both ("retreat"); else braking if it is clear while moving; else
-(nothing clear) the candidate of largest clearance among braking and backing off. The shield resumes as soon as a check passes,
+(nothing clear) the candidate of largest clearance among braking and backing off. The shield
+resumes as soon as a check passes,
 and it can only slow or back the robot off relative to the request, never speed it up.
 """
 

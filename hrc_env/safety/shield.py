@@ -99,6 +99,22 @@ class ShieldConfig:
     def __post_init__(self) -> None:
         if self.kind not in SHIELD_KINDS:
             raise ConfigError(f"unknown shield kind {self.kind!r}; valid: {choices(SHIELD_KINDS)}")
+        self._check_verified()
+        if not (np.isfinite(self.slow_cap) and 0.0 <= self.slow_cap <= 1.0):
+            raise ConfigError(f"ShieldConfig.slow_cap must be in [0, 1], got {self.slow_cap!r}")
+        for name in ("stop_ttc", "slow_ttc", "hold_time"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ConfigError(f"ShieldConfig.{name} must be a finite number >= 0 s, "
+                                  f"got {value!r}")
+        if self.slow_ttc < self.stop_ttc:
+            raise ConfigError(f"ShieldConfig.slow_ttc ({self.slow_ttc}) must be >= stop_ttc "
+                              f"({self.stop_ttc})")
+        if not (np.isfinite(self.step_time) and self.step_time > 0):
+            raise ConfigError(f"ShieldConfig.step_time must be > 0 s, got {self.step_time!r}")
+
+    def _check_verified(self) -> None:
+        """The verified shield's fields (kind "verified")."""
         if not (isinstance(self.alpha, (int, float)) and 0.0 < self.alpha < 1.0):
             raise ConfigError(f"ShieldConfig.alpha must be in (0, 1), got {self.alpha!r}")
         if not (isinstance(self.parked_alpha, (int, float))
@@ -127,18 +143,6 @@ class ShieldConfig:
         if not (isinstance(self.path_memory, (int, np.integer)) and self.path_memory >= 2):
             raise ConfigError(f"ShieldConfig.path_memory must be an integer >= 2, got "
                               f"{self.path_memory!r}")
-        if not (np.isfinite(self.slow_cap) and 0.0 <= self.slow_cap <= 1.0):
-            raise ConfigError(f"ShieldConfig.slow_cap must be in [0, 1], got {self.slow_cap!r}")
-        for name in ("stop_ttc", "slow_ttc", "hold_time"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value >= 0):
-                raise ConfigError(f"ShieldConfig.{name} must be a finite number >= 0 s, "
-                                  f"got {value!r}")
-        if self.slow_ttc < self.stop_ttc:
-            raise ConfigError(f"ShieldConfig.slow_ttc ({self.slow_ttc}) must be >= stop_ttc "
-                              f"({self.stop_ttc})")
-        if not (np.isfinite(self.step_time) and self.step_time > 0):
-            raise ConfigError(f"ShieldConfig.step_time must be > 0 s, got {self.step_time!r}")
 
 
 @dataclass(frozen=True)
