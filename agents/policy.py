@@ -44,8 +44,8 @@ FORMAT_VERSION = 2
 #: Policy classes a model may name (SB3 aliases); the class itself is never read from the zip.
 POLICY_CLASSES = ("MlpPolicy",)
 LEGACY_HINT = ("it was written by an older chico-hrc that pickled its VecNormalize statistics, "
-               "and a pickle can run code, so it is not read; retrain it, or if you made it "
-               "yourself, convert it with 'python -m agents.policy convert-trusted DIR'")
+               "and a pickle can run code, so it is not read; retrain it with "
+               "'chico-hrc train ppo'")
 
 
 class PolicyError(ConfigError):
@@ -526,49 +526,3 @@ def load_policy(path: str | Path, env=None) -> Policy:
     if env is not None:
         policy.check_env(env)
     return policy
-
-
-def convert_trusted(path: str | Path) -> Path:
-    """Rewrite a format-1 folder (pickled statistics) in the current format.
-
-    This UNPICKLES the folder's ``vecnormalize.pkl`` and ``model.zip``: a pickle can run any
-    code, so use it only on folders you made yourself. Nothing else in chico-hrc does this.
-    """
-    import pickle
-
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    path = Path(path)
-    data = json.loads((path / METADATA_FILE).read_text())
-    if data.get("format") != 1:
-        raise PolicyError(f"{path}: format {data.get('format')!r} needs no conversion")
-    model = PPO.load(path / MODEL_FILE, device="cpu")
-    normalizer = None
-    if data.get("normalize", True):
-        with open(path / LEGACY_NORMALIZE_FILE, "rb") as fh:
-            normalizer = pickle.load(fh)  # noqa: S301 - explicit, documented trusted conversion
-        if not isinstance(normalizer, VecNormalize):
-            raise PolicyError(f"{path / LEGACY_NORMALIZE_FILE} is not VecNormalize statistics")
-    data["format"] = FORMAT_VERSION
-    metadata = PolicyMetadata.from_json(data, path / METADATA_FILE)
-    return save_policy(path, model, normalizer, metadata)
-
-
-def _main(argv: list[str] | None = None) -> int:
-    import argparse
-
-    parser = argparse.ArgumentParser(
-        prog="python -m agents.policy",
-        description="Convert a policy folder of an older chico-hrc (pickled VecNormalize "
-                    "statistics) to plain arrays. This unpickles the folder: only for folders "
-                    "you made yourself.")
-    parser.add_argument("command", choices=["convert-trusted"])
-    parser.add_argument("folder")
-    args = parser.parse_args(argv)
-    print(convert_trusted(args.folder))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(_main())

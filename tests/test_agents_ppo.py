@@ -296,7 +296,7 @@ def test_a_hostile_vecnormalize_pickle_is_refused_unopened(trained, tmp_path):
     dst = _copy(trained, tmp_path)
     (dst / "vecnormalize.npz").unlink()
     (dst / "vecnormalize.pkl").write_bytes(pickle.dumps(_Payload(marker)))
-    with pytest.raises(PolicyError, match="pickle can run code.*convert-trusted"):
+    with pytest.raises(PolicyError, match="pickle can run code.*retrain"):
         load_policy(dst)
     (dst / "vecnormalize.pkl").unlink()
     meta = json.loads((dst / "policy.json").read_text())
@@ -407,35 +407,14 @@ def test_resume_from_a_truncated_checkpoint_writes_nothing(trained, tmp_path, ti
     assert (out / "train_config.json").read_bytes() == before[out / "train_config.json"]
 
 
-def test_convert_trusted_upgrades_an_old_pickled_folder(trained, tmp_path):
-    """The hint of the legacy refusal works: a format-1 folder (pickled statistics) made by
-    its owner becomes a plain-array folder that acts as before."""
-    import subprocess
-    import sys
+def test_no_loader_in_the_package_unpickles():
+    """The trust model: no module of the package calls pickle.load(s); the CHICO loader's
+    restricted Unpickler resolves no global."""
+    import re
+    from pathlib import Path
 
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-
-    dst = _copy(trained, tmp_path)
-    policy = load_policy(dst)
-    venv = DummyVecEnv([lambda: gym.make("CHICO-HRC-v0", **policy.env_kwargs())])
-    old = VecNormalize(venv, clip_obs=7.0)
-    old.obs_rms = policy.normalizer.obs_rms
-    old.save(str(dst / "vecnormalize.pkl"))  # the old layout: SB3's pickle, format 1
-    venv.close()
-    for name in ("vecnormalize.npz", "spaces.npz"):
-        (dst / name).unlink()
-    meta = json.loads((dst / "policy.json").read_text())
-    (dst / "policy.json").write_text(json.dumps({**meta, "format": 1}))
-    with pytest.raises(PolicyError, match="convert-trusted"):
-        load_policy(dst)
-    done = subprocess.run([sys.executable, "-m", "agents.policy", "convert-trusted", str(dst)],
-                          capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-2000:]
-    assert not (dst / "vecnormalize.pkl").exists()
-    converted = load_policy(dst)
-    assert converted.normalizer.clip_obs == 7.0
-    obs = np.random.default_rng(0).normal(size=(5, *policy.metadata.observation_shape))
-    obs = obs.astype(np.float32)
-    np.testing.assert_array_equal(converted.normalizer.normalize_obs(obs), old.normalize_obs(obs))
-    np.testing.assert_array_equal(converted.model.predict(obs, deterministic=True)[0],
-                                  policy.model.predict(obs, deterministic=True)[0])
+    root = Path(__file__).resolve().parents[1]
+    calls = re.compile(r"\bpickle\.loads?\(")
+    offenders = [str(f.relative_to(root)) for pkg in ("hrc_env", "agents", "forecaster")
+                 for f in (root / pkg).rglob("*.py") if calls.search(f.read_text())]
+    assert offenders == []
