@@ -8,6 +8,7 @@ together and speaks Gymnasium.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -166,7 +167,6 @@ class ChicoHRCEnv(gym.Env):
             robot=self.robot, task_config=cfg.task, planner_config=cfg.planner, workcell=cfg.workcell
         )
         self._base = cfg.workcell.robot_base_transform()
-        self._future_times = cfg.frame_dt * np.arange(1, cfg.horizon + 1)
         self._contact_config = cfg.contact if cfg.contact is not None else ContactConfig()
         self._dynamics = None  # RobotDynamics, built on first use (contact onsets, PFL)
         self.safety = _make_safety(cfg, self.robot, self.program, self.robot_dynamics)
@@ -229,8 +229,9 @@ class ChicoHRCEnv(gym.Env):
         self._t = self.config.history - 1
         self.program.reset()
         self.scene.reset(self.program.q)
-        self.safety.reset(self._safety_input())
-        self.safety.observe(self._safety_input())
+        self._inp = self._safety_input()
+        self.safety.reset(self._inp)
+        self.safety.observe(self._inp)
         self._speed = 0.0
         self._collisions = 0
         self._moving_collisions = 0
@@ -254,7 +255,8 @@ class ChicoHRCEnv(gym.Env):
         # The layer decides on the forecast made after the previous step's physics (the one
         # the agent observed); the program executes the command: the shield can only slow
         # the robot or back it off, never speed it up.
-        command = self.safety.decide(self._safety_input(speed_command))
+        # The state has not changed since that forecast: its input, with the request added.
+        command = self.safety.decide(replace(self._inp, requested=speed_command))
         self._speed = self._execute(command, speed_command)
         clock.lap("safety")
         planner_speed = command.speed_cap if command.mode == "retreat" else self._speed
@@ -265,7 +267,8 @@ class ChicoHRCEnv(gym.Env):
         self._t += 1
         self._separation = self._measure_separation()
         clock.lap("separation")
-        self.safety.observe(self._safety_input())  # one forecast per step, after physics
+        self._inp = self._safety_input()
+        self.safety.observe(self._inp)  # one forecast per step, after physics
         clock.lap("forecast")
         contact = self._register_contact()
         terms = self._reward_terms(contact)
@@ -311,14 +314,15 @@ class ChicoHRCEnv(gym.Env):
             self.program.cancel_retreat()
         return speed
 
-    def _safety_input(self, requested: float | None = None):
+    def _safety_input(self):
+        """What the safety layer sees of the state now (``requested`` added at decision)."""
         from hrc_env.safety.layer import SafetyInput
 
         q, qd = self.robot_state()
         past = self.operator_past().copy()  # a copy: no layer or forecaster edits the motion
         past.setflags(write=False)
         future = self.operator_future() if self.safety.needs_future else None
-        return SafetyInput(past, q, qd, requested, future)
+        return SafetyInput(past, q, qd, None, future)
 
     def operator_past(self) -> np.ndarray:
         """``(history, 15, 3)`` operator frames up to now (world frame, m)."""
@@ -346,11 +350,6 @@ class ChicoHRCEnv(gym.Env):
         """``(horizon, 15, 3)`` true future frames (the oracle), repeating the last frame."""
         idx = np.minimum(self._t + np.arange(1, self.config.horizon + 1), self.motion.num_frames - 1)
         return self.motion.positions[idx]
-
-    def plan_preview(self, speed_scale: float | None = None) -> np.ndarray:
-        """``(horizon, 7)`` planned joint configurations at the forecast frame times, under the
-        current command or, with ``speed_scale``, if the robot ran at that speed from now."""
-        return self.program.preview(self._future_times, speed_scale)
 
     def _measure_separation(self):
         """Exact minimum over all limb x robot-link capsule pairs, from the simulated joints."""
