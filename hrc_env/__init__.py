@@ -19,6 +19,8 @@ if ENV_ID not in gymnasium.registry:
         id=ENV_ID,
         entry_point="hrc_env.env:ChicoHRCEnv",
         max_episode_steps=MAX_EPISODE_STEPS,
+        # gymnasium.make_vec(..., vectorization_mode="vector_entry_point"): N envs batched
+        vector_entry_point="hrc_env.vector:ChicoHRCVectorEnv",
     )
 
 

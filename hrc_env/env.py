@@ -19,7 +19,7 @@ from hrc_env import motion as motion_sources
 from hrc_env.config import EnvConfig
 from hrc_env.contact import ContactConfig, assess_contact
 from hrc_env.errors import ActionError, MotionError
-from hrc_env.geometry import min_capsule_distance
+from hrc_env.geometry import PairwiseDistance, min_capsule_distance
 from hrc_env.profiling import StageClock
 from hrc_env.robot import JOINT_RANGE, MAX_VELOCITY, Iiwa14
 from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, NUM_JOINTS, limb_segments
@@ -175,6 +175,7 @@ class ChicoHRCEnv(gym.Env):
         self._viewer = None
         self._motion_cache: dict[str, motion_sources.Motion] = {}
         self.motion: motion_sources.Motion | None = None
+        self._prepared = None  # (action, step result) held by a batched step
 
     def __getstate__(self) -> dict:
         # Pickling and deep copies carry the whole simulation state; the viewer window stays.
@@ -220,6 +221,7 @@ class ChicoHRCEnv(gym.Env):
     # ------------------------------------------------------------------ reset / step
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        self._prepared = None
         options = options or {}
         # One env step is one frame: a motion at another rate is resampled to the env's.
         motion = self._draw_motion(options.get("motion"))
@@ -249,14 +251,38 @@ class ChicoHRCEnv(gym.Env):
         return self._observation(), self._info(reward_terms=None, speed_command=0.0)
 
     def step(self, action):
-        cfg, clock = self.config, self.clock
+        # A step in a batch of envs (hrc_env.vector) was computed already: return its result.
+        if self._prepared is not None:
+            return self._take_prepared(action)
+        clock = self.clock
         clock.start()
         speed_command, invalid = _speed_from_action(action)
         # The layer decides on the forecast made after the previous step's physics (the one
         # the agent observed); the program executes the command: the shield can only slow
         # the robot or back it off, never speed it up.
         # The state has not changed since that forecast: its input, with the request added.
-        command = self.safety.decide(replace(self._inp, requested=speed_command))
+        command = self.safety.decide(self.decision_input(speed_command))
+        self.act(command, speed_command)
+        self._separation = self._measure_separation()
+        clock.lap("separation")
+        self._inp = self._safety_input()
+        self.safety.observe(self._inp)  # one forecast per step, after physics
+        clock.lap("forecast")
+        return self.finish_step(speed_command, invalid)
+
+    # ------------------------------------------------------------------ phases of a step
+    # ``step`` is decide -> act -> separation -> observe -> finish_step. A vector env
+    # (:mod:`hrc_env.vector`) calls the same phases for all its envs, batching the shield's
+    # geometry, the separation and the forecast across them, so both give the same episodes.
+    def decision_input(self, speed_command: float):
+        """The safety input of this step's decision: the post-physics input of the previous
+        step (the state has not changed since), with the agent's request added."""
+        return replace(self._inp, requested=speed_command)
+
+    def act(self, command, speed_command: float) -> None:
+        """Execute the safety ``command`` for the request, advance the planner and the physics
+        by one frame, and move the operator to the next frame."""
+        cfg, clock = self.config, self.clock
         self._speed = self._execute(command, speed_command)
         clock.lap("safety")
         planner_speed = command.speed_cap if command.mode == "retreat" else self._speed
@@ -265,11 +291,9 @@ class ChicoHRCEnv(gym.Env):
         self.scene.follow(reference.q, reference.qd)  # one servo target per 2 ms substep
         clock.lap("physics")
         self._t += 1
-        self._separation = self._measure_separation()
-        clock.lap("separation")
-        self._inp = self._safety_input()
-        self.safety.observe(self._inp)  # one forecast per step, after physics
-        clock.lap("forecast")
+
+    def finish_step(self, speed_command: float, invalid: bool):
+        """Contact bookkeeping, reward, observation and info of the step (after ``observe``)."""
         contact = self._register_contact()
         terms = self._reward_terms(contact)
         reward = terms["reward_progress"] + terms["reward_time"] + terms["reward_cost"]
@@ -279,10 +303,25 @@ class ChicoHRCEnv(gym.Env):
         info = self._info(terms, speed_command)
         info["invalid_action"] = invalid
         obs = self._observation()
-        clock.lap("observation_info")
+        self.clock.lap("observation_info")
         if self.render_mode == "human":
             self.render()
         return obs, float(reward), False, bool(truncated), info
+
+    def prepare_result(self, action, result) -> None:
+        """Hold ``result`` (computed in a batch for ``action``) for the next ``step(action)``,
+        so that wrappers around this env see an ordinary step."""
+        self._prepared = (action, result)
+
+    def _take_prepared(self, action):
+        prepared_action, result = self._prepared
+        self._prepared = None
+        if action is not prepared_action and not np.array_equal(
+                np.asarray(action), np.asarray(prepared_action), equal_nan=True):
+            raise ActionError(f"a wrapper changed the action of a batched step from "
+                              f"{_short_repr(prepared_action)} to {_short_repr(action)}; batched "
+                              f"stepping (hrc_env.vector) needs wrappers that keep actions")
+        return result
 
     # ------------------------------------------------------------------ pieces of a step
     def _draw_motion(self, override) -> motion_sources.Motion:
@@ -353,9 +392,12 @@ class ChicoHRCEnv(gym.Env):
 
     def _measure_separation(self):
         """Exact minimum over all limb x robot-link capsule pairs, from the simulated joints."""
-        limbs = limb_segments(self.motion.positions[self._t])
-        links = self.scene.robot_capsules()
-        return min_capsule_distance(limbs, LIMB_RADII, links, self.robot.capsule_radii)
+        return measure_separations([self])[0]
+
+    def separation_capsules(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(17, 2, 3)`` operator limb and ``(K, 2, 3)`` robot capsule end points now (world
+        frame, m): the pairs of :meth:`_measure_separation`."""
+        return limb_segments(self.motion.positions[self._t]), self.scene.robot_capsules()
 
     def _robot_moving(self) -> bool:
         """Whether any joint turns faster than ``_MOVING_SPEED`` (a "moving" robot for collision
@@ -556,6 +598,16 @@ def _speed_from_action(action) -> tuple[float, bool]:
 def _short_repr(value) -> str:
     text = repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
+
+
+def measure_separations(envs) -> list:
+    """The exact separation (``PairwiseDistance`` with 0-d fields) of each env, in one distance
+    call for all of them (the envs share one robot geometry)."""
+    limbs, links = zip(*(env.separation_capsules() for env in envs))
+    sep = min_capsule_distance(np.stack(limbs), LIMB_RADII, np.stack(links),
+                               envs[0].robot.capsule_radii)
+    return [PairwiseDistance(np.asarray(sep.distance[i]), np.asarray(sep.index_a[i]),
+                             np.asarray(sep.index_b[i])) for i in range(len(envs))]
 
 
 def _make_safety(cfg: EnvConfig, robot: Iiwa14, program, dynamics):

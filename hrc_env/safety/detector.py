@@ -201,13 +201,29 @@ class ForecastCollisionDetector:
     def detect(self, forecast: np.ndarray, plan_q: np.ndarray) -> Detection:
         """Check ``forecast`` ``(H, 15, 3)`` against the plan ``plan_q`` ``(H, 7)`` (rad), both
         at :attr:`DetectorConfig.times`."""
+        return self.detect_many([forecast], [plan_q])[0]
+
+    def detect_many(self, forecasts, plans_q) -> list[Detection]:
+        """:meth:`detect` of several operators, each against its own plan (one forecast
+        ``(H, 15, 3)`` and one plan ``(H, 7)`` per env of a vector env), with one kinematics
+        and one distance call for all; each result equals its own :meth:`detect`."""
         horizon = self.config.horizon
-        q = np.asarray(plan_q, dtype=np.float64)
-        if q.shape != (horizon, 7) or not np.isfinite(q).all():
-            raise ConfigError(f"plan_q must be a finite ({horizon}, 7) array of joint angles in "
-                              f"rad (the plan at DetectorConfig.times), got shape {q.shape}")
-        capsules = self.robot.link_capsules(q)
-        return self.detect_capsules(forecast, capsules, self.link_radii, self.link_names)
+        qs = []
+        for plan_q in plans_q:
+            q = np.asarray(plan_q, dtype=np.float64)
+            if q.shape != (horizon, 7) or not np.isfinite(q).all():
+                raise ConfigError(f"plan_q must be a finite ({horizon}, 7) array of joint angles "
+                                  f"in rad (the plan at DetectorConfig.times), got shape "
+                                  f"{q.shape}")
+            qs.append(q)
+        fcs = [validate_forecast(fc, horizon) for fc in forecasts]
+        capsules = self.robot.link_capsules(np.concatenate(qs))
+        per_frame, best = closest_capsule_pairs(
+            np.concatenate([limb_axes(fc) for fc in fcs]), LIMB_RADII, capsule_axes(capsules),
+            self.link_radii)
+        return [self._detection(per_frame[i * horizon:(i + 1) * horizon],
+                                best[i * horizon:(i + 1) * horizon], self.link_names)
+                for i in range(len(fcs))]
 
     def detect_batch(self, forecast: np.ndarray, plans_q: np.ndarray) -> tuple[np.ndarray,
                                                                                 np.ndarray]:
@@ -254,10 +270,19 @@ class ForecastCollisionDetector:
         # Exact per-frame minima; only pairs that can be a frame's closest get the exact kernel.
         per_frame, best = closest_capsule_pairs(limb_axes(fc), LIMB_RADII, capsule_axes(caps),
                                                 radii)
+        return self._detection(per_frame, best, names)
+
+    def _detection(self, per_frame: np.ndarray, best: np.ndarray,
+                   names: tuple[str, ...]) -> Detection:
+        """The :class:`Detection` of per-frame minimum separations ``(H,)`` and their flat
+        limb x link pair indices."""
+        cfg = self.config
+        nk = len(names)
         below = np.flatnonzero(per_frame < self._thresholds)
         alarm = below.size > 0
         frame = int(below[0]) if alarm else int(per_frame.argmin())
         limb, link = divmod(int(best[frame]), nk)
+        per_frame = per_frame.copy()
         per_frame.setflags(write=False)
         return Detection(
             alarm=bool(alarm),

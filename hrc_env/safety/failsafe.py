@@ -154,17 +154,24 @@ class FailsafeShield:
     def check(self, forecast: np.ndarray, plans: np.ndarray) -> Verdict:
         """Clearance of each candidate plan ``(N, H, 7)`` against ``forecast`` ``(H, 15, 3)``:
         one batched forward-kinematics call and one distance call for all N x H frames."""
+        return check_batch([(self, forecast, plans)])[0]
+
+    def _inputs(self, forecast: np.ndarray, plans: np.ndarray):
+        """Limb axes ``(N H, 34, 3)``, inflated limb radii ``(N H, 17)`` and the moving mask
+        ``(N, H)`` of one candidate set (the parts of :meth:`check` before the geometry)."""
         n, h = plans.shape[:2]
-        caps = self.robot.link_capsules(plans.reshape(n * h, 7))[:, self._links]
         axes = limb_axes(forecast)
-        limbs = np.ascontiguousarray(np.broadcast_to(axes, (n,) + axes.shape)).reshape(n * h, -1, 3)
+        limbs = np.broadcast_to(axes, (n,) + axes.shape).reshape(n * h, -1, 3)
         # A frame is "at rest" when the plan no longer moves from it to the horizon's end.
         step = np.abs(np.diff(plans, axis=1)).max(axis=2) > _REST
         moving = np.concatenate([np.flip(np.cumsum(np.flip(step, 1), 1), 1) > 0,
                                  step[:, -1:]], axis=1)
         radii = np.where(moving[..., None], self._limb_radii[0], self._limb_radii[1])
-        dist, pair = closest_capsule_pairs(limbs, radii.reshape(n * h, -1),
-                                           capsule_axes(caps), self.link_radii)
+        return limbs, radii.reshape(n * h, -1), moving
+
+    def _verdict(self, dist: np.ndarray, pair: np.ndarray, moving: np.ndarray) -> Verdict:
+        """The :class:`Verdict` of one candidate set from its per-frame distances and pairs."""
+        n, h = moving.shape
         dist = dist.reshape(n, h)
         hard = np.where(moving, dist, np.inf)
         worst = hard.argmin(axis=1)
@@ -196,10 +203,17 @@ class FailsafeShield:
         """The command for this step, given the forecast ``(H, 15, 3)`` of the operator (world
         frame), the agent's requested speed scale and the robot program (read through its
         branch API only)."""
+        return run_checks(self.decide_steps(forecast, requested, program))
+
+    def decide_steps(self, forecast: np.ndarray, requested: float, program):
+        """:meth:`decide` as a generator: it yields each geometry check it needs as
+        ``(shield, forecast, plans)`` and is sent back its :class:`Verdict`; it returns the
+        command. :func:`run_checks` runs one; a vector env runs many with one
+        :func:`check_batch` per round, so the same decision code serves both."""
         cfg = self.config
         margin = float(self.margins[-1].max())
         if requested > 0.0:
-            first = self.check(forecast, self._go_then_brake(program, requested)[None])
+            first = yield self, forecast, self._go_then_brake(program, requested)[None]
             if first.clearance[0] > 0.0 and first.settle[0] > 0.0:
                 return self._command("nominal", requested, float(first.clearance[0]), margin)
         speeds = [requested * f for f in cfg.speed_fractions
@@ -211,7 +225,7 @@ class FailsafeShield:
         plans = [self._go_then_brake(program, s) for s in speeds]
         plans.append(self._go_then_brake(program, 0.0))
         plans += [self._retreat(program, q) for q in targets]
-        verdict = self.check(forecast, np.asarray(plans))
+        verdict = yield self, forecast, np.asarray(plans)
         clear = verdict.clearance > 0.0
         ns = len(speeds)
         for i in range(ns):  # fastest slowed request first
@@ -265,4 +279,35 @@ class FailsafeShield:
         return self._mode
 
 
-__all__ = ["FailsafeShield", "PathMemory", "Verdict"]
+def check_batch(requests) -> list[Verdict]:
+    """The :class:`Verdict` of each ``(shield, forecast (H, 15, 3), plans (N, H, 7))`` request,
+    with one forward-kinematics call and one distance call for all of them (the shields share
+    one robot geometry and configuration, as the envs of one vector env do). Exact: each frame's
+    distance is computed as in a check of its own."""
+    shield = requests[0][0]
+    parts = [s._inputs(forecast, plans) for s, forecast, plans in requests]
+    plans = np.concatenate([p.reshape(-1, 7) for _, _, p in requests])
+    caps = shield.robot.link_capsules(plans)[:, shield._links]
+    limbs = np.concatenate([p[0] for p in parts]) if len(parts) > 1 else parts[0][0]
+    radii = np.concatenate([p[1] for p in parts]) if len(parts) > 1 else parts[0][1]
+    dist, pair = closest_capsule_pairs(limbs, radii, capsule_axes(caps), shield.link_radii)
+    out, start = [], 0
+    for (s, _, _), (_, _, moving) in zip(requests, parts):
+        stop = start + moving.size
+        out.append(s._verdict(dist[start:stop], pair[start:stop], moving))
+        start = stop
+    return out
+
+
+def run_checks(steps):
+    """Run a :meth:`FailsafeShield.decide_steps` generator, answering each check it yields by
+    itself; its command."""
+    try:
+        request = next(steps)
+        while True:
+            request = steps.send(check_batch([request])[0])
+    except StopIteration as done:
+        return done.value
+
+
+__all__ = ["FailsafeShield", "PathMemory", "Verdict", "check_batch", "run_checks"]

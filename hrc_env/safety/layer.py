@@ -21,6 +21,7 @@ import numpy as np
 
 from hrc_env.errors import ConfigError
 from hrc_env.safety.detector import DetectorConfig, ForecastCollisionDetector
+from hrc_env.safety.failsafe import run_checks
 from hrc_env.safety.pfl import PFLConfig, pfl_speed_cap
 from hrc_env.safety.shield import (
     NOMINAL,
@@ -249,27 +250,25 @@ class ForecastSafety(NoSafety):
     def observe(self, inp: SafetyInput) -> None:
         """Forecast from the history ending now, and check it against the plan being executed
         (the observation's forecast entries); the next :meth:`decide` uses the same forecast."""
-        horizon = self.pipeline.detector.config.horizon
-        past = inp.operator_past[None]
+        observe_batch([self], [inp])
+
+    def _predict(self, inp: SafetyInput) -> CheckedForecast:
+        """This layer's own forecast of ``inp``, checked (a failing model gives a fault)."""
         try:
             if self.needs_future:
-                raw = self.forecaster.predict(past, inp.operator_future)
+                raw = self.forecaster.predict(inp.operator_past[None], inp.operator_future)
             else:
-                raw = self.forecaster.predict(past)
-            checked = checked_forecast(raw, horizon)
+                raw = self.forecaster.predict(inp.operator_past[None])
+            return checked_forecast(raw, self.pipeline.detector.config.horizon)
         except Exception as err:  # noqa: BLE001 - a failing model must stop the robot
-            checked = CheckedForecast(None, f"forecaster raised {type(err).__name__}: {err}")
-        self._checked = checked
-        if not checked.ok:
-            self.pipeline.last_forecast, self.pipeline.last_detection = None, None
-            return
-        self.pipeline.last_forecast = checked.forecast
-        self.pipeline.last_detection = self.pipeline.detector.detect(
-            checked.forecast, self.program.preview(self.times))
-        if self.failsafe is not None:
-            self.failsafe.record(self.program.q, self.program.retreating)
+            return CheckedForecast(None, f"forecaster raised {type(err).__name__}: {err}")
 
     def decide(self, inp: SafetyInput) -> SafetyCommand:
+        return run_checks(self.decide_steps(inp))
+
+    def decide_steps(self, inp: SafetyInput):
+        """:meth:`decide` as a generator of the verified shield's geometry checks (see
+        :meth:`hrc_env.safety.failsafe.FailsafeShield.decide_steps`); returns the command."""
         checked = self._checked
         shield = self.pipeline.shield
         if checked is None or not checked.ok:
@@ -277,7 +276,8 @@ class ForecastSafety(NoSafety):
             self._command = shield.fault(reason)
             return self._command
         if self.failsafe is not None:
-            self._command = self.failsafe.decide(checked.forecast, inp.requested, self.program)
+            self._command = yield from self.failsafe.decide_steps(checked.forecast,
+                                                                  inp.requested, self.program)
             return self._command
         # Threshold shield: the plan checked is the one the agent asks for (not the shield's
         # current slowdown or stop), so a stopped robot resumes exactly when its requested
@@ -305,6 +305,44 @@ class ForecastSafety(NoSafety):
             "time_to_collision_s": float(det.time_to_collision) if det is not None else math.inf,
             "forecast_min_separation_m": float(det.min_separation) if det is not None else math.inf,
         }
+
+
+def observe_batch(layers, inputs) -> None:
+    """:meth:`ForecastSafety.observe` of several layers (the envs of a vector env, built from
+    one config) with one forecaster call for all their histories and one detector call.
+
+    The first layer's forecaster and detector serve all (they are the same model and geometry
+    in every env). If the batched call fails, each layer forecasts alone, so a failure stops
+    only the envs whose forecast fails, as in single envs. The oracle, which needs each env's
+    true future, forecasts per layer.
+    """
+    first = layers[0]
+    horizon = first.pipeline.detector.config.horizon
+    checked = None
+    if not first.needs_future and len(layers) > 1:
+        try:
+            raw = np.asarray(first.forecaster.predict(
+                np.stack([inp.operator_past for inp in inputs])))
+            if raw.shape[:1] == (len(layers),):
+                checked = [checked_forecast(raw[i:i + 1], horizon) for i in range(len(layers))]
+        except Exception:  # noqa: BLE001 - retried per layer below, where it is reported
+            checked = None
+    if checked is None:
+        checked = [layer._predict(inp) for layer, inp in zip(layers, inputs)]
+    ok = [i for i, c in enumerate(checked) if c.ok]
+    detections = first.pipeline.detector.detect_many(
+        [checked[i].forecast for i in ok],
+        [layers[i].program.preview(layers[i].times) for i in ok]) if ok else []
+    found = dict(zip(ok, detections))
+    for i, (layer, check) in enumerate(zip(layers, checked)):
+        layer._checked = check
+        pipeline = layer.pipeline
+        if not check.ok:
+            pipeline.last_forecast, pipeline.last_detection = None, None
+            continue
+        pipeline.last_forecast, pipeline.last_detection = check.forecast, found[i]
+        if layer.failsafe is not None:
+            layer.failsafe.record(layer.program.q, layer.program.retreating)
 
 
 def make_forecaster(name_or_model, horizon: int = 25):

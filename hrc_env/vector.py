@@ -1,0 +1,161 @@
+"""A native vector env for ``CHICO-HRC-v0``: N cells stepped in one process, batched.
+
+``gymnasium.make_vec("CHICO-HRC-v0", num_envs=N, vectorization_mode="vector_entry_point")``
+builds :class:`ChicoHRCVectorEnv`. Each step runs the phases of
+:meth:`hrc_env.env.ChicoHRCEnv.step` for all N envs, with the costly geometry and the forecast
+batched across them (:func:`step_batch`):
+
+1. decide: the verified shield's candidate checks of all envs in one forward-kinematics and one
+   distance call per round (:func:`hrc_env.safety.failsafe.check_batch`; at most two rounds);
+2. act: planner and MuJoCo physics, per env;
+3. separation: one distance call for all envs;
+4. observe: one forecaster call for all N histories and one detector call;
+5. finish: contact bookkeeping, reward, observation and info, per env.
+
+Every phase is the env's own code and every batched call computes each env's numbers as a call
+of its own would (the distance kernels work frame by frame; the shipped SeS-GCN's ONNX session
+gives the same bits for a batch as for one history), so a vector env gives the same episodes
+as N single envs reset with the same seeds (tested).
+
+The envs are ordinary ``gymnasium.make`` envs (wrapper chains around the core env): a batched
+step leaves each core's result waiting, and the vector env then calls each chain's ``step``,
+which returns it through the wrappers (time limit, and in training Monitor and the cost
+wrapper). Wrappers must therefore pass actions through unchanged (a changed action raises
+:class:`~hrc_env.errors.ActionError`). :class:`agents.vec_env.BatchedVecEnv` is the same for
+Stable-Baselines3.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Sequence
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+from gymnasium.vector.utils import iterate
+
+from hrc_env.errors import ConfigError
+
+
+def check_num_envs(num_envs) -> int:
+    """``num_envs`` as an int >= 1; :class:`ConfigError` otherwise."""
+    if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+        raise ConfigError(f"num_envs must be a positive integer (the number of envs stepped "
+                          f"together), got {num_envs!r}")
+    return int(num_envs)
+
+
+def step_batch(envs: Sequence, actions: Sequence) -> None:
+    """Step the core envs of ``envs`` (ChicoHRCEnv instances or wrapper chains around them,
+    built from one config) by ``actions`` together; each core keeps its step's result, which
+    the next ``env.step(action)`` with the same action returns.
+
+    Raises:
+        ActionError: an action is not one real number (before any env has moved).
+    """
+    from hrc_env.env import _speed_from_action, measure_separations
+    from hrc_env.safety.failsafe import check_batch
+    from hrc_env.safety.layer import ForecastSafety, observe_batch
+
+    if not envs:
+        return
+    cores = [env.unwrapped for env in envs]
+    requests = [_speed_from_action(action) for action in actions]  # all parsed before moving
+    # 1. decide: run every env's decision, answering the shield's checks in batches.
+    commands: list[Any] = [None] * len(cores)
+    running = {}
+    for i, (core, (speed, _)) in enumerate(zip(cores, requests)):
+        inp = core.decision_input(speed)
+        steps = getattr(core.safety, "decide_steps", None)
+        if steps is None:
+            commands[i] = core.safety.decide(inp)
+        else:
+            running[i] = steps(inp)
+    pending = {}
+    for i, gen in running.items():
+        _advance(gen, None, i, pending, commands)
+    while pending:
+        order = list(pending)
+        verdicts = check_batch([pending[i] for i in order])
+        pending = {}
+        for i, verdict in zip(order, verdicts):
+            _advance(running[i], verdict, i, pending, commands)
+    # 2. act, 3. separation.
+    for core, command, (speed, _) in zip(cores, commands, requests):
+        core.act(command, speed)
+    for core, sep in zip(cores, measure_separations(cores)):
+        core._separation = sep
+    # 4. observe: one forecast for all forecasting layers.
+    inputs = []
+    for core in cores:
+        core._inp = core._safety_input()
+        inputs.append(core._inp)
+    layers = [core.safety for core in cores]
+    if all(type(layer) is ForecastSafety for layer in layers):
+        observe_batch(layers, inputs)
+    else:
+        for layer, inp in zip(layers, inputs):
+            layer.observe(inp)
+    # 5. finish, and hold each result for the wrapper chain's step.
+    for core, action, (speed, invalid) in zip(cores, actions, requests):
+        core.prepare_result(action, core.finish_step(speed, invalid))
+
+
+def _advance(gen, verdict, i: int, pending: dict, commands: list) -> None:
+    """Send ``verdict`` to a decision generator (None: start it); its next check request goes
+    to ``pending``, its command (when it returns) to ``commands``."""
+    try:
+        pending[i] = next(gen) if verdict is None else gen.send(verdict)
+    except StopIteration as done:
+        commands[i] = done.value
+
+
+class ChicoHRCVectorEnv(SyncVectorEnv):
+    """``num_envs`` CHICO-HRC cells stepped together in one process (see the module doc).
+
+    Observations ``(num_envs, n)`` float32, actions ``(num_envs, 1)``, rewards, terminations and
+    truncations ``(num_envs,)``; infos are Gymnasium's vector dict (``info[key]`` an array over
+    envs, ``info["_" + key]`` the mask of envs that set it). ``reset(seed=s)`` seeds env i with
+    ``s + i``, like :class:`gymnasium.vector.SyncVectorEnv`, so env i replays
+    ``gymnasium.make("CHICO-HRC-v0", ...).reset(seed=s + i)``.
+
+    Autoreset (``autoreset_mode``): ``"NextStep"`` (Gymnasium's default) resets an env that
+    ended on the step after its end, returning the reset observation with reward 0 (that env is
+    left out of the batch on that step); ``"SameStep"`` resets it in the same step and puts the
+    last observation and info in ``info["final_obs"]`` / ``info["final_info"]``; ``"Disabled"``
+    leaves resets to the caller (``reset(options={"reset_mask": mask})``).
+
+    Args:
+        num_envs: number of cells (>= 1).
+        max_episode_steps: episode length (Gymnasium's TimeLimit in every env); default: the
+            registered 1500 steps.
+        autoreset_mode: see above.
+        render_mode: each env's render mode; ``render()`` returns one frame per env.
+        **kwargs: the env's keywords (:class:`hrc_env.config.EnvConfig` fields), the same for
+            every env.
+    """
+
+    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None,
+                 autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+                 render_mode: str | None = None, **kwargs: Any) -> None:
+        import gymnasium as gym
+
+        from hrc_env import ENV_ID, MAX_EPISODE_STEPS
+
+        num_envs = check_num_envs(num_envs)
+        steps = MAX_EPISODE_STEPS if max_episode_steps is None else max_episode_steps
+        make = functools.partial(gym.make, ENV_ID, max_episode_steps=steps,
+                                 render_mode=render_mode, disable_env_checker=True, **kwargs)
+        super().__init__([make] * num_envs, autoreset_mode=autoreset_mode)
+        self.render_mode = render_mode
+
+    def step(self, actions):
+        actions = list(iterate(self.action_space, actions))
+        skip = self._autoreset_envs if self.autoreset_mode == AutoresetMode.NEXT_STEP \
+            else np.zeros(self.num_envs, dtype=bool)
+        active = [i for i in range(self.num_envs) if not skip[i]]
+        step_batch([self.envs[i] for i in active], [actions[i] for i in active])
+        return super().step(np.stack(actions))
+
+
+__all__ = ["ChicoHRCVectorEnv", "check_num_envs", "step_batch"]
