@@ -110,7 +110,7 @@ def _demo(args: argparse.Namespace) -> int:
 def register(groups) -> None:
     """Add ``train ppo``, ``eval curves`` and ``demo``."""
     from agents.lagrange import LagrangeConfig
-    from agents.ppo import TrainConfig
+    from agents.ppo import VEC_ENVS, TrainConfig
 
     p = groups["train"].add_parser(
         "ppo", help="train a PPO speed policy with Stable-Baselines3",
@@ -119,7 +119,8 @@ def register(groups) -> None:
                     "agents/hyperparams/ppo.yml (rl-baselines3-zoo format).")
     p.add_argument("--out", required=True, help="run folder (the final policy is written here)")
     p.add_argument("--timesteps", type=int, help="total env steps (default: YAML n_timesteps)")
-    p.add_argument("--n-envs", type=int, help="parallel envs (default: YAML n_envs)")
+    p.add_argument("--n-envs", "--num-envs", dest="n_envs", type=int,
+                   help="parallel envs (default: YAML n_envs)")
     p.add_argument("--cost-weight", type=float,
                    help="reward weight of info['cost'] (default: YAML CostPenalty weight)")
     p.add_argument("--seed", type=int, default=0,
@@ -150,9 +151,11 @@ def register(groups) -> None:
     p.add_argument("--no-shield", action="store_true",
                    help="observe the forecast but let the policy alone set the speed "
                         "(default: the forecast shield stays on, shielded RL)")
-    p.add_argument("--vec-env", default="auto", choices=["auto", "subproc", "dummy"],
-                   help="vectorised env: subproc (processes), dummy (in process) or auto "
-                        "(subproc with more than one env; default auto)")
+    p.add_argument("--vec-env", default="auto", choices=list(VEC_ENVS),
+                   help="vectorised env: batched (all envs in one process, stepped as one "
+                        "batch: agents.vec_env), subproc (one process per env), dummy (in "
+                        "process, one after another) or auto (batched with more than one env; "
+                        "default auto)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--verbose", type=int, default=0,
                    help="SB3 verbosity: 0 quiet, 1 training logs, 2 debug (default 0)")

@@ -1,7 +1,8 @@
 """PPO training on CHICO-HRC-v0 with Stable-Baselines3, as a library (no custom PPO).
 
-``train(TrainConfig(out="runs/ppo"))`` builds the vectorised env (SubprocVecEnv for several
-envs, DummyVecEnv for one), wraps it in VecNormalize, trains with checkpoints, periodic
+``train(TrainConfig(out="runs/ppo"))`` builds the vectorised env (for several envs
+:class:`agents.vec_env.BatchedVecEnv`, which steps them as one batch in this process; SB3's
+SubprocVecEnv or DummyVecEnv on request), wraps it in VecNormalize, trains with checkpoints, periodic
 validation and per-episode safety metrics, and writes a policy folder that
 :func:`agents.policy.load_policy` restores in one call. Hyperparameters come from an
 rl-baselines3-zoo style YAML file (``agents/hyperparams/ppo.yml``), so the zoo trains the same
@@ -49,7 +50,7 @@ from agents.wrappers import MONITOR_KEYWORDS, CostPenalty, ProceduralSplit
 from hrc_env import ENV_ID
 from hrc_env.errors import ConfigError, choices
 
-VEC_ENVS = ("auto", "subproc", "dummy")
+VEC_ENVS = ("auto", "batched", "subproc", "dummy")
 #: Keys of a zoo hyperparameter entry that are not PPO constructor arguments.
 ZOO_KEYS = ("policy", "n_timesteps", "n_envs", "normalize", "env_kwargs", "env_wrapper",
             "monitor_kwargs")
@@ -103,7 +104,9 @@ class TrainConfig:
     cost_moving_only: bool = False
     """Charge contacts only while the robot moves (``RewardConfig.cost_moving_only``)."""
     vec_env: str = "auto"
-    """"subproc", "dummy", or "auto" (subproc for more than one env)."""
+    """"batched" (:class:`agents.vec_env.BatchedVecEnv`: all envs in one process, their shield
+    checks and forecasts batched), "subproc", "dummy", or "auto" (batched for more than one
+    env, dummy for one)."""
     progress_bar: bool = True
     """Show SB3's tqdm/rich progress bar."""
     torch_threads: int = 1
@@ -281,9 +284,12 @@ def _validation_wrappers(wrappers: list) -> tuple:
 def _vec_env(cfg: TrainConfig, n_envs: int, factory):
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    kind = cfg.vec_env if cfg.vec_env != "auto" else ("subproc" if n_envs > 1 else "dummy")
+    from agents.vec_env import BatchedVecEnv
+
+    kind = cfg.vec_env if cfg.vec_env != "auto" else ("batched" if n_envs > 1 else "dummy")
     thunks = [functools.partial(factory, i) for i in range(n_envs)]
-    return SubprocVecEnv(thunks) if kind == "subproc" else DummyVecEnv(thunks)
+    classes = {"batched": BatchedVecEnv, "subproc": SubprocVecEnv, "dummy": DummyVecEnv}
+    return classes[kind](thunks)
 
 
 def _indexed(i: int, env_kwargs, wrappers, monitor_dir, episode_steps, torch_threads, append):

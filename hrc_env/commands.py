@@ -9,6 +9,9 @@ import time
 import numpy as np
 
 
+_DEFAULT_MOTION = "procedural:span_light:0"
+
+
 def bench_env(steps: int = 2000, safety: str = "none", forecaster: str = "sesgcn",
               motion: str = "procedural:span_light:0", seed: int = 0, warmup: int = 50) -> dict:
     """Time ``steps`` env steps at full speed (one core) and ``mj_step`` of the same model,
@@ -66,12 +69,95 @@ def bench_env(steps: int = 2000, safety: str = "none", forecaster: str = "sesgcn
     }
 
 
+def bench_vector_env(num_envs: int, steps: int = 2000, safety: str = "none",
+                     forecaster: str = "sesgcn", seed: int = 0, warmup: int = 50,
+                     motion: str | None = None) -> dict:
+    """Env steps/s of ``num_envs`` envs in the batched vector env
+    (:class:`hrc_env.vector.ChicoHRCVectorEnv`) beside the same number of single envs stepped
+    one after another in a loop, in the same process on one core, each for about ``steps`` env
+    steps in all (after ``warmup`` untimed steps per env).
+
+    Both run the same episodes (seeds ``seed + i``, the same actions: a random speed command
+    per env and step, so that the shield slows, stops and backs off as in training); the
+    motions are the env's default procedural operators unless ``motion`` is given. Returns a
+    dict with both rates and ``ratio`` (vector / loop).
+    """
+    import gymnasium as gym
+    import torch
+
+    import hrc_env  # noqa: F401  registers the env
+    from hrc_env.vector import check_num_envs
+
+    num_envs = check_num_envs(num_envs)
+    torch.set_num_threads(1)
+    kwargs = {"safety": safety, "forecaster": forecaster}
+    if motion is not None:
+        kwargs["motion"] = motion
+    rounds = max(1, steps // num_envs)
+    actions = np.random.default_rng(seed).uniform(-0.2, 1.0, (warmup + rounds, num_envs, 1))
+    actions = actions.astype(np.float32)
+
+    venv = gym.make_vec(hrc_env.ENV_ID, num_envs=num_envs,
+                        vectorization_mode="vector_entry_point", **kwargs)
+    venv.reset(seed=seed)
+    for k in range(warmup):
+        venv.step(actions[k])
+    t0 = time.perf_counter()
+    for k in range(warmup, warmup + rounds):
+        venv.step(actions[k])
+    vector_wall = time.perf_counter() - t0
+    venv.close()
+
+    envs = [gym.make(hrc_env.ENV_ID, disable_env_checker=True, **kwargs)
+            for _ in range(num_envs)]
+    done = np.zeros(num_envs, dtype=bool)
+    for i, env in enumerate(envs):
+        env.reset(seed=seed + i)
+
+    def loop(k: int) -> None:
+        for i, env in enumerate(envs):  # next-step autoreset, as the vector env
+            if done[i]:
+                env.reset()
+                done[i] = False
+            else:
+                _, _, terminated, truncated, _ = env.step(actions[k, i])
+                done[i] = terminated or truncated
+
+    for k in range(warmup):
+        loop(k)
+    t1 = time.perf_counter()
+    for k in range(warmup, warmup + rounds):
+        loop(k)
+    loop_wall = time.perf_counter() - t1
+    for env in envs:
+        env.close()
+    total = rounds * num_envs
+    return {
+        "benchmark": "vector_env",
+        "safety": safety,
+        "forecaster": forecaster if safety == "forecast" else None,
+        "num_envs": num_envs,
+        "steps": total,
+        "vector_env_steps_per_s": total / vector_wall,
+        "loop_env_steps_per_s": total / loop_wall,
+        "ratio": round(loop_wall / vector_wall, 3),
+    }
+
+
 def _bench_env_command(args: argparse.Namespace) -> int:
     from hrc_env.errors import ConfigError
 
     if args.steps < 1 or args.warmup < 0:
         raise ConfigError(f"--steps must be >= 1 and --warmup >= 0, got {args.steps}, "
                           f"{args.warmup}")
+    if args.num_envs is not None:
+        if args.num_envs < 1:
+            raise ConfigError(f"--num-envs must be >= 1 (the number of envs stepped together), "
+                              f"got {args.num_envs}")
+        motion = None if args.motion == _DEFAULT_MOTION else args.motion
+        print(json.dumps(bench_vector_env(args.num_envs, args.steps, args.safety,
+                                          args.forecaster, args.seed, args.warmup, motion)))
+        return 0
     safeties = ["none", args.safety] if args.safety != "none" else ["none"]
     baseline = None
     for safety in safeties:
@@ -99,9 +185,13 @@ def register(groups) -> None:
     p.add_argument("--forecaster", default="sesgcn",
                    help="forecaster for --safety forecast: a name of forecaster.registry or a "
                         "checkpoint path (default sesgcn)")
-    p.add_argument("--motion", default="procedural:span_light:0",
-                   help="operator motion spec (default procedural:span_light:0)")
+    p.add_argument("--motion", default=_DEFAULT_MOTION,
+                   help=f"operator motion spec (default {_DEFAULT_MOTION}; with --num-envs: the "
+                        f"env's default procedural operators unless given)")
     p.add_argument("--seed", type=int, default=0, help="reset seed (default 0)")
     p.add_argument("--warmup", type=int, default=50,
                    help="untimed steps first (kernel compilation, ONNX allocations; default 50)")
+    p.add_argument("--num-envs", type=int, default=None,
+                   help="time the batched vector env of N envs (hrc_env.vector) beside N single "
+                        "envs stepped in a loop, in the same run; prints both rates and the ratio")
     p.set_defaults(func=_bench_env_command)

@@ -28,11 +28,12 @@ Stable-Baselines3.
 from __future__ import annotations
 
 import functools
+from copy import deepcopy
 from typing import Any, Sequence
 
 import numpy as np
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
-from gymnasium.vector.utils import iterate
+from gymnasium.vector.utils import concatenate, iterate
 
 from hrc_env.errors import ConfigError
 
@@ -151,11 +152,60 @@ class ChicoHRCVectorEnv(SyncVectorEnv):
 
     def step(self, actions):
         actions = list(iterate(self.action_space, actions))
-        skip = self._autoreset_envs if self.autoreset_mode == AutoresetMode.NEXT_STEP \
-            else np.zeros(self.num_envs, dtype=bool)
-        active = [i for i in range(self.num_envs) if not skip[i]]
+        if self.autoreset_mode == AutoresetMode.SAME_STEP:  # every env steps, then resets
+            step_batch(self.envs, actions)
+            return super().step(np.stack(actions))
+        if self.autoreset_mode == AutoresetMode.DISABLED:
+            assert not self._autoreset_envs.any(), f"{self._autoreset_envs=}"
+        resetting = self._autoreset_envs.copy()
+        active = np.flatnonzero(~resetting)
         step_batch([self.envs[i] for i in active], [actions[i] for i in active])
-        return super().step(np.stack(actions))
+        infos = []
+        for i, env in enumerate(self.envs):
+            if resetting[i]:  # next-step autoreset: this step is the reset
+                self._env_obs[i], info = env.reset()
+                self._rewards[i] = 0.0
+                self._terminations[i] = self._truncations[i] = False
+            else:
+                (self._env_obs[i], self._rewards[i], self._terminations[i],
+                 self._truncations[i], info) = env.step(actions[i])
+            infos.append(info)
+        self._observations = concatenate(self.single_observation_space, self._env_obs,
+                                         self._observations)
+        self._autoreset_envs = np.logical_or(self._terminations, self._truncations)
+        return (deepcopy(self._observations) if self.copy else self._observations,
+                np.copy(self._rewards), np.copy(self._terminations), np.copy(self._truncations),
+                merge_infos(self.num_envs, list(enumerate(infos))))
 
 
-__all__ = ["ChicoHRCVectorEnv", "check_num_envs", "step_batch"]
+def merge_infos(num_envs: int, items) -> dict[str, Any]:
+    """Gymnasium's vector info dict of ``(env index, info)`` pairs: what
+    ``VectorEnv._add_info`` builds one env at a time (same keys, order, dtypes and masks), one
+    array per key at once (that per-env merge costs a fifth of a batched step here)."""
+    found: dict[str, list] = {}
+    for i, info in items:
+        for key, value in info.items():
+            found.setdefault(key, []).append((i, value))
+    out: dict[str, Any] = {}
+    for key, pairs in found.items():
+        first = pairs[0][1]
+        if key != "final_obs" and isinstance(first, dict):
+            array = merge_infos(num_envs, pairs)
+        else:
+            kind = type(first)
+            if key == "final_obs" or not (kind in (int, float, bool) or
+                                          issubclass(kind, (np.number, np.ndarray))):
+                array = np.full(num_envs, fill_value=None, dtype=object)
+            elif isinstance(first, np.ndarray):
+                array = np.zeros((num_envs, *first.shape), dtype=first.dtype)
+            else:
+                array = np.zeros(num_envs, dtype=kind)
+            for i, value in pairs:
+                array[i] = value
+        mask = np.zeros(num_envs, dtype=np.bool_)
+        mask[[i for i, _ in pairs]] = True
+        out[key], out[f"_{key}"] = array, mask
+    return out
+
+
+__all__ = ["ChicoHRCVectorEnv", "check_num_envs", "merge_infos", "step_batch"]

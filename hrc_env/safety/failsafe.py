@@ -156,34 +156,6 @@ class FailsafeShield:
         one batched forward-kinematics call and one distance call for all N x H frames."""
         return check_batch([(self, forecast, plans)])[0]
 
-    def _inputs(self, forecast: np.ndarray, plans: np.ndarray):
-        """Limb axes ``(N H, 34, 3)``, inflated limb radii ``(N H, 17)`` and the moving mask
-        ``(N, H)`` of one candidate set (the parts of :meth:`check` before the geometry)."""
-        n, h = plans.shape[:2]
-        axes = limb_axes(forecast)
-        limbs = np.broadcast_to(axes, (n,) + axes.shape).reshape(n * h, -1, 3)
-        # A frame is "at rest" when the plan no longer moves from it to the horizon's end.
-        step = np.abs(np.diff(plans, axis=1)).max(axis=2) > _REST
-        moving = np.concatenate([np.flip(np.cumsum(np.flip(step, 1), 1), 1) > 0,
-                                 step[:, -1:]], axis=1)
-        radii = np.where(moving[..., None], self._limb_radii[0], self._limb_radii[1])
-        return limbs, radii.reshape(n * h, -1), moving
-
-    def _verdict(self, dist: np.ndarray, pair: np.ndarray, moving: np.ndarray) -> Verdict:
-        """The :class:`Verdict` of one candidate set from its per-frame distances and pairs."""
-        n, h = moving.shape
-        dist = dist.reshape(n, h)
-        hard = np.where(moving, dist, np.inf)
-        worst = hard.argmin(axis=1)
-        tight = pair.reshape(n, h)[np.arange(n), worst]
-        nk = len(self.link_names)
-        rest_start = h - (~moving[:, ::-1]).cumprod(axis=1).sum(axis=1)  # first frame at rest
-        settle = np.arange(h)[None, :] < rest_start[:, None] + self._settle_frames
-        return Verdict(hard[np.arange(n), worst], np.where(moving, np.inf, dist).min(axis=1),
-                       np.where(moving | ~settle, np.inf, dist).min(axis=1),
-                       tuple(LIMB_NAMES[i // nk] for i in tight),
-                       tuple(self.link_names[i % nk] for i in tight))
-
     # ------------------------------------------------------------------ candidates
     def _go_then_brake(self, program, speed: float) -> np.ndarray:
         """``speed`` for one step (ending any back-off), then the jerk-limited stop; for speed
@@ -280,22 +252,42 @@ class FailsafeShield:
 
 
 def check_batch(requests) -> list[Verdict]:
-    """The :class:`Verdict` of each ``(shield, forecast (H, 15, 3), plans (N, H, 7))`` request,
-    with one forward-kinematics call and one distance call for all of them (the shields share
-    one robot geometry and configuration, as the envs of one vector env do). Exact: each frame's
-    distance is computed as in a check of its own."""
+    """The :class:`Verdict` of each ``(shield, forecast (H, 15, 3), plans (N, H, 7))`` request:
+    :meth:`FailsafeShield.check` of many candidate sets (the envs of a vector env) with one
+    forward-kinematics call, one distance call and one set of array operations for all of them.
+    The shields must share one robot geometry and configuration (as the envs of one vector env
+    do); each frame's distance is computed as in a check of its own."""
     shield = requests[0][0]
-    parts = [s._inputs(forecast, plans) for s, forecast, plans in requests]
-    plans = np.concatenate([p.reshape(-1, 7) for _, _, p in requests])
-    caps = shield.robot.link_capsules(plans)[:, shield._links]
-    limbs = np.concatenate([p[0] for p in parts]) if len(parts) > 1 else parts[0][0]
-    radii = np.concatenate([p[1] for p in parts]) if len(parts) > 1 else parts[0][1]
-    dist, pair = closest_capsule_pairs(limbs, radii, capsule_axes(caps), shield.link_radii)
+    counts = [len(plans) for _, _, plans in requests]
+    plans = np.concatenate([p for _, _, p in requests]) if len(requests) > 1 else requests[0][2]
+    n, h = plans.shape[:2]
+    caps = shield.robot.link_capsules(plans.reshape(n * h, 7))[:, shield._links]
+    axes = limb_axes(np.stack([forecast for _, forecast, _ in requests]))  # (R, H, 34, 3)
+    limbs = np.repeat(axes, counts, axis=0).reshape(n * h, -1, 3)
+    # A frame is "at rest" when the plan no longer moves from it to the horizon's end.
+    step = np.abs(np.diff(plans, axis=1)).max(axis=2) > _REST
+    moving = np.concatenate([np.flip(np.cumsum(np.flip(step, 1), 1), 1) > 0,
+                             step[:, -1:]], axis=1)
+    radii = np.where(moving[..., None], shield._limb_radii[0], shield._limb_radii[1])
+    dist, pair = closest_capsule_pairs(limbs, radii.reshape(n * h, -1), capsule_axes(caps),
+                                       shield.link_radii)
+    dist = dist.reshape(n, h)
+    hard = np.where(moving, dist, np.inf)
+    worst = hard.argmin(axis=1)
+    tight = pair.reshape(n, h)[np.arange(n), worst]
+    clearance = hard[np.arange(n), worst]
+    parked = np.where(moving, np.inf, dist).min(axis=1)
+    rest_start = h - (~moving[:, ::-1]).cumprod(axis=1).sum(axis=1)  # first frame at rest
+    settle = np.arange(h)[None, :] < rest_start[:, None] + shield._settle_frames
+    settled = np.where(moving | ~settle, np.inf, dist).min(axis=1)
+    nk = len(shield.link_names)
     out, start = [], 0
-    for (s, _, _), (_, _, moving) in zip(requests, parts):
-        stop = start + moving.size
-        out.append(s._verdict(dist[start:stop], pair[start:stop], moving))
-        start = stop
+    for count in counts:
+        part = slice(start, start + count)
+        out.append(Verdict(clearance[part], parked[part], settled[part],
+                           tuple(LIMB_NAMES[i // nk] for i in tight[part]),
+                           tuple(shield.link_names[i % nk] for i in tight[part])))
+        start += count
     return out
 
 
