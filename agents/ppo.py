@@ -2,8 +2,8 @@
 
 ``train(TrainConfig(out="runs/ppo"))`` builds the vectorised env (for several envs
 :class:`agents.vec_env.BatchedVecEnv`, which steps them as one batch in this process; SB3's
-SubprocVecEnv or DummyVecEnv on request), wraps it in VecNormalize, trains with checkpoints, periodic
-validation and per-episode safety metrics, and writes a policy folder that
+SubprocVecEnv or DummyVecEnv on request), wraps it in VecNormalize, trains with checkpoints,
+periodic validation and per-episode safety metrics, and writes a policy folder that
 :func:`agents.policy.load_policy` restores in one call. Hyperparameters come from an
 rl-baselines3-zoo style YAML file (``agents/hyperparams/ppo.yml``), so the zoo trains the same
 setup. The run folder::

@@ -187,7 +187,7 @@ def register(groups) -> None:
                         "checkpoint path (default sesgcn)")
     p.add_argument("--motion", default=_DEFAULT_MOTION,
                    help=f"operator motion spec (default {_DEFAULT_MOTION}; with --num-envs: the "
-                        f"env's default procedural operators unless given)")
+                        f"env's own procedural operators unless given)")
     p.add_argument("--seed", type=int, default=0, help="reset seed (default 0)")
     p.add_argument("--warmup", type=int, default=50,
                    help="untimed steps first (kernel compilation, ONNX allocations; default 50)")

@@ -55,24 +55,36 @@ def step_batch(envs: Sequence, actions: Sequence) -> None:
         ActionError: an action is not one real number (before any env has moved).
     """
     from hrc_env.env import _speed_from_action, measure_separations
-    from hrc_env.safety.failsafe import check_batch
-    from hrc_env.safety.layer import ForecastSafety, observe_batch
 
     if not envs:
         return
     cores = [env.unwrapped for env in envs]
     requests = [_speed_from_action(action) for action in actions]  # all parsed before moving
-    # 1. decide: run every env's decision, answering the shield's checks in batches.
+    commands = _decide_all(cores, [speed for speed, _ in requests])  # 1. decide
+    for core, command, (speed, _) in zip(cores, commands, requests):  # 2. act
+        core.act(command, speed)
+    for core, sep in zip(cores, measure_separations(cores)):  # 3. separation
+        core._separation = sep
+    _observe_all(cores)  # 4. observe
+    for core, action, (speed, invalid) in zip(cores, actions, requests):  # 5. finish
+        core.prepare_result(action, core.finish_step(speed, invalid))
+
+
+def _decide_all(cores, speeds) -> list:
+    """Every core's safety command for its requested speed; the verified shield's geometry
+    checks of all cores are answered together, one :func:`check_batch` per round."""
+    from hrc_env.safety.failsafe import check_batch
+
     commands: list[Any] = [None] * len(cores)
     running = {}
-    for i, (core, (speed, _)) in enumerate(zip(cores, requests)):
+    for i, (core, speed) in enumerate(zip(cores, speeds)):
         inp = core.decision_input(speed)
         steps = getattr(core.safety, "decide_steps", None)
         if steps is None:
             commands[i] = core.safety.decide(inp)
         else:
             running[i] = steps(inp)
-    pending = {}
+    pending: dict = {}
     for i, gen in running.items():
         _advance(gen, None, i, pending, commands)
     while pending:
@@ -81,12 +93,14 @@ def step_batch(envs: Sequence, actions: Sequence) -> None:
         pending = {}
         for i, verdict in zip(order, verdicts):
             _advance(running[i], verdict, i, pending, commands)
-    # 2. act, 3. separation.
-    for core, command, (speed, _) in zip(cores, commands, requests):
-        core.act(command, speed)
-    for core, sep in zip(cores, measure_separations(cores)):
-        core._separation = sep
-    # 4. observe: one forecast for all forecasting layers.
+    return commands
+
+
+def _observe_all(cores) -> None:
+    """The post-physics safety input of every core, observed by its layer: one forecast and
+    one detector call for all when every layer forecasts."""
+    from hrc_env.safety.layer import ForecastSafety, observe_batch
+
     inputs = []
     for core in cores:
         core._inp = core._safety_input()
@@ -97,9 +111,6 @@ def step_batch(envs: Sequence, actions: Sequence) -> None:
     else:
         for layer, inp in zip(layers, inputs):
             layer.observe(inp)
-    # 5. finish, and hold each result for the wrapper chain's step.
-    for core, action, (speed, invalid) in zip(cores, actions, requests):
-        core.prepare_result(action, core.finish_step(speed, invalid))
 
 
 def _advance(gen, verdict, i: int, pending: dict, commands: list) -> None:

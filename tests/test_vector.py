@@ -285,3 +285,26 @@ def test_train_ppo_uses_the_batched_vec_env(tmp_path):
 
 def _none_factory(i: int):
     return _sb3_factory(i, safety="none")
+
+
+def test_train_ppo_runs_on_two_batched_envs(tmp_path):
+    """`train ppo` with two envs (auto: BatchedVecEnv) through the training wrappers: the
+    procedural split, the cost wrapper and Monitor, whose CSVs log each env's episodes."""
+    import yaml
+
+    from agents.ppo import TrainConfig, default_hyperparams_path, train
+
+    data = yaml.safe_load(default_hyperparams_path().read_text())
+    data["CHICO-HRC-v0"].update(n_steps=32, batch_size=32, n_epochs=1,
+                                policy_kwargs={"net_arch": [16]})
+    path = tmp_path / "ppo.yml"
+    path.write_text(yaml.safe_dump(data))
+    out = tmp_path / "run"
+    result = train(TrainConfig(out=str(out), timesteps=64, n_envs=2, config=str(path),
+                               episode_steps=20, forecaster="const_velocity", eval_freq=0,
+                               checkpoint_freq=1000, progress_bar=False))
+    assert result.timesteps == 64
+    for i in range(2):
+        rows = (out / "monitor" / f"env{i}.monitor.csv").read_text().splitlines()
+        assert len(rows) == 2 + 1  # header lines, then the one 20-step episode in 32 steps
+        assert rows[2].split(",")[1] == "20"
