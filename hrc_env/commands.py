@@ -10,6 +10,8 @@ import numpy as np
 
 
 _DEFAULT_MOTION = "procedural:span_light:0"
+#: Vector steps per timed chunk of ``bench_vector_env`` (vector and loop chunks alternate).
+_CHUNK = 10
 
 
 def bench_env(steps: int = 2000, safety: str = "none", forecaster: str = "sesgcn",
@@ -75,7 +77,8 @@ def bench_vector_env(num_envs: int, steps: int = 2000, safety: str = "none",
     """Env steps/s of ``num_envs`` envs in the batched vector env
     (:class:`hrc_env.vector.ChicoHRCVectorEnv`) beside the same number of single envs stepped
     one after another in a loop, in the same process on one core, each for about ``steps`` env
-    steps in all (after ``warmup`` untimed steps per env).
+    steps in all (after ``warmup`` untimed steps per env), timed in alternating chunks of 10
+    steps per env so that a change in the machine's load falls on both.
 
     Both run the same episodes (seeds ``seed + i``, the same actions: a random speed command
     per env and step, so that the shield slows, stops and backs off as in training); the
@@ -99,20 +102,15 @@ def bench_vector_env(num_envs: int, steps: int = 2000, safety: str = "none",
 
     venv = gym.make_vec(hrc_env.ENV_ID, num_envs=num_envs,
                         vectorization_mode="vector_entry_point", **kwargs)
-    venv.reset(seed=seed)
-    for k in range(warmup):
-        venv.step(actions[k])
-    t0 = time.perf_counter()
-    for k in range(warmup, warmup + rounds):
-        venv.step(actions[k])
-    vector_wall = time.perf_counter() - t0
-    venv.close()
-
     envs = [gym.make(hrc_env.ENV_ID, disable_env_checker=True, **kwargs)
             for _ in range(num_envs)]
+    venv.reset(seed=seed)
     done = np.zeros(num_envs, dtype=bool)
     for i, env in enumerate(envs):
         env.reset(seed=seed + i)
+
+    def vector(k: int) -> None:
+        venv.step(actions[k])
 
     def loop(k: int) -> None:
         for i, env in enumerate(envs):  # next-step autoreset, as the vector env
@@ -124,11 +122,18 @@ def bench_vector_env(num_envs: int, steps: int = 2000, safety: str = "none",
                 done[i] = terminated or truncated
 
     for k in range(warmup):
+        vector(k)
         loop(k)
-    t1 = time.perf_counter()
-    for k in range(warmup, warmup + rounds):
-        loop(k)
-    loop_wall = time.perf_counter() - t1
+    # Alternate chunks of both, so that both see the same machine load.
+    walls = {vector: 0.0, loop: 0.0}
+    for start in range(warmup, warmup + rounds, _CHUNK):
+        for run in (vector, loop):
+            t0 = time.perf_counter()
+            for k in range(start, min(start + _CHUNK, warmup + rounds)):
+                run(k)
+            walls[run] += time.perf_counter() - t0
+    vector_wall, loop_wall = walls[vector], walls[loop]
+    venv.close()
     for env in envs:
         env.close()
     total = rounds * num_envs

@@ -211,8 +211,11 @@ def merge_infos(num_envs: int, items) -> dict[str, Any]:
                 array = np.zeros((num_envs, *first.shape), dtype=first.dtype)
             else:
                 array = np.zeros(num_envs, dtype=kind)
-            for i, value in pairs:
-                array[i] = value
+            if len(pairs) == num_envs and array.dtype != object:  # every env: one assignment
+                array[:] = [value for _, value in pairs]
+            else:
+                for i, value in pairs:
+                    array[i] = value
         mask = np.zeros(num_envs, dtype=np.bool_)
         mask[[i for i, _ in pairs]] = True
         out[key], out[f"_{key}"] = array, mask

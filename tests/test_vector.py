@@ -308,3 +308,13 @@ def test_train_ppo_runs_on_two_batched_envs(tmp_path):
         rows = (out / "monitor" / f"env{i}.monitor.csv").read_text().splitlines()
         assert len(rows) == 2 + 1  # header lines, then the one 20-step episode in 32 steps
         assert rows[2].split(",")[1] == "20"
+
+
+def test_bench_vector_env_reports_both_rates():
+    from hrc_env.commands import bench_vector_env
+
+    result = bench_vector_env(2, steps=8, safety="none", warmup=1)
+    assert result["steps"] == 8 and result["num_envs"] == 2
+    assert result["vector_env_steps_per_s"] > 0 and result["loop_env_steps_per_s"] > 0
+    ratio = result["vector_env_steps_per_s"] / result["loop_env_steps_per_s"]
+    assert result["ratio"] == pytest.approx(ratio, abs=1e-3)

@@ -218,9 +218,9 @@ class ForecastCollisionDetector:
             qs.append(q)
         fcs = [validate_forecast(fc, horizon) for fc in forecasts]
         capsules = self.robot.link_capsules(np.concatenate(qs))
-        per_frame, best = closest_capsule_pairs(
-            np.concatenate([limb_axes(fc) for fc in fcs]), LIMB_RADII, capsule_axes(capsules),
-            self.link_radii)
+        limbs = limb_axes(np.stack(fcs)).reshape(len(fcs) * horizon, -1, 3)
+        per_frame, best = closest_capsule_pairs(limbs, LIMB_RADII, capsule_axes(capsules),
+                                                self.link_radii)
         return [self._detection(per_frame[i * horizon:(i + 1) * horizon],
                                 best[i * horizon:(i + 1) * horizon], self.link_names)
                 for i in range(len(fcs))]
