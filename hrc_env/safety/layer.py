@@ -321,8 +321,9 @@ def observe_batch(layers, inputs) -> None:
     checked = None
     if not first.needs_future and len(layers) > 1:
         try:
-            raw = np.asarray(first.forecaster.predict(
-                np.stack([inp.operator_past for inp in inputs])))
+            past = np.stack([inp.operator_past for inp in inputs])
+            past.setflags(write=False)  # as in a single env: no forecaster edits its input
+            raw = np.asarray(first.forecaster.predict(past))
             if raw.shape[:1] == (len(layers),):
                 checked = [checked_forecast(raw[i:i + 1], horizon) for i in range(len(layers))]
         except Exception:  # noqa: BLE001 - retried per layer below, where it is reported
