@@ -27,9 +27,12 @@ from hrc_env.errors import ConfigError, choices
 FULL_SPEED_ACTION = np.array([1.0], dtype=np.float32)
 
 
-def speed_to_action(speed: float) -> np.ndarray:
-    """The action for a speed scale in [0, 1] (the env maps action ``a`` to ``(a + 1) / 2``)."""
-    return np.array([2.0 * speed - 1.0], dtype=np.float32)
+def speed_to_action(speed: float, action_mode: str = "reverse") -> np.ndarray:
+    """The action for a speed command in [-1, 1] (negative: back off) under the env's
+    ``action_mode``: the command itself, or ``2 speed - 1`` for ``"forward"`` (speed in [0, 1])."""
+    if action_mode == "forward":
+        return np.array([2.0 * speed - 1.0], dtype=np.float32)
+    return np.array([speed], dtype=np.float32)
 
 
 def _check_range(name: str, value: float, low: float, high: float) -> None:
@@ -52,7 +55,12 @@ class Controller:
         return {"safety": "none"}
 
     def check_env(self, env) -> None:
-        """Raise a :class:`ConfigError` if ``env`` is not one this controller can drive."""
+        """Raise a :class:`ConfigError` if ``env`` is not one this controller can drive (the
+        scripted controllers speak the default ``action_mode="reverse"``)."""
+        mode = getattr(getattr(env.unwrapped, "config", None), "action_mode", "reverse")
+        if mode != "reverse":
+            raise ConfigError(f"controller {self.name!r} drives action_mode='reverse' envs, "
+                              f"got action_mode={mode!r}")
 
     def params(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in fields(self) if f.init}

@@ -182,8 +182,12 @@ class Policy:
         return self.predict(obs)
 
     def env_kwargs(self) -> dict[str, Any]:
-        """The ``gym.make`` kwargs the policy was trained with (safety mode, forecaster, ...)."""
-        return decode_kwargs(self.metadata.env_kwargs)
+        """The ``gym.make`` kwargs the policy was trained with (safety mode, forecaster, ...).
+        Folders written before the reverse speed command record no ``action_mode``: they were
+        trained with ``"forward"``."""
+        kwargs = decode_kwargs(self.metadata.env_kwargs)
+        kwargs.setdefault("action_mode", "forward")
+        return kwargs
 
     def check_env(self, env) -> None:
         """Raise :class:`PolicyError` unless ``env`` gives the observations the policy expects."""
@@ -194,6 +198,11 @@ class Policy:
                 f"observations of shape {self.metadata.observation_shape}, the env gives {shape} "
                 f"(make the env with {self.metadata.env_kwargs})"
             )
+        mode = getattr(getattr(env.unwrapped, "config", None), "action_mode", None)
+        expected = self.env_kwargs().get("action_mode")
+        if mode is not None and mode != expected:
+            raise PolicyError(f"action-mode mismatch: the policy in {self.path} was trained with "
+                              f"action_mode={expected!r}, the env has {mode!r}")
         structure = structure_of(env)
         if structure != self.metadata.observation_structure:
             diff = sorted(set(structure.items()) ^ set(self.metadata.observation_structure.items()))

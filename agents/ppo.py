@@ -247,6 +247,7 @@ def make_env(env_kwargs: dict[str, Any], wrappers: tuple, monitor_file: str | No
 def _env_setup(cfg: TrainConfig, hp: Hyperparams) -> tuple[dict[str, Any], list]:
     """The env kwargs and wrapper list of a run: YAML, then the config's overrides."""
     env_kwargs = dict(hp.env_kwargs)
+    env_kwargs.setdefault("action_mode", "reverse")  # recorded in the policy folder
     if cfg.forecaster is not None:
         env_kwargs["forecaster"] = cfg.forecaster
     if not cfg.shield:

@@ -26,6 +26,9 @@ from hrc_env.motion import Motion
 from hrc_env.workcell import Workcell
 
 SAFETY_MODES = ("none", "ssm", "pfl", "forecast")
+#: ``EnvConfig.action_mode`` values: the speed command spans reverse to full speed, or (the
+#: mapping before backing off existed) stop to full speed.
+ACTION_MODES = ("reverse", "forward")
 #: The ``forecaster=`` names (``forecaster.registry.NAMES``).
 FORECASTERS = registry.NAMES
 
@@ -204,6 +207,12 @@ class EnvConfig:
     forecaster: Any = "sesgcn"
     """Forecaster for ``safety="forecast"``: one of FORECASTERS, a checkpoint path (``*.pt``) or
     an object with ``predict``."""
+    action_mode: str = "reverse"
+    """How the action ``a`` in [-1, 1] maps to the speed command. ``"reverse"``: the command
+    is ``a`` itself: 1 full speed, 0 a jerk-limited stop, ``a < 0`` backs the robot off along
+    its own executed path at ``|a|`` of the nominal speed (yielding). ``"forward"``: speed
+    scale ``(a + 1) / 2`` in [0, 1], no backing off (the mapping of policies trained before
+    the reverse command; their folders load with it)."""
     frame_dt: float = 0.04
     """One env step = one operator frame at CHICO's 25 fps. The one source of the step time:
     forecast frames, the detector, the shield and the planner's preview all use it."""
@@ -260,6 +269,9 @@ class EnvConfig:
             raise ConfigError(
                 f"unknown safety mode {self.safety!r}; valid: {choices(SAFETY_MODES)}"
             )
+        if self.action_mode not in ACTION_MODES:
+            raise ConfigError(f"unknown action_mode {self.action_mode!r}; valid: "
+                              f"{choices(ACTION_MODES)}")
         if isinstance(self.forecaster, str):
             check_forecaster_name(self.forecaster)
         if not isinstance(self.forecaster, str) and not hasattr(self.forecaster, "predict"):

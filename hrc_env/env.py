@@ -57,7 +57,7 @@ class ChicoHRCEnv(gym.Env):
 
     | index | meaning | min | max | unit |
     |---|---|---|---|---|
-    | 0 | speed command for the cycle: -1 = jerk-limited stop, 1 = full speed; linear between (speed scale ``(a + 1) / 2`` of the nominal velocity limits) | -1 | 1 | - |
+    | 0 | speed command for the cycle (``action_mode="reverse"``, the default): 1 = full speed, 0 = jerk-limited stop, ``a < 0`` = back off along the robot's own executed path at ``|a|`` of the nominal velocity limits (yielding; -1 = as fast as forward). ``action_mode="forward"`` (older policies): speed scale ``(a + 1) / 2``, -1 stops, no backing off | -1 | 1 | - |
 
     Out-of-range actions are clipped; a NaN (or infinite) action is treated as a stop and
     flagged in ``info["invalid_action"]``. An action that is not one real number (a string, a
@@ -73,7 +73,7 @@ class ChicoHRCEnv(gym.Env):
     | 0:7 | robot_q | joint positions | rad |
     | 7:14 | robot_qd | joint velocities | rad/s |
     | 14:16 | task_phase | sin, cos of 2 pi x cycle progress | - |
-    | 16:17 | speed_scale | speed scale the robot executed last step | - |
+    | 16:17 | speed_scale | speed scale the robot executed last step (negative: backing off; 0 in ``action_mode="forward"``) | - |
     | 17:18 | protective_stop | seconds left in the protective stop | s |
     | 18:468 | operator_history | last 10 operator frames x 15 joints x xyz, oldest first, in the robot base frame | m |
     | 468:469 | min_separation | current minimum human-robot capsule distance (negative: overlap) | m |
@@ -170,6 +170,7 @@ class ChicoHRCEnv(gym.Env):
         self._contact_config = cfg.contact if cfg.contact is not None else ContactConfig()
         self._dynamics = None  # RobotDynamics, built on first use (contact onsets, PFL)
         self.safety = _make_safety(cfg, self.robot, self.program, self.robot_dynamics)
+        self._signed = cfg.action_mode == "reverse"
         self._build_spaces()
         self.clock = StageClock()  # per-stage timing for `chico-hrc bench env`; off by default
         self._viewer = None
@@ -193,7 +194,7 @@ class ChicoHRCEnv(gym.Env):
             ("robot_q", 7, 1.05 * JOINT_RANGE[:, 0], 1.05 * JOINT_RANGE[:, 1]),
             ("robot_qd", 7, -2.0 * MAX_VELOCITY, 2.0 * MAX_VELOCITY),
             ("task_phase", 2, -1.0, 1.0),
-            ("speed_scale", 1, 0.0, 1.0),
+            ("speed_scale", 1, -1.0 if self._signed else 0.0, 1.0),
             ("protective_stop", 1, 0.0, cfg.protective_stop_s),
             ("operator_history", cfg.history * NUM_JOINTS * 3, -reach, reach),
             ("min_separation", 1, -1.0, _SEPARATION_NONE),
@@ -251,15 +252,14 @@ class ChicoHRCEnv(gym.Env):
     def step(self, action):
         cfg, clock = self.config, self.clock
         clock.start()
-        speed_command, invalid = _speed_from_action(action)
+        speed_command, invalid = _speed_from_action(action, cfg.action_mode)
         # The layer decides on the forecast made after the previous step's physics (the one
         # the agent observed); the program executes the command: the shield can only slow
         # the robot or back it off, never speed it up.
         # The state has not changed since that forecast: its input, with the request added.
         command = self.safety.decide(replace(self._inp, requested=speed_command))
-        self._speed = self._execute(command, speed_command)
+        self._speed, planner_speed = self._execute(command, speed_command)
         clock.lap("safety")
-        planner_speed = command.speed_cap if command.mode == "retreat" else self._speed
         reference = self.program.advance(planner_speed, cfg.substeps)
         clock.lap("planner")
         self.scene.follow(reference.q, reference.qd)  # one servo target per 2 ms substep
@@ -302,17 +302,24 @@ class ChicoHRCEnv(gym.Env):
             self._motion_cache[spec] = motion_sources.load(spec)
         return self._motion_cache[spec]
 
-    def _execute(self, command, requested: float) -> float:
-        """Hand the safety command to the robot program; the forward speed scale executed (0
-        while backing off)."""
-        if command.mode == "retreat":
+    def _execute(self, command, requested: float) -> tuple[float, float]:
+        """Hand the safety command to the robot program. Returns the speed scale executed
+        (negative while backing off in ``action_mode="reverse"``; 0 in ``"forward"``) and the
+        planner's speed scale for the step."""
+        if command.mode == "retreat":  # the safety layer's own back-off
             self.program.retreat(command.retreat_q, command.speed_cap)
-            return 0.0
+            return (-command.speed_cap if self._signed else 0.0), command.speed_cap
+        if requested < 0.0:  # the agent backs off; a layer's cap bounds its speed too
+            speed = min(-requested, command.speed_cap)
+            if speed >= self.program.planner.config.min_speed_scale and \
+                    self.program.reverse(speed):
+                return -speed, speed
+            requested = 0.0  # nothing left to retrace, or too slow to move: brake
         speed = min(requested, command.speed_cap)
         if self.program.retreating and speed > 0.0:
             self.program.set_speed(speed)  # the new speed first: no replan at the back-off's
             self.program.cancel_retreat()
-        return speed
+        return speed, speed
 
     def _safety_input(self):
         """What the safety layer sees of the state now (``requested`` added at decision)."""
@@ -527,8 +534,10 @@ def _too_short(motion, history: int) -> MotionError:
 _REAL_KINDS = frozenset("fiu")
 
 
-def _speed_from_action(action) -> tuple[float, bool]:
-    """Map an action in [-1, 1] to a speed scale in [0, 1]; NaN (or inf) means stop.
+def _speed_from_action(action, mode: str = "reverse") -> tuple[float, bool]:
+    """Map an action to the speed command: for ``EnvConfig.action_mode`` ``"reverse"`` the
+    clipped action itself in [-1, 1] (negative: back off), for ``"forward"`` ``(a + 1) / 2`` in
+    [0, 1]; NaN (or inf) means stop.
 
     Raises:
         ActionError: the action is not one real number (strings, complex numbers, bools,
@@ -550,7 +559,8 @@ def _speed_from_action(action) -> tuple[float, bool]:
     value = float(action.item())
     if not math.isfinite(value):
         return 0.0, True
-    return min(max((value + 1.0) / 2.0, 0.0), 1.0), False
+    value = min(max(value, -1.0), 1.0)
+    return (value if mode == "reverse" else (value + 1.0) / 2.0), False
 
 
 def _short_repr(value) -> str:

@@ -24,6 +24,9 @@ from hrc_env.planner import Branch, Mode, Planner, PlannerConfig, PlannerStatus,
 from hrc_env.robot import JOINT_RANGE, Iiwa14
 from hrc_env.workcell import DEFAULT_WORKCELL, Workcell
 
+#: Joint moves (rad, largest joint) smaller than this do not extend a path memory.
+_PATH_STEP = 1e-3
+
 # Tool pointing straight down: rotation by pi about x (tool z along world -z), then the yaw.
 _TOOL_DOWN = np.diag([1.0, -1.0, -1.0])
 
@@ -53,6 +56,13 @@ class TaskConfig:
     the previous solution, so the whole cycle stays on one IK branch."""
     position_tolerance: float = 1e-3
     """Largest accepted tool-tip error of a solved waypoint (m)."""
+    reverse_lookahead: float = 0.1
+    """While the agent backs the robot off (a negative speed command), the back-off target is
+    this far back along the executed path (rad, largest joint), re-chosen every step from
+    where the robot is, so the robot retraces its path at the commanded speed."""
+    path_memory: int = 400
+    """Executed path points the program remembers for backing off (one per step that moved
+    more than 1 mrad: 16 s of motion at 25 fps)."""
 
     def __post_init__(self) -> None:
         for name in ("approach_height", "grasp_height", "grasp_dwell", "release_dwell",
@@ -60,6 +70,14 @@ class TaskConfig:
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not np.isfinite(value):
                 raise ConfigError(f"TaskConfig.{name} must be a finite number, got {value!r}")
+        if not (isinstance(self.reverse_lookahead, (int, float)) and self.reverse_lookahead > 0
+                and np.isfinite(self.reverse_lookahead)):
+            raise ConfigError(f"TaskConfig.reverse_lookahead must be a positive number (rad), "
+                              f"got {self.reverse_lookahead!r}")
+        if isinstance(self.path_memory, bool) or not (
+                isinstance(self.path_memory, (int, np.integer)) and self.path_memory >= 2):
+            raise ConfigError(f"TaskConfig.path_memory must be an integer >= 2, got "
+                              f"{self.path_memory!r}")
         for name in ("grasp_height", "grasp_dwell", "release_dwell"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"TaskConfig.{name} must be >= 0, got {getattr(self, name)}")
@@ -183,6 +201,49 @@ class PickPlaceTask:
         return self.waypoints[self.segments[index % len(self.segments)].waypoint].q
 
 
+class PathMemory:
+    """The robot's executed joint path (reference positions), for backing off along it.
+
+    Points are appended while the robot moves forward; backing off to a point forgets the path
+    beyond it, so the robot re-records it when it moves forward again.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = int(capacity)
+        self.reset(None)
+
+    def reset(self, q0) -> None:
+        self._points: list[np.ndarray] = [] if q0 is None else [np.array(q0, dtype=float)]
+
+    def __len__(self) -> int:
+        return len(self._points)
+
+    def record(self, q: np.ndarray) -> None:
+        if not self._points or np.max(np.abs(q - self._points[-1])) > _PATH_STEP:
+            self._points.append(np.array(q, dtype=float))
+            if len(self._points) > self.capacity:
+                del self._points[0]
+
+    def targets(self, distances: tuple[float, ...], end: int | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """Points ``(M, 7)`` at least each of ``distances`` (rad of path, largest joint) back
+        from the newest point, or from point ``end - 1`` (the oldest point where the path is
+        shorter; duplicates dropped), and their indices."""
+        pts = np.asarray(self._points[:end])
+        if len(pts) < 2:
+            return np.empty((0, 7)), np.empty(0, dtype=np.intp)
+        back = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(pts[::-1], axis=0)).max(axis=1))])
+        rev = np.searchsorted(back, np.asarray(distances, dtype=float))
+        rev = np.unique(np.minimum(rev, len(pts) - 1))
+        rev = rev[rev > 0]
+        idx = len(pts) - 1 - rev
+        return pts[idx], idx
+
+    def truncate(self, index: int) -> None:
+        """Forget the path after point ``index`` (the robot backs off to it)."""
+        del self._points[int(index) + 1:]
+
+
 class RobotProgram:
     """The robot's cycle driven through the planner: what the env calls once per step.
 
@@ -207,11 +268,15 @@ class RobotProgram:
         self._offsets = np.concatenate([[0.0], np.cumsum(self.segment_durations)[:-1]])
         self.cycle_time = float(self.segment_durations.sum())
         """Seconds per cycle at full speed (ruckig's durations plus the dwells)."""
+        self.path = PathMemory(self.task.config.path_memory)
+        """The executed path (references while moving forward), for :meth:`reverse`."""
         self.reset()
 
     def reset(self) -> None:
         """Back to rest at the cycle's start, two cycles queued."""
         self.planner.reset(self.task.home.q)
+        self.path.reset(self.task.home.q)
+        self._reverse: tuple[int, np.ndarray] | None = None  # the agent's back-off target
         self._queued = 0
         self._progress = 0.0
         self._refill()
@@ -234,7 +299,52 @@ class RobotProgram:
         reference = self.planner.advance(n_substeps)
         self._refill()
         self.update_progress()
+        if not self.planner.retreating:
+            self.path.record(self.planner.q)
         return reference
+
+    def reverse(self, speed_scale: float) -> bool:
+        """Back off along the executed path at ``speed_scale`` (in (0, 1]) of the nominal
+        velocity limits. The robot heads for the path point ``TaskConfig.reverse_lookahead``
+        back; within half of that of it, the path beyond is forgotten and the point that far
+        further back becomes the target, so one call per step retraces the path without
+        stopping (measured along the path, so a path that doubles back on itself, down to a
+        grasp and up again, is retraced through its turn). Returns False, and brakes, when no
+        path is left (just after reset, or at the oldest remembered point)."""
+        current, target = self._current_reverse(), self._next_reverse()
+        if current is not None and (target is None or target[0] != current[0]):
+            self.path.truncate(current[0])  # the robot has reached the old target
+        self._reverse = target
+        if target is None:
+            if self.planner.retreating:
+                self.planner.retreat(self.planner.detour_q, speed_scale)
+            else:
+                self.planner.set_speed_scale(0.0)
+            return False
+        self.planner.retreat(target[1], speed_scale)
+        return True
+
+    def reverse_target(self) -> np.ndarray | None:
+        """Where :meth:`reverse` would head now (``(7,)``), or None with no path to retrace."""
+        target = self._next_reverse()
+        return None if target is None else target[1]
+
+    def _current_reverse(self) -> tuple[int, np.ndarray] | None:
+        """(path index, q) of the agent's back-off target in force, if it still is."""
+        cur, detour = self._reverse, self.planner.detour_q
+        if cur is None or detour is None or cur[0] >= len(self.path) or \
+                not np.array_equal(cur[1], detour):
+            return None  # a forward move or the shield's own back-off came between
+        return cur
+
+    def _next_reverse(self) -> tuple[int, np.ndarray] | None:
+        lookahead = self.task.config.reverse_lookahead
+        cur = self._current_reverse()
+        if cur is not None and np.abs(self.planner.q - cur[1]).max() > 0.5 * lookahead:
+            return cur  # still on the way to it
+        end = len(self.path) if cur is None else cur[0] + 1
+        targets, index = self.path.targets((lookahead,), end=end)
+        return (int(index[0]), targets[0]) if len(targets) else None
 
     def preview(self, times, speed_scale: float | None = None) -> np.ndarray:
         """``(N, 7)`` planned joint positions at ``times`` s from now (see Planner.preview)."""

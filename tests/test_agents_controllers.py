@@ -190,3 +190,16 @@ def test_cost_moving_only_charges_contacts_of_a_moving_robot_only():
 
     kwargs, _ = _env_setup(TrainConfig(out="x", cost_moving_only=True), load_hyperparams())
     assert kwargs["reward"].cost_moving_only
+
+
+def test_scripted_controllers_refuse_the_forward_action_mapping():
+    import gymnasium as gym
+
+    from agents.controllers import from_spec, speed_to_action
+
+    assert speed_to_action(0.5)[0] == pytest.approx(0.5)
+    assert speed_to_action(0.5, "forward")[0] == pytest.approx(0.0)
+    controller = from_spec("fixed_speed:0.5")
+    controller.check_env(gym.make("CHICO-HRC-v0"))
+    with pytest.raises(ConfigError, match="action_mode"):
+        controller.check_env(gym.make("CHICO-HRC-v0", action_mode="forward"))

@@ -107,11 +107,12 @@ def test_policy_reloads_with_its_normalisation_and_acts(trained):
     raw = policy.model.predict(normalised, deterministic=True)[0]
     np.testing.assert_array_equal(policy.act(obs, info), raw)
     controller = from_spec(f"ppo:{trained.out}")
+    assert controller.env_kwargs()["action_mode"] == "reverse"
     controller.check_env(env)
     done = False
     while not done:
         obs, _, term, trunc, info = env.step(controller.act(obs, info))
-        assert -1.0 <= info["speed_command"] * 2 - 1 <= 1.0
+        assert -1.0 <= info["speed_command"] <= 1.0  # action_mode="reverse", recorded
         done = term or trunc
     assert info["frame"] > 0
 
@@ -418,3 +419,17 @@ def test_no_loader_in_the_package_unpickles():
     offenders = [str(f.relative_to(root)) for pkg in ("hrc_env", "agents", "forecaster")
                  for f in (root / pkg).rglob("*.py") if calls.search(f.read_text())]
     assert offenders == []
+
+
+def test_a_folder_from_before_the_reverse_command_loads_with_the_forward_mapping(trained,
+                                                                                tmp_path):
+    dst = _copy(trained, tmp_path)
+    meta = json.loads((dst / "policy.json").read_text())
+    assert meta["env_kwargs"]["action_mode"] == "reverse"  # what training records now
+    del meta["env_kwargs"]["action_mode"]
+    (dst / "policy.json").write_text(json.dumps(meta))
+    controller = from_spec(f"ppo:{dst}")
+    assert controller.env_kwargs()["action_mode"] == "forward"
+    with pytest.raises(PolicyError, match="action-mode mismatch"):
+        controller.check_env(gym.make("CHICO-HRC-v0", safety="forecast"))
+    controller.check_env(gym.make("CHICO-HRC-v0", **controller.env_kwargs()))

@@ -33,7 +33,7 @@ def test_dicts_become_their_dataclasses():
 def test_a_dict_reward_drives_the_env():
     env = gym.make("CHICO-HRC-v0", motion=FAST, reward={"time_penalty": 0.01})
     env.reset(seed=0)
-    _, reward, *_ , info = env.step(np.array([-1.0], np.float32))
+    _, reward, *_ , info = env.step(np.array([0.0], np.float32))
     assert info["reward_time"] == -0.01 and np.isfinite(reward)
 
 

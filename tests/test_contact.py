@@ -311,7 +311,7 @@ def test_env_reports_contact_onsets_and_counts_pfl_violations(speed):
     env.reset(seed=0)
     onsets = []
     for _ in range(69):
-        *_, info = env.step(np.array([-1.0], np.float32))  # parked robot
+        *_, info = env.step(np.array([0.0], np.float32))  # parked robot (0: stop)
         if info["contact_region"]:
             onsets.append(dict(info))
         else:

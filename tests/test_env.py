@@ -106,9 +106,18 @@ def test_full_speed_completes_cycles_and_stop_action_halts():
         _, _, _, truncated, info = env.step(np.ones(1, np.float32))
     assert info["cycles_completed"] >= 1
     assert info["collisions"] == 0 and info["cost"] == 0.0
-    for _ in range(40):  # -1 = stop: after the jerk-limited stop the robot stands still
-        obs, *_ = env.step(-np.ones(1, np.float32))
+    for _ in range(40):  # 0 = stop: after the jerk-limited stop the robot stands still
+        obs, *_ = env.step(np.zeros(1, np.float32))
     qd = obs[env.unwrapped.observation_structure["robot_qd"]]
+    assert np.max(np.abs(qd)) < 1e-3
+    forward = make(motion=static_operator((0.0, -2.0, 0.0), frames=800), action_mode="forward")
+    forward.reset(seed=0)
+    for _ in range(100):
+        forward.step(np.ones(1, np.float32))
+    for _ in range(40):  # action_mode="forward": -1 = stop (no backing off)
+        obs, _, _, _, info = forward.step(-np.ones(1, np.float32))
+        assert info["speed_scale"] == 0.0
+    qd = obs[forward.unwrapped.observation_structure["robot_qd"]]
     assert np.max(np.abs(qd)) < 1e-3
 
 

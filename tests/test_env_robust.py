@@ -117,17 +117,21 @@ def test_actions_that_are_not_one_real_number_are_refused(action, words):
         assert w in str(err.value), (w, str(err.value))
 
 
-@pytest.mark.parametrize(("action", "speed", "invalid"), [
-    (np.array([1.0], np.float32), 1.0, False), (0.0, 0.5, False), ([-1], 0.0, False),
-    (np.int64(3), 1.0, False), (np.array([[0.5]]), 0.75, False),
-    (float("nan"), 0.0, True), (np.array([-np.inf]), 0.0, True),
+@pytest.mark.parametrize(("mode", "action", "speed", "invalid"), [
+    ("reverse", np.array([1.0], np.float32), 1.0, False), ("reverse", 0.0, 0.0, False),
+    ("reverse", [-1], -1.0, False), ("reverse", np.int64(3), 1.0, False),
+    ("reverse", np.array([[0.5]]), 0.5, False), ("reverse", -7.0, -1.0, False),
+    ("reverse", float("nan"), 0.0, True), ("reverse", np.array([-np.inf]), 0.0, True),
+    ("forward", 0.0, 0.5, False), ("forward", [-1], 0.0, False),
+    ("forward", np.array([[0.5]]), 0.75, False), ("forward", float("nan"), 0.0, True),
 ])
-def test_real_actions_map_to_speed_and_nan_stops(action, speed, invalid):
-    env = ChicoHRCEnv(motion=FAST)
+def test_real_actions_map_to_speed_and_nan_stops(mode, action, speed, invalid):
+    env = ChicoHRCEnv(motion=FAST, action_mode=mode)
     env.reset(seed=0)
     *_, info = env.step(action)
     assert info["speed_command"] == pytest.approx(speed)
     assert info["invalid_action"] is invalid
+    assert info["speed_scale"] >= 0.0  # nothing to back off along yet: a reverse brakes
 
 
 # ---------------------------------------------------------------------- headless rendering

@@ -27,6 +27,7 @@ from hrc_env.workcell import DEFAULT_WORKCELL
 
 TIMES = 0.04 * np.arange(1, 26)
 FULL = np.ones(1, np.float32)
+STOP = np.zeros(1, np.float32)  # action_mode="reverse": 0 is the jerk-limited stop
 
 
 def pose_at(point: np.ndarray) -> np.ndarray:
@@ -87,7 +88,7 @@ def test_the_threshold_shield_checks_the_requested_plan():
         action = np.array([0.2 if k % 2 else 1.0], np.float32)
         checked.clear()
         *_, info = env.step(action)
-        assert checked[0] == pytest.approx((action[0] + 1) / 2)  # the decision: the request
+        assert checked[0] == pytest.approx(action[0])  # the decision: the request
         assert checked[1] is None  # the observation: the plan in force
     assert env.safety.pipeline.shield.stats.interventions >= 1
 
@@ -279,7 +280,7 @@ def test_backing_off_clears_an_operator_who_reaches_for_the_parked_arm():
         advance = env.program.advance
         env.program.advance = lambda speed, n: refs.append(advance(speed, n)) or refs[-1]
         for k in range(motion.num_frames - 11):
-            *_, info = env.step(FULL if k < run_steps else -FULL)
+            *_, info = env.step(FULL if k < run_steps else STOP)
             seps.append(info["min_separation_m"])
             modes.append(info["safety_mode"])
         assert_within_limits(env, refs)  # through the back-off too
@@ -327,3 +328,74 @@ def test_touching_the_fixed_base_is_not_a_moving_collision():
     assert at_base["moving_collisions"] == 0
     at_tool = appear_at(caps[-1].mean(axis=0))
     assert at_tool["collisions"] == 1 and at_tool["moving_collisions"] == 1
+
+
+# ---------------------------------------------------------------------- the agent backs off
+FAR = np.array([0.3, -3.0, 1.0])  # an operator well away from the robot
+
+
+def agent_episode(actions, motion, **kwargs):
+    """Step ``actions`` (speed commands) on ``motion``; the env, executed references, infos."""
+    env = ChicoHRCEnv(motion=motion, **kwargs)
+    env.reset(seed=0)
+    refs, infos = [], []
+    advance = env.program.advance
+    env.program.advance = lambda speed, n: refs.append(advance(speed, n)) or refs[-1]
+    for a in actions:
+        *_, info = env.step(np.array([a], np.float32))
+        infos.append(info)
+    return env, refs, infos
+
+
+def still_motion(body, frames):
+    return Motion(np.repeat(body[None], frames, axis=0), np.ones((frames, NUM_JOINTS), bool),
+                  source="still")
+
+
+def test_a_negative_speed_command_retraces_the_executed_path_within_limits():
+    """Forward 4 s (into the transfer to the bay), back at full speed 1 s, forward again: the
+    robot retraces its own path (every configuration it backs through lies on the path it came
+    along), cycle progress is not paid twice, and the limits hold through both reversals."""
+    actions = [1.0] * 100 + [-1.0] * 25 + [1.0] * 100
+    env, refs, infos = agent_episode(actions, still_motion(pose_at(FAR), 240))
+    assert infos[99]["speed_scale"] == 1.0
+    q = np.concatenate([r.q for r in refs])
+    n = env.config.substeps
+    forward, back = q[: 100 * n], q[100 * n: 125 * n]
+    # After the jerk-limited turn-around (0.4 s, overshooting the last forward point by up to
+    # 0.04 rad), it moves along the path it came along (rad, largest joint;
+    # chords between targets 0.1 rad of path apart).
+    off_path = np.abs(back[10 * n:, None] - forward[None]).max(axis=2).min(axis=1)
+    assert off_path.max() < 0.01
+    assert np.abs(back[-1] - forward[-1]).max() > 0.15  # it really backed off ...
+    nearest = np.abs(back[-1] - forward).max(axis=1).argmin()
+    assert nearest < 100 * n - 10 * n  # ... to where it was more than 0.4 s earlier
+    assert all(i["speed_scale"] < 0 for i in infos[101:125])
+    progress = [i["reward_progress"] for i in infos]
+    # Nothing is paid from the turn-around until it is back where it turned (the same ground).
+    assert min(progress) >= 0.0 and sum(progress[104:145]) == 0.0
+    assert sum(progress[145:]) > 0.0  # forward again: the cycle goes on
+    assert_within_limits(env, refs)
+
+
+def test_the_verified_shield_lets_a_clear_back_off_run_and_blocks_one_into_the_operator():
+    """The robot runs 2 s and is told to back off for 2 s. With the operator away the back-off
+    runs as requested. With an operator appearing 0.4 s into the back-off, hand on the path the
+    robot came along (where the tool was at 0.6 s), the unshielded back-off hits the operator
+    while moving; the verified shield, which sees it coming, does not."""
+    actions = [1.0] * 50 + [-1.0] * 50
+    probe, _, _ = agent_episode(actions[:15], still_motion(pose_at(FAR), 120))
+    tool = probe.robot.link_capsules(probe.program.q)[-1].mean(axis=0)
+    away = still_motion(pose_at(FAR), 70).positions
+    hand = np.repeat(pose_at(tool + np.array([0.0, 0.0, 0.04]))[None], 50, axis=0)
+    on_path = Motion(np.concatenate([away, hand]), np.ones((120, NUM_JOINTS), bool),
+                     source="hand-on-path")
+
+    _, _, clear = agent_episode(actions, still_motion(pose_at(FAR), 120), safety="forecast",
+                                forecaster="oracle")
+    assert all(i["speed_scale"] < 0 and i["safety_mode"] == "nominal" for i in clear[52:70])
+    _, _, unshielded = agent_episode(actions, on_path)
+    assert unshielded[-1]["moving_collisions"] >= 1
+    env, refs, shielded = agent_episode(actions, on_path, safety="forecast", forecaster="oracle")
+    assert shielded[-1]["moving_collisions"] == 0
+    assert_within_limits(env, refs)

@@ -35,9 +35,8 @@ import numpy as np
 from hrc_env.geometry import capsule_axes, closest_capsule_pairs
 from hrc_env.safety.shield import SafetyCommand
 from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, limb_axes
+from hrc_env.task import PathMemory
 
-#: Joint moves (rad, largest joint) smaller than this do not extend the path memory.
-_PATH_STEP = 1e-3
 #: A plan moving less than this between forecast frames (rad, largest joint) is at rest.
 _REST = 1e-6
 
@@ -57,48 +56,6 @@ class Verdict:
     """``(N,)`` m: ``parked`` over the first ``ShieldConfig.settle_s`` of rest only."""
     limb: tuple[str, ...]
     link: tuple[str, ...]
-
-
-class PathMemory:
-    """The robot's executed joint path (reference positions), for backing off along it.
-
-    Points are appended while the robot moves forward; backing off to a point forgets the path
-    beyond it, so the robot re-records it when it moves forward again.
-    """
-
-    def __init__(self, capacity: int) -> None:
-        self.capacity = int(capacity)
-        self.reset(None)
-
-    def reset(self, q0) -> None:
-        self._points: list[np.ndarray] = [] if q0 is None else [np.array(q0, dtype=float)]
-
-    def __len__(self) -> int:
-        return len(self._points)
-
-    def record(self, q: np.ndarray) -> None:
-        if not self._points or np.max(np.abs(q - self._points[-1])) > _PATH_STEP:
-            self._points.append(np.array(q, dtype=float))
-            if len(self._points) > self.capacity:
-                del self._points[0]
-
-    def targets(self, distances: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
-        """Points ``(M, 7)`` at least each of ``distances`` (rad of path, largest joint) back
-        from the newest point (the oldest point where the path is shorter; duplicates dropped),
-        and their indices."""
-        if len(self._points) < 2:
-            return np.empty((0, 7)), np.empty(0, dtype=np.intp)
-        pts = np.asarray(self._points)
-        back = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(pts[::-1], axis=0)).max(axis=1))])
-        rev = np.searchsorted(back, np.asarray(distances, dtype=float))
-        rev = np.unique(np.minimum(rev, len(pts) - 1))
-        rev = rev[rev > 0]
-        idx = len(pts) - 1 - rev
-        return pts[idx], idx
-
-    def truncate(self, index: int) -> None:
-        """Forget the path after point ``index`` (the robot backs off to it)."""
-        del self._points[int(index) + 1:]
 
 
 class FailsafeShield:
@@ -133,7 +90,6 @@ class FailsafeShield:
         base = LIMB_RADII[None, :] + float(config.clearance)
         self._limb_radii = np.stack([base + self.margins, base + parked])
         self._settle_frames = int(round(config.settle_s / self.dt))
-        self.path = PathMemory(config.path_memory)
         self.reset(None)
 
     def _checked(self, margins) -> np.ndarray:
@@ -145,7 +101,6 @@ class FailsafeShield:
         return margins
 
     def reset(self, q0) -> None:
-        self.path.reset(q0)
         self.interventions = 0
         self._mode = "nominal"
         self._retreat_index: int | None = None
@@ -194,17 +149,25 @@ class FailsafeShield:
     # ------------------------------------------------------------------ decision
     def decide(self, forecast: np.ndarray, requested: float, program) -> SafetyCommand:
         """The command for this step, given the forecast ``(H, 15, 3)`` of the operator (world
-        frame), the agent's requested speed scale and the robot program (read through its
-        branch API only)."""
+        frame), the agent's requested speed command (negative: back off along the path) and
+        the robot program (read through its branch API and path memory only)."""
         cfg = self.config
         margin = float(self.margins[-1].max())
+        if requested < 0.0:  # the agent backs off along the path: verified like a request
+            target = program.reverse_target()
+            if target is not None:
+                plan = program.branch().retreat(target, -requested).sample(self.times)
+                back = self.check(forecast, plan[None])
+                if back.clearance[0] > 0.0 and back.settle[0] > 0.0:
+                    return self._command("nominal", -requested, float(back.clearance[0]), margin)
+            requested = 0.0  # not clear (or nothing to retrace): decide as for a stop request
         if requested > 0.0:
             first = self.check(forecast, self._go_then_brake(program, requested)[None])
             if first.clearance[0] > 0.0 and first.settle[0] > 0.0:
                 return self._command("nominal", requested, float(first.clearance[0]), margin)
         speeds = [requested * f for f in cfg.speed_fractions
                   if requested * f >= program.planner.config.min_speed_scale]
-        targets, index = self.path.targets(cfg.retreat_distances)
+        targets, index = program.path.targets(cfg.retreat_distances)
         if program.retreating and program.planner.detour_q is not None:
             targets = np.concatenate([program.planner.detour_q[None], targets])
             index = np.concatenate([[-1], index])
@@ -237,7 +200,7 @@ class FailsafeShield:
             return self._command(mode, 0.0, float(verdict.clearance[ns]), margin, verdict, ns)
         k = i - ns - 1
         if index[k] >= 0:
-            self.path.truncate(int(index[k]))
+            program.path.truncate(int(index[k]))
         return self._command("retreat", cfg.retreat_speed, float(verdict.clearance[i]), margin,
                              verdict, i, retreat_q=targets[k])
 
@@ -254,11 +217,6 @@ class FailsafeShield:
                       f"{clearance:.3f} m with margins")
         return SafetyCommand(speed_cap=float(speed), mode=mode, reason=reason,
                              retreat_q=retreat_q, clearance=clearance, margin=margin)
-
-    def record(self, q: np.ndarray, retreating: bool) -> None:
-        """After the step: extend the path memory while the robot moves forward."""
-        if not retreating:
-            self.path.record(q)
 
     @property
     def mode(self) -> str:

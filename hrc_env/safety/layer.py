@@ -41,7 +41,9 @@ class SafetyInput:
     Attributes:
         operator_past: ``(history, 15, 3)`` operator frames up to now, oldest first, m.
         robot_q, robot_qd: ``(7,)`` measured joint positions (rad) and velocities (rad/s).
-        requested: the agent's speed scale in [0, 1] (None after physics, in ``observe``).
+        requested: the agent's speed command in [-1, 1] (negative: back off along the
+            executed path at that fraction of the nominal speed; None after physics, in
+            ``observe``). A layer's ``speed_cap`` bounds the speed either way.
         operator_future: ``(horizon, 15, 3)`` true future frames, only for layers with
             ``needs_future`` (the oracle), else None.
     """
@@ -266,8 +268,6 @@ class ForecastSafety(NoSafety):
         self.pipeline.last_forecast = checked.forecast
         self.pipeline.last_detection = self.pipeline.detector.detect(
             checked.forecast, self.program.preview(self.times))
-        if self.failsafe is not None:
-            self.failsafe.record(self.program.q, self.program.retreating)
 
     def decide(self, inp: SafetyInput) -> SafetyCommand:
         checked = self._checked
@@ -282,8 +282,8 @@ class ForecastSafety(NoSafety):
         # Threshold shield: the plan checked is the one the agent asks for (not the shield's
         # current slowdown or stop), so a stopped robot resumes exactly when its requested
         # motion is clear.
-        det = self.pipeline.detector.detect(checked.forecast,
-                                            self.program.preview(self.times, inp.requested))
+        det = self.pipeline.detector.detect(
+            checked.forecast, self.program.preview(self.times, max(inp.requested, 0.0)))
         self._command = shield.from_detection(det)
         return self._command
 

@@ -47,7 +47,8 @@ class ShieldConfig:
     """When and how hard the shield intervenes (SI units).
 
     ``kind="verified"`` (default) is the minimal-intervention failsafe shield of
-    :mod:`hrc_env.safety.failsafe` (fields ``alpha`` .. ``path_memory``);
+    :mod:`hrc_env.safety.failsafe` (fields ``alpha`` .. ``retreat_speed``; the path it backs off along is the robot
+    program's, ``TaskConfig.path_memory``);
     ``kind="threshold"`` is the paper's detector-threshold shield (fields ``slow_cap`` ..
     ``hold_time``, with the detector's ``threshold``)."""
 
@@ -78,8 +79,6 @@ class ShieldConfig:
     """Verified: back-off candidates, rad of executed path back (largest joint)."""
     retreat_speed: float = 1.0
     """Verified: speed scale of a back-off (fraction of the nominal velocity limits)."""
-    path_memory: int = 400
-    """Verified: executed path points remembered for backing off."""
     calibration: str | None = None
     """Verified: calibration JSON of the forecast margins; None: the forecaster's shipped file
     (a documented default margin, with a warning, when it has none)."""
@@ -140,9 +139,6 @@ class ShieldConfig:
         if not (isinstance(self.retreat_speed, (int, float)) and 0.0 < self.retreat_speed <= 1.0):
             raise ConfigError(f"ShieldConfig.retreat_speed must be in (0, 1], got "
                               f"{self.retreat_speed!r}")
-        if not (isinstance(self.path_memory, (int, np.integer)) and self.path_memory >= 2):
-            raise ConfigError(f"ShieldConfig.path_memory must be an integer >= 2, got "
-                              f"{self.path_memory!r}")
 
 
 @dataclass(frozen=True)
