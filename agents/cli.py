@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 
 
 def _csv_list(text: str) -> tuple[str, ...]:
@@ -47,6 +48,8 @@ def _train_ppo(args: argparse.Namespace) -> int:
         shield=not args.no_shield, cost_moving_only=args.cost_moving_only,
         vec_env=args.vec_env, progress_bar=not args.no_progress, verbose=args.verbose,
     )
+    if args.seeds is not None or args.ray is not None:
+        return _train_seeds(cfg, args)
     try:
         result = train(cfg)
     except KeyboardInterrupt:
@@ -60,8 +63,47 @@ def _train_ppo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_seeds(cfg, args: argparse.Namespace) -> int:
+    """``train ppo --seeds``: one run per seed (locally or on Ray), one JSON line per run."""
+    from tqdm import tqdm
+
+    from agents.seeds import parse_seeds, train_seeds
+
+    seeds = parse_seeds(args.seeds) if args.seeds is not None else (cfg.seed,)
+    bar = tqdm(total=len(seeds), desc="runs", unit="run",
+               disable=args.no_progress or args.ray is None)  # locally: SB3's bar per run
+
+    def report(run) -> None:
+        bar.update()
+        line = {"seed": run.seed, "out": str(run.out)}
+        if run.error is not None:
+            line["error"] = run.error
+        else:
+            line.update(timesteps=run.result.timesteps, skipped=run.skipped,
+                        wall_s=round(run.result.wall_s, 1),
+                        env_steps_per_s=round(run.result.steps_per_s, 1))
+        bar.write(json.dumps(line))
+
+    try:
+        runs = train_seeds(cfg, seeds, ray=args.ray, retries=args.retries, on_done=report)
+    except KeyboardInterrupt:
+        print(f"interrupted: finished runs and checkpoints are in {args.out}/seed_*; continue "
+              f"with the same command and --resume", file=sys.stderr)
+        return 130
+    finally:
+        bar.close()
+    failed = [r for r in runs if r.error is not None]
+    if failed:
+        print(f"chico-hrc: error: {len(failed)} of {len(runs)} runs failed (seeds "
+              f"{', '.join(str(r.seed) for r in failed)}); the others are kept; re-run with "
+              f"--resume to retry only the failed ones", file=sys.stderr)
+        return 1
+    return 0
+
+
 def _eval_curves(args: argparse.Namespace) -> int:
     from agents.curves import Y_METRICS, CurveConfig, plot_curves, run_curves, summarise
+    from agents.distributed import JobsFailed
     from hrc_env.cli import output_dir
 
     output_dir(args.out)
@@ -76,9 +118,17 @@ def _eval_curves(args: argparse.Namespace) -> int:
                      else CurveConfig.controllers),
         policies=tuple(args.policy or ()), seconds=args.seconds, workers=args.workers,
         seed=args.seed, forecaster=args.forecaster, progress=not args.no_progress,
-        split=args.split,
+        split=args.split, ray=args.ray, retries=args.retries,
     )
-    out = run_curves(cfg)
+    try:
+        out = run_curves(cfg)
+    except JobsFailed as exc:
+        print(f"chico-hrc: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"interrupted: the finished episodes are in {args.out}/episodes.csv; run the "
+              f"same command again to resume", file=sys.stderr)
+        return 130
     print(json.dumps({"episodes": str(out / "episodes.csv"), "curves": str(out / "curves.csv"),
                       "plot": str(out / "curves.png")}))
     return 0
@@ -107,6 +157,16 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _ray_arguments(p: argparse.ArgumentParser, job: str, retries: int = 2) -> None:
+    p.add_argument("--ray", metavar="ADDRESS",
+                   help=f"run each {job} as a Ray task: 'auto' (the running cluster), 'local' "
+                        "(a fresh instance on this machine) or the head's HOST:PORT; needs "
+                        "pip install 'chico-hrc[ray]' (default: local processes)")
+    p.add_argument("--retries", type=int, default=retries,
+                   help=f"Ray retries of a failed {job} before it is reported "
+                        "(default %(default)s)")
+
+
 def register(groups) -> None:
     """Add ``train ppo``, ``eval curves`` and ``demo``."""
     from agents.lagrange import LagrangeConfig
@@ -124,6 +184,10 @@ def register(groups) -> None:
                    help="reward weight of info['cost'] (default: YAML CostPenalty weight)")
     p.add_argument("--seed", type=int, default=0,
                    help="seed of the policy, the envs and their operators (default 0)")
+    p.add_argument("--seeds", metavar="LIST",
+                   help="train one run per seed (e.g. 0,1,2) into OUT/seed_<seed>, one after "
+                        "another or, with --ray, as parallel Ray tasks")
+    _ray_arguments(p, "training run", retries=1)
     p.add_argument("--config", help="zoo-format hyperparameter YAML (default: the shipped one)")
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
     p.add_argument("--lagrangian", action="store_true",
@@ -162,7 +226,9 @@ def register(groups) -> None:
         "curves", help="safety-vs-throughput curves of the controllers",
         description="Sweep each controller's safety knob over seeded held-out episodes; write "
                     "DIR/episodes.csv, DIR/curves.csv (mean, bootstrap 95% CI, Pareto front) "
-                    "and DIR/curves.png.")
+                    "and DIR/curves.png. Episodes are appended to episodes.csv as they finish; "
+                    "the same command run again into the same DIR plays only the missing "
+                    "ones.")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="output folder for episodes.csv, curves.csv and the plots")
     p.add_argument("--episodes", type=int, default=5,
@@ -178,7 +244,9 @@ def register(groups) -> None:
                         "as fixed_speed:0.5 (default: full_speed,fixed_speed,ssm,pfl,"
                         "forecast_yield)")
     p.add_argument("--seconds", type=float, default=60.0, help="episode length (default 60 s)")
-    p.add_argument("--workers", type=int, default=1, help="episode processes (default 1)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="episode processes (default 1); with --ray local: the instance's CPUs")
+    _ray_arguments(p, "episode")
     p.add_argument("--seed", type=int, default=0,
                    help="index of the first operator of the split and first reset seed "
                         "(default 0)")

@@ -18,11 +18,13 @@ body region permits (ISO/TS 15066 power and force limiting, :mod:`hrc_env.contac
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import os
 import time
 from collections import OrderedDict
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -30,6 +32,15 @@ from typing import Any
 import numpy as np
 
 from agents.controllers import SCRIPTED, PPOController, controller_class, from_spec, sweep
+from agents.distributed import (
+    SPECIAL_ADDRESSES,
+    JobsFailed,
+    Outcome,
+    local_map,
+    parse_address,
+    ray_map,
+    ray_session,
+)
 from agents.metrics import EpisodeTotals, episode_metrics
 from agents.stats import bootstrap_ci, pareto_front
 from agents.wrappers import split_motion
@@ -76,6 +87,12 @@ class CurveConfig:
     """Forecaster of the default ``forecast_yield`` sweep; None: the controller's (sesgcn)."""
     progress: bool = True
     """Show a tqdm progress bar."""
+    ray: str | None = None
+    """Run each episode as a Ray task: ``"auto"`` (the running cluster), ``"local"`` (a fresh
+    local instance) or a head's ``HOST:PORT``; None: local processes (``workers``).
+    See :mod:`agents.distributed`."""
+    retries: int = 2
+    """Ray retries of an episode task that crashed or raised, before it is reported failed."""
 
     def __post_init__(self) -> None:
         if self.episodes < 0 or (self.episodes == 0 and not self.motions):
@@ -86,6 +103,16 @@ class CurveConfig:
             raise ConfigError(f"workers must be >= 1, got {self.workers!r}")
         if self.split not in ("validation", "test"):
             raise ConfigError(f"split must be 'validation' or 'test', got {self.split!r}")
+        if self.retries < 0:
+            raise ConfigError(f"retries must be >= 0, got {self.retries!r}")
+        if self.ray is not None and self.ray not in SPECIAL_ADDRESSES:
+            parse_address(self.ray)  # a malformed address fails here, before any episode
+
+
+#: CurveConfig fields that say how the sweep runs, not what it measures: a resumed run may
+#: change them (the episodes are the same for any number of workers, locally or on Ray).
+RUN_FIELDS = ("out", "workers", "progress", "ray", "retries")
+CONFIG_FILE = "curves_config.json"
 
 
 @dataclass(frozen=True)
@@ -215,45 +242,153 @@ def run_episode(task: EpisodeTask) -> EpisodeResult:
 
 
 def run_curves(cfg: CurveConfig) -> Path:
-    """Run every episode of the sweep, write episodes.csv, curves.csv and curves.png."""
-    import multiprocessing as mp
+    """Run every episode of the sweep, write episodes.csv, curves.csv and curves.png.
 
+    Each finished episode is appended to ``episodes.csv`` at once (flushed), so an interrupted
+    or partly failed run keeps what it finished; running the same sweep into the same ``out``
+    again plays only the missing episodes (see :func:`finished_episodes`). At the end the file
+    is rewritten in task order, so it is the same however the episodes were scheduled.
+
+    Raises:
+        JobsFailed: episodes that failed (after ``retries`` on Ray); the others are kept in
+            ``episodes.csv`` and a re-run retries only the failed ones.
+    """
     from tqdm import tqdm
 
     todo = tasks(cfg)
     for point in dict.fromkeys(t.point for t in todo if t.curve == "ppo"):
         from_spec(point).policy  # a broken policy folder fails here, before any episode
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "curves_config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
-    bar = tqdm(total=len(todo), desc="episodes", unit="ep", disable=not cfg.progress)
-    results = []
-    if cfg.workers == 1:
-        for task in todo:
-            results.append(run_episode(task))
-            bar.update()
-    else:
-        with mp.get_context("spawn").Pool(cfg.workers, initializer=_worker_init) as pool:
-            for result in pool.imap_unordered(run_episode, todo):
-                results.append(result)
+    with _scheduler(cfg) as schedule:  # an unreachable --ray fails before any file is written
+        out.mkdir(parents=True, exist_ok=True)
+        done = finished_episodes(cfg, todo)
+        (out / CONFIG_FILE).write_text(json.dumps(asdict(cfg), indent=2) + "\n")
+        remaining = [t for t in todo if _task_key(t) not in done]
+        bar = tqdm(total=len(todo), initial=len(todo) - len(remaining), desc="episodes",
+                   unit="ep", disable=not cfg.progress)
+        failed: list[Outcome] = []
+        names = [f.name for f in fields(EpisodeResult)]
+        with open(out / EPISODES_FILE, "a", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=names)
+            if fh.tell() == 0:
+                writer.writeheader()
+            for outcome in schedule(remaining):
+                if outcome.ok:
+                    row = {k: str(v) for k, v in asdict(outcome.result).items()}
+                    writer.writerow(row)
+                    fh.flush()
+                    done[_task_key(outcome.job)] = row
+                else:
+                    failed.append(outcome)
+                    bar.set_postfix(failed=len(failed))
                 bar.update()
-    bar.close()
-    order = {(t.point, t.motion, t.seed): i for i, t in enumerate(todo)}
-    results.sort(key=lambda r: order[(r.point, r.motion, r.seed)])
-    write_episodes(out / EPISODES_FILE, results)
+        bar.close()
+    _write_rows(out / EPISODES_FILE, [done[_task_key(t)] for t in todo if _task_key(t) in done])
+    if failed:
+        raise JobsFailed(_failure_report(failed, len(todo), cfg, out))
     summarise(out)
     for y in Y_METRICS:
         plot_curves(out, y)
     return out
 
 
-def write_episodes(path: Path, results: list[EpisodeResult]) -> None:
+@contextmanager
+def _scheduler(cfg: CurveConfig):
+    """A function that runs episode tasks and yields their outcomes as they finish: Ray
+    tasks (connected for the block) or local processes."""
+    if cfg.ray is None:
+        yield lambda todo: local_map(run_episode, todo, workers=cfg.workers,
+                                     initializer=_worker_init)
+        return
+    with ray_session(cfg.ray, num_cpus=cfg.workers if cfg.workers > 1 else None):
+        yield lambda todo: ray_map(run_episode, todo, retries=cfg.retries, setup=_worker_init)
+
+
+def _task_key(task: EpisodeTask) -> tuple[str, str, str]:
+    return task.point, task.motion, str(task.seed)
+
+
+def _row_key(row: dict[str, str]) -> tuple[str, str, str]:
+    return row["point"], row["motion"], row["seed"]
+
+
+def _failure_report(failed: list[Outcome], total: int, cfg: CurveConfig, out: Path) -> str:
+    tries = f" after {cfg.retries} retries" if cfg.ray is not None else ""
+    lines = [f"{t.job.point} on {t.job.motion} (seed {t.job.seed}): {t.error}"
+             for t in failed[:10]]
+    more = f"\n  ... and {len(failed) - 10} more" if len(failed) > 10 else ""
+    return (f"{len(failed)} of {total} episodes failed{tries}; the {total - len(failed)} "
+            f"finished are in {out / EPISODES_FILE} (re-run the same command to retry only "
+            f"the failed ones):\n  " + "\n  ".join(lines) + more)
+
+
+def _identity(cfg: CurveConfig) -> dict[str, Any]:
+    """The config fields that decide the episodes, as JSON would store them."""
+    return json.loads(json.dumps({k: v for k, v in asdict(cfg).items() if k not in RUN_FIELDS}))
+
+
+def finished_episodes(cfg: CurveConfig, todo: list[EpisodeTask]) -> dict:
+    """Rows of ``cfg.out/episodes.csv`` already finished for this sweep, by task.
+
+    A resume must be the same sweep: the stored ``curves_config.json`` must match ``cfg`` in
+    every field but :data:`RUN_FIELDS`, and the file must have this version's columns and only
+    this sweep's episodes; otherwise ConfigError (finished results are never overwritten). A
+    torn last line (the process killed mid-write) is dropped and the file rewritten without it.
+    """
+    out = Path(cfg.out)
+    path = out / EPISODES_FILE
+    if not path.is_file() or path.stat().st_size == 0:
+        return {}
+    hint = "re-run with the settings stored there to resume, or choose a new --out"
+    try:
+        stored = json.loads((out / CONFIG_FILE).read_text())
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{path} exists but {out / CONFIG_FILE} cannot be read ({exc}), so "
+                          f"a resume cannot check it is the same sweep; choose a new "
+                          f"--out") from None
+    mine = _identity(cfg)
+    changed = [k for k in mine if stored.get(k) != mine[k]] if isinstance(stored, dict) \
+        else list(mine)
+    if changed:
+        diff = "; ".join(f"{k}: {stored.get(k)!r} there, {mine[k]!r} now" for k in changed
+                         if isinstance(stored, dict))
+        raise ConfigError(f"{out} holds episodes of a different sweep ({diff or 'unreadable'}"
+                          f"); {hint}")
     names = [f.name for f in fields(EpisodeResult)]
-    with open(path, "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=names)
+    with open(path, newline="") as fh:
+        text = fh.read()
+    reader = csv.DictReader(io.StringIO(text, newline=""))
+    if reader.fieldnames != names:
+        raise ConfigError(f"{path} has columns {reader.fieldnames} but this version writes "
+                          f"{names}; choose a new --out")
+    rows = list(reader)
+    torn = not text.endswith("\n")  # every finished row ends its line
+    if torn and rows:
+        rows.pop()
+    wanted = {_task_key(t) for t in todo}
+    done: dict = {}
+    for row in rows:
+        if None in row or any(v is None for v in row.values()) or _row_key(row) not in wanted:
+            raise ConfigError(f"{path} holds a row that is not an episode of this sweep "
+                              f"({row.get('point')!r} on {row.get('motion')!r}); {hint}")
+        done.setdefault(_row_key(row), row)
+    if torn or len(done) != len(rows):
+        _write_rows(path, list(done.values()))
+    return done
+
+
+def _write_rows(path: Path, rows: list[dict[str, str]]) -> None:
+    """Replace ``path`` by these episode rows in one step (a crash leaves old or new file)."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=[f.name for f in fields(EpisodeResult)])
         writer.writeheader()
-        for r in results:
-            writer.writerow(asdict(r))
+        writer.writerows(rows)
+    os.replace(tmp, path)
+
+
+def write_episodes(path: Path, results: list[EpisodeResult]) -> None:
+    _write_rows(path, [{k: str(v) for k, v in asdict(r).items()} for r in results])
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:

@@ -32,15 +32,27 @@ def _dependencies() -> list[str]:
             for d in data["project"]["dependencies"]]
 
 
+def _optional_dependencies() -> list[str]:
+    """Distribution names of the optional extras (``pip install chico-hrc[EXTRA]``)."""
+    data = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    return [re.split(r"[<>=!~ ;\[]", d, maxsplit=1)[0].lower()
+            for deps in data["project"].get("optional-dependencies", {}).values() for d in deps]
+
+
+def _import_names(node) -> set[str]:
+    if isinstance(node, ast.Import):
+        return {a.name.split(".")[0] for a in node.names}
+    if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+        return {node.module.split(".")[0]}
+    return set()
+
+
 def _imported_modules() -> set[str]:
     found: set[str] = set()
     for package in PACKAGES:
         for path in (ROOT / package).rglob("*.py"):
             for node in ast.walk(ast.parse(path.read_text(), str(path))):
-                if isinstance(node, ast.Import):
-                    found.update(a.name.split(".")[0] for a in node.names)
-                elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-                    found.add(node.module.split(".")[0])
+                found |= _import_names(node)
     return found
 
 
@@ -55,10 +67,30 @@ def test_every_dependency_is_used():
 def test_imported_third_party_modules_are_declared():
     import sys
 
-    declared = {IMPORT_NAMES.get(d, d.replace("-", "_")) for d in _dependencies()}
+    declared = {IMPORT_NAMES.get(d, d.replace("-", "_"))
+                for d in _dependencies() + _optional_dependencies()}
     local = set(PACKAGES) | set(sys.stdlib_module_names) | {"__future__"}
     undeclared = sorted(_imported_modules() - local - declared)
     assert not undeclared, f"imported but not declared: {undeclared}"
+
+
+def test_optional_extras_are_imported_only_where_used():
+    """A module of an optional extra (ray) is imported inside the functions that need it,
+    never when a package module loads, so the default install imports everything."""
+    core = {IMPORT_NAMES.get(d, d.replace("-", "_")) for d in _dependencies()}
+    optional = {IMPORT_NAMES.get(d, d.replace("-", "_")) for d in _optional_dependencies()}
+    assert "ray" in optional
+    eager = []
+    for package in PACKAGES:
+        for path in (ROOT / package).rglob("*.py"):
+            tree = ast.parse(path.read_text(), str(path))
+            for node in tree.body:  # module level, including under if/try at module level
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                    continue  # their imports run when called
+                for sub in ast.walk(node):
+                    eager += [f"{path.relative_to(ROOT)}: {m}"
+                              for m in _import_names(sub) & (optional - core)]
+    assert not eager, f"optional extras imported at module level: {eager}"
 
 
 def test_the_progress_bar_of_train_ppo_has_its_dependencies():
