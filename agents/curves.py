@@ -268,7 +268,7 @@ def run_curves(cfg: CurveConfig) -> Path:
                    unit="ep", disable=not cfg.progress)
         failed: list[Outcome] = []
         names = [f.name for f in fields(EpisodeResult)]
-        with open(out / EPISODES_FILE, "a", newline="") as fh:
+        with bar, open(out / EPISODES_FILE, "a", newline="") as fh:
             writer = csv.DictWriter(fh, fieldnames=names)
             if fh.tell() == 0:
                 writer.writeheader()
@@ -282,7 +282,6 @@ def run_curves(cfg: CurveConfig) -> Path:
                     failed.append(outcome)
                     bar.set_postfix(failed=len(failed))
                 bar.update()
-        bar.close()
     _write_rows(out / EPISODES_FILE, [done[_task_key(t)] for t in todo if _task_key(t) in done])
     if failed:
         raise JobsFailed(_failure_report(failed, len(todo), cfg, out))
@@ -357,6 +356,9 @@ def finished_episodes(cfg: CurveConfig, todo: list[EpisodeTask]) -> dict:
     names = [f.name for f in fields(EpisodeResult)]
     with open(path, newline="") as fh:
         text = fh.read()
+    if "\n" not in text:  # killed while writing the header: no episode finished
+        _write_rows(path, [])
+        return {}
     reader = csv.DictReader(io.StringIO(text, newline=""))
     if reader.fieldnames != names:
         raise ConfigError(f"{path} has columns {reader.fieldnames} but this version writes "

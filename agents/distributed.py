@@ -71,10 +71,10 @@ def probe(address: str, timeout: float = PROBE_TIMEOUT_S) -> None:
     except OSError as exc:
         reason = "timed out" if isinstance(exc, TimeoutError) else (exc.strerror or str(exc))
         raise ConfigError(
-            f"--ray {address}: no Ray cluster reachable at {host}:{port} ({reason} after at "
-            f"most {timeout:g} s); start one with 'ray start --head' and pass its address, use "
-            f"'--ray auto' for the cluster on this machine, '--ray local' for a fresh local "
-            f"instance, or leave --ray out to use local processes") from None
+            f"--ray {address}: no Ray cluster reachable at {host}:{port} ({reason}; the "
+            f"probe waits at most {timeout:g} s); start one with 'ray start --head' and pass "
+            f"its address, use '--ray auto' for the cluster on this machine, '--ray local' "
+            f"for a fresh local instance, or leave --ray out to use local processes") from None
 
 
 def import_ray():
@@ -109,7 +109,9 @@ def ray_session(address: str, num_cpus: int | None = None):
         ray.init(**kwargs)
     except (ConnectionError, RuntimeError, TimeoutError, ValueError) as exc:
         where = "the running cluster" if address == "auto" else address
-        raise ConfigError(f"--ray {address}: cannot connect to {where} ({exc})") from None
+        raise ConfigError(f"--ray {address}: cannot connect to {where} ({exc}); start a "
+                          f"cluster with 'ray start --head', use '--ray local' for a fresh "
+                          f"local instance, or leave --ray out") from None
     try:
         yield ray
     finally:
