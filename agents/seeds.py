@@ -75,6 +75,8 @@ def train_seeds(cfg: TrainConfig, seeds: tuple[int, ...], ray: str | None = None
     """
     if not seeds:
         raise ConfigError("seeds must name at least one seed")
+    if retries < 0:
+        raise ConfigError(f"retries must be >= 0, got {retries!r}")
     hp = load_hyperparams(cfg.config)  # a broken YAML fails before any run starts
     total = cfg.timesteps or hp.n_timesteps
     runs: dict[int, SeedRun] = {}
