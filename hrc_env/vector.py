@@ -54,12 +54,12 @@ def step_batch(envs: Sequence, actions: Sequence) -> None:
     Raises:
         ActionError: an action is not one real number (before any env has moved).
     """
-    from hrc_env.env import _speed_from_action, measure_separations
+    from hrc_env.env import measure_separations
 
     if not envs:
         return
     cores = [env.unwrapped for env in envs]
-    requests = [_speed_from_action(action) for action in actions]  # all parsed before moving
+    requests = [core.speed_command(a) for core, a in zip(cores, actions)]  # parsed before moving
     commands = _decide_all(cores, [speed for speed, _ in requests])  # 1. decide
     for core, command, (speed, _) in zip(cores, commands, requests):  # 2. act
         core.act(command, speed)

@@ -42,7 +42,9 @@ class SafetyInput:
     Attributes:
         operator_past: ``(history, 15, 3)`` operator frames up to now, oldest first, m.
         robot_q, robot_qd: ``(7,)`` measured joint positions (rad) and velocities (rad/s).
-        requested: the agent's speed scale in [0, 1] (None after physics, in ``observe``).
+        requested: the agent's speed command in [-1, 1] (negative: back off along the
+            executed path at that fraction of the nominal speed; None after physics, in
+            ``observe``). A layer's ``speed_cap`` bounds the speed either way.
         operator_future: ``(horizon, 15, 3)`` true future frames, only for layers with
             ``needs_future`` (the oracle), else None.
     """
@@ -282,8 +284,8 @@ class ForecastSafety(NoSafety):
         # Threshold shield: the plan checked is the one the agent asks for (not the shield's
         # current slowdown or stop), so a stopped robot resumes exactly when its requested
         # motion is clear.
-        det = self.pipeline.detector.detect(checked.forecast,
-                                            self.program.preview(self.times, inp.requested))
+        det = self.pipeline.detector.detect(
+            checked.forecast, self.program.preview(self.times, max(inp.requested, 0.0)))
         self._command = shield.from_detection(det)
         return self._command
 
@@ -342,8 +344,6 @@ def observe_batch(layers, inputs) -> None:
             pipeline.last_forecast, pipeline.last_detection = None, None
             continue
         pipeline.last_forecast, pipeline.last_detection = check.forecast, found[i]
-        if layer.failsafe is not None:
-            layer.failsafe.record(layer.program.q, layer.program.retreating)
 
 
 def make_forecaster(name_or_model, horizon: int = 25):
