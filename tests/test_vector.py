@@ -318,3 +318,43 @@ def test_bench_vector_env_reports_both_rates():
     assert result["vector_env_steps_per_s"] > 0 and result["loop_env_steps_per_s"] > 0
     ratio = result["vector_env_steps_per_s"] / result["loop_env_steps_per_s"]
     assert result["ratio"] == pytest.approx(ratio, abs=1e-3)
+
+
+class _BatchShy:
+    """Zero velocity for one history; raises for a batch (the vector env must fall back to one
+    call per env) and returns NaN for an operator whose head is 1.5-1.6 m high (that env
+    stops)."""
+
+    def predict(self, past):
+        past = np.asarray(past)
+        if len(past) > 1:
+            raise RuntimeError("one history at a time")
+        out = np.repeat(past[:, -1:], 25, axis=1)
+        if 1.5 < past[0, -1, 7, 2] < 1.6:
+            out[:, 3] = np.nan
+        return out
+
+
+@pytest.mark.filterwarnings("ignore:forecaster")
+@pytest.mark.parametrize("kw", [
+    {"safety": "forecast", "forecaster": "oracle"},  # the true future: one call per env
+    {"safety": "forecast", "shield": {"kind": "threshold"}},  # no verified-shield checks
+    {"safety": "forecast", "forecaster": _BatchShy()},  # a batch fails: per-env fallback
+    {"safety": "ssm"},
+])
+def test_same_episodes_for_other_layers(kw):
+    venv = gym.make_vec(hrc_env.ENV_ID, num_envs=2, vectorization_mode="vector_entry_point",
+                        max_episode_steps=EPISODE, **kw)
+    singles = [gym.make(hrc_env.ENV_ID, max_episode_steps=EPISODE, disable_env_checker=True,
+                        **kw) for _ in range(2)]
+    obs, _ = venv.reset(seed=21)
+    for i, env in enumerate(singles):
+        assert np.array_equal(env.reset(seed=21 + i)[0], obs[i])
+    rng = np.random.default_rng(3)
+    for _ in range(EPISODE - 1):
+        actions = rng.uniform(-0.3, 1.0, (2, 1)).astype(np.float32)
+        obs, rewards, _, _, infos = venv.step(actions)
+        for i, env in enumerate(singles):
+            o, r, _, _, inf = env.step(actions[i])
+            assert np.array_equal(o, obs[i]) and r == rewards[i]
+            assert all(_same(v, infos[k][i]) for k, v in inf.items())
