@@ -200,6 +200,14 @@ def test_check_batch_equals_separate_checks():
             assert np.array_equal(getattr(got, field), getattr(alone, field))
         assert got.limb == alone.limb and got.link == alone.link
     assert len(batched[1].clearance) == 4
+    # Per-request radii: the fixed ones give the same verdict, wider ones less clearance.
+    fs, forecast, plans = requests[1]
+    same, wide = check_batch([(fs, forecast, plans, fs._limb_radii),
+                              (fs, forecast, plans, fs._limb_radii + 0.05)])
+    assert np.array_equal(same.clearance, batched[1].clearance)
+    moves = np.isfinite(same.clearance)  # the speed-0 candidate never moves
+    assert moves.sum() == 3 and np.all(wide.clearance[moves] < same.clearance[moves])
+    assert np.all(wide.parked < same.parked)
 
 
 # ---------------------------------------------------------------------- SB3 adapter

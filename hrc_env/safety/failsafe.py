@@ -214,19 +214,28 @@ def check_batch(requests) -> list[Verdict]:
     :meth:`FailsafeShield.check` of many candidate sets (the envs of a vector env) with one
     forward-kinematics call, one distance call and one set of array operations for all of them.
     The shields must share one robot geometry and configuration (as the envs of one vector env
-    do); each frame's distance is computed as in a check of its own."""
+    do); each frame's distance is computed as in a check of its own. A request may carry a
+    fourth item, its own ``(2, H, 17)`` inflated limb radii (moving, parked), in place of the
+    shield's fixed ones (None: the fixed ones)."""
+    requests = [tuple(r) + (None,) * (4 - len(r)) for r in requests]
     shield = requests[0][0]
-    counts = [len(plans) for _, _, plans in requests]
-    plans = np.concatenate([p for _, _, p in requests]) if len(requests) > 1 else requests[0][2]
+    counts = [len(r[2]) for r in requests]
+    plans = np.concatenate([r[2] for r in requests]) if len(requests) > 1 else requests[0][2]
     n, h = plans.shape[:2]
     caps = shield.robot.link_capsules(plans.reshape(n * h, 7))[:, shield._links]
-    axes = limb_axes(np.stack([forecast for _, forecast, _ in requests]))  # (R, H, 34, 3)
+    axes = limb_axes(np.stack([r[1] for r in requests]))  # (R, H, 34, 3)
     limbs = np.repeat(axes, counts, axis=0).reshape(n * h, -1, 3)
     # A frame is "at rest" when the plan no longer moves from it to the horizon's end.
     step = np.abs(np.diff(plans, axis=1)).max(axis=2) > _REST
     moving = np.concatenate([np.flip(np.cumsum(np.flip(step, 1), 1), 1) > 0,
                              step[:, -1:]], axis=1)
-    radii = np.where(moving[..., None], shield._limb_radii[0], shield._limb_radii[1])
+    own = [r[3] for r in requests]
+    if all(r is None for r in own):
+        radii = np.where(moving[..., None], shield._limb_radii[0], shield._limb_radii[1])
+    else:  # per-request radii, repeated for each candidate: (N, 2, H, 17)
+        per = np.repeat(np.stack([shield._limb_radii if r is None else np.asarray(r, float)
+                                  for r in own]), counts, axis=0)
+        radii = np.where(moving[..., None], per[:, 0], per[:, 1])
     dist, pair = closest_capsule_pairs(limbs, radii.reshape(n * h, -1), capsule_axes(caps),
                                        shield.link_radii)
     dist = dist.reshape(n, h)
