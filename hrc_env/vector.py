@@ -193,10 +193,16 @@ def merge_infos(num_envs: int, items) -> dict[str, Any]:
     """Gymnasium's vector info dict of ``(env index, info)`` pairs: what
     ``VectorEnv._add_info`` builds one env at a time (same keys, order, dtypes and masks), one
     array per key at once (that per-env merge costs a fifth of a batched step here)."""
+    items = list(items)
+    first_keys = items[0][1].keys() if items else ()
     found: dict[str, list] = {}
-    for i, info in items:
-        for key, value in info.items():
-            found.setdefault(key, []).append((i, value))
+    if all(info.keys() == first_keys for _, info in items):  # the usual case: one key set
+        for key in first_keys:
+            found[key] = [(i, info[key]) for i, info in items]
+    else:
+        for i, info in items:
+            for key, value in info.items():
+                found.setdefault(key, []).append((i, value))
     out: dict[str, Any] = {}
     for key, pairs in found.items():
         first = pairs[0][1]

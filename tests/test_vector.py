@@ -366,3 +366,24 @@ def test_same_episodes_for_other_layers(kw):
             o, r, _, _, inf = env.step(actions[i])
             assert np.array_equal(o, obs[i]) and r == rewards[i]
             assert all(_same(v, infos[k][i]) for k, v in inf.items())
+
+
+def test_merge_infos_with_differing_keys_equals_gymnasium():
+    from gymnasium.vector import VectorEnv
+
+    from hrc_env.vector import merge_infos
+
+    infos = [(0, {"a": 1.0, "b": "x", "c": {"d": True}}), (2, {"b": "y", "a": 2.5, "e": 3}),
+             (1, {"c": {"d": False}, "f": np.arange(2)})]
+    ref = VectorEnv()
+    ref.num_envs = 3
+    expected: dict = {}
+    for i, info in infos:
+        expected = ref._add_info(expected, info, i)
+    got = merge_infos(3, infos)
+    assert list(got) == list(expected)
+    for key, value in expected.items():
+        if isinstance(value, dict):
+            assert all(np.array_equal(got[key][k], v) for k, v in value.items())
+        else:
+            assert got[key].dtype == value.dtype and np.array_equal(got[key], value), key
