@@ -47,6 +47,7 @@ def _train_ppo(args: argparse.Namespace) -> int:
         motion=tuple(args.motion) if args.motion else None, forecaster=args.forecaster,
         shield=not args.no_shield, cost_moving_only=args.cost_moving_only,
         vec_env=args.vec_env, progress_bar=not args.no_progress, verbose=args.verbose,
+        initial_action=args.initial_action,
     )
     if args.seeds is not None or args.ray is not None:
         return _train_seeds(cfg, args)
@@ -215,6 +216,9 @@ def register(groups) -> None:
     p.add_argument("--no-shield", action="store_true",
                    help="observe the forecast but let the policy alone set the speed "
                         "(default: the forecast shield stays on, shielded RL)")
+    p.add_argument("--initial-action", type=float, metavar="A",
+                   help="start the policy's mean action at A in [-1, 1] (1: full speed; "
+                        "default: SB3's 0, a stop)")
     p.add_argument("--vec-env", default="auto", choices=list(VEC_ENVS),
                    help="vectorised env: batched (all envs in one process, stepped as one "
                         "batch: agents.vec_env), subproc (one process per env), dummy (in "

@@ -103,6 +103,11 @@ class TrainConfig:
     speed."""
     cost_moving_only: bool = False
     """Charge contacts only while the robot moves (``RewardConfig.cost_moving_only``)."""
+    initial_action: float | None = None
+    """Start the policy's mean action here (the action head's bias; its weights are near zero
+    at initialisation) instead of 0, which with the default ``action_mode="reverse"`` is a
+    stop. 1.0 starts from full speed, where the scripted controllers run (the shield then does
+    the yielding), so PPO explores around a working policy. None: SB3's 0."""
     vec_env: str = "auto"
     """"batched" (:class:`agents.vec_env.BatchedVecEnv`: all envs in one process, their shield
     checks and forecasts batched), "subproc", "dummy", or "auto" (batched for more than one
@@ -124,6 +129,10 @@ class TrainConfig:
         if self.cost_weight is not None and not (math.isfinite(self.cost_weight)
                                                  and self.cost_weight >= 0):
             raise ConfigError(f"cost_weight must be a finite number >= 0, got {self.cost_weight!r}")
+        if self.initial_action is not None and not (math.isfinite(self.initial_action)
+                                                    and -1.0 <= self.initial_action <= 1.0):
+            raise ConfigError(f"initial_action must be a number in [-1, 1], got "
+                              f"{self.initial_action!r}")
         if self.checkpoint_freq < 1 or self.eval_freq < 0 or self.eval_episodes < 1:
             raise ConfigError("checkpoint_freq and eval_episodes must be >= 1, eval_freq >= 0")
 
@@ -377,6 +386,9 @@ def train(cfg: TrainConfig, callbacks: tuple = ()) -> TrainResult:
             venv = VecNormalize(venv, **{"gamma": gamma, **hp.normalize})
         model = PPO(hp.policy, venv, seed=cfg.seed, device="cpu", verbose=cfg.verbose,
                     **hp.ppo_kwargs)
+        if cfg.initial_action is not None:
+            with torch.no_grad():
+                model.policy.action_net.bias.fill_(cfg.initial_action)
     _write_json(out / "train_config.json", {
         "train": asdict(cfg), "env_kwargs": env_kwargs, "env_wrapper": wrappers,
         "hyperparams": {**asdict(hp), "ppo_kwargs": {k: repr(v) if callable(v) else v

@@ -433,3 +433,15 @@ def test_a_folder_from_before_the_reverse_command_loads_with_the_forward_mapping
     with pytest.raises(PolicyError, match="action-mode mismatch"):
         controller.check_env(gym.make("CHICO-HRC-v0", safety="forecast"))
     controller.check_env(gym.make("CHICO-HRC-v0", **controller.env_kwargs()))
+
+
+def test_initial_action_starts_the_policy_at_the_requested_speed(trained, tmp_path, tiny_yaml):
+    env = gym.make("CHICO-HRC-v0", safety="forecast", forecaster=FAST)
+    obs, info = env.reset(seed=0)
+    default = load_policy(trained.out, env)
+    assert abs(float(default.act(obs, info)[0])) < 0.3  # SB3's start: about 0, a stop
+    train(_cfg(tmp_path / "fast", tiny_yaml, initial_action=0.8, eval_freq=0))
+    started = load_policy(tmp_path / "fast", env)
+    assert float(started.act(obs, info)[0]) == pytest.approx(0.8, abs=0.15)
+    with pytest.raises(ConfigError, match="initial_action"):
+        _cfg(tmp_path / "bad", tiny_yaml, initial_action=1.5)
