@@ -167,6 +167,12 @@ class ForecastYield(Controller):
     settle_s: float = 0.4
     """Verified: seconds of rest after a go or slow plan stops that must be clear too
     (``ShieldConfig.settle_s``)."""
+    margins: str = "fixed"
+    """Verified: ``fixed`` (unconditional calibrated radii) or ``adaptive`` (locally weighted,
+    from the observed motion each step; ``ShieldConfig.margins``)."""
+    calibration: str = ""
+    """Verified: calibration JSON of the margins ("": the forecaster's shipped file;
+    ``ShieldConfig.calibration``)."""
     name: ClassVar[str] = "forecast_yield"
     SWEEP: ClassVar = tuple({"alpha": a} for a in (0.5, 0.3, 0.1)) + (
         {"alpha": 0.3, "settle_s": 0.0},) + tuple(
@@ -179,6 +185,11 @@ class ForecastYield(Controller):
         if self.shield not in SHIELD_KINDS:
             raise ConfigError(f"forecast_yield shield must be one of {choices(SHIELD_KINDS)}, "
                               f"got {self.shield!r}")
+        from hrc_env.safety.shield import MARGIN_KINDS
+
+        if self.margins not in MARGIN_KINDS:
+            raise ConfigError(f"forecast_yield margins must be one of {choices(MARGIN_KINDS)}, "
+                              f"got {self.margins!r}")
         _check_range("forecast_yield alpha", self.alpha, 1e-6, 1.0 - 1e-6)
         _check_range("forecast_yield clearance", self.clearance, 0.0, 1.0)
         _check_range("forecast_yield settle_s", self.settle_s, 0.0, 10.0)
@@ -198,7 +209,8 @@ class ForecastYield(Controller):
                 "detector": DetectorConfig(threshold=self.threshold, margin_rate=self.margin_rate),
                 "shield": ShieldConfig(kind=self.shield, alpha=self.alpha,
                                        clearance=self.clearance, settle_s=self.settle_s,
-                                       slow_cap=self.slowdown)}
+                                       slow_cap=self.slowdown, margins=self.margins,
+                                       calibration=self.calibration or None)}
 
 
 @dataclass(frozen=True)

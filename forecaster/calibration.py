@@ -13,6 +13,14 @@ close the guarantee holds per source.
 
 The safety shield inflates each forecast limb capsule by :meth:`Calibration.limb_margins`; a
 forecaster without a calibration file gets :func:`default_margins` (and the shield warns).
+
+**Locally weighted (normalised) margins** (``Calibration.scale``, file version 2): the score is
+the error divided by a scale ``sigma(x)`` computed from what is observed (:class:`Scale`: the
+operator's recent joint speeds, or the forecast's own displacement, plus a floor speed, times
+the look-ahead), and the radius at run time is the conformal quantile of those scores times
+``sigma(x)`` (:meth:`Calibration.adaptive_margins`). The per-frame guarantee is the same (sigma
+is a fixed function of the window's observed part), but the radius is small when the operator
+is still and large when they move.
 Files are JSON (``save`` / ``load``), never pickles.
 """
 
@@ -73,13 +81,102 @@ SHIPPED_FILES: dict[str, str] = {
 }
 SUFFIX = ".calibration.json"
 FORMAT = "chico-hrc.calibration"
-VERSION = 1
+VERSION = 2
+#: Oldest file version read (version 1: unconditional radii only, no scale).
+MIN_VERSION = 1
 _ALPHA_TOL = 1e-9
 _MIN_SCALE_M = 1e-6  # floor of a group's scale in joint_radii (a group that never errs)
 
 
 class CalibrationError(ForecasterError):
     """A calibration file or request is invalid (names the file and field)."""
+
+
+#: Kinds of observed scale (``Scale.kind``) and how joints are pooled (``Scale.reduce``).
+SCALE_KINDS = ("speed", "displacement")
+SCALE_REDUCE = ("joint", "max", "mean")
+
+
+@dataclass(frozen=True)
+class Scale:
+    """The observed scale ``sigma(x)`` of locally weighted split conformal margins.
+
+    ``sigma[k, j] = (s_j + floor_mps) * t_k`` (m) for look-ahead ``t_k = (k + 1) dt``, where
+    ``s_j`` (m/s) is, for ``kind="speed"``, joint j's speed over the last ``frames`` observed
+    frames, or for ``kind="displacement"``, the forecast's displacement of joint j from the last
+    observed frame divided by ``t_k``. ``reduce`` pools ``s`` over the body: ``"joint"`` keeps
+    each joint's own, ``"max"`` / ``"mean"`` give every joint the body's largest / mean (the
+    validation data showed whole-body activity predicts the error better than a joint's own
+    speed: a still joint starts moving with the body). ``floor_mps`` keeps the radius of a still
+    operator above zero (they can start to move).
+    """
+
+    kind: str = "speed"
+    reduce: str = "max"
+    floor_mps: float = 0.2
+    frames: int = 3
+
+    def __post_init__(self) -> None:
+        self.check("<Scale>")
+
+    def check(self, where: str) -> None:
+        def bad(name: str, why: str) -> CalibrationError:
+            return CalibrationError(f"calibration {where}: field 'scale.{name}' {why}")
+
+        if self.kind not in SCALE_KINDS:
+            raise bad("kind", f"is {self.kind!r}; valid: {', '.join(SCALE_KINDS)}")
+        if self.reduce not in SCALE_REDUCE:
+            raise bad("reduce", f"is {self.reduce!r}; valid: {', '.join(SCALE_REDUCE)}")
+        if not (isinstance(self.floor_mps, (int, float)) and not isinstance(self.floor_mps, bool)
+                and math.isfinite(self.floor_mps) and self.floor_mps > 0):
+            raise bad("floor_mps", f"must be a number > 0 m/s, got {self.floor_mps!r}")
+        if not _is_int(self.frames, 1):
+            raise bad("frames", f"must be an integer >= 1, got {self.frames!r}")
+
+    def to_json(self) -> dict:
+        return {"kind": self.kind, "reduce": self.reduce, "floor_mps": float(self.floor_mps),
+                "frames": int(self.frames)}
+
+    def sigma(self, past: np.ndarray, pred: np.ndarray, dt: float) -> np.ndarray:
+        """``(..., T, 15)`` scale (m) from ``past`` ``(..., P, 15, 3)`` and the forecast
+        ``pred`` ``(..., T, 15, 3)`` (vectorised over leading axes)."""
+        past = np.asarray(past, dtype=np.float64)
+        pred = np.asarray(pred, dtype=np.float64)
+        horizon = pred.shape[-3]
+        t = dt * np.arange(1, horizon + 1)
+        if self.kind == "speed":
+            m = min(self.frames, past.shape[-3] - 1)
+            if m < 1:
+                raise CalibrationError("a speed scale needs at least 2 observed frames")
+            d = past[..., -1, :, :] - past[..., -1 - m, :, :]
+            s = np.sqrt(np.einsum("...i,...i->...", d, d))[..., None, :] / (m * dt)  # (..,1,15)
+        else:
+            d = pred - past[..., -1:, :, :]
+            s = np.sqrt(np.einsum("...i,...i->...", d, d)) / t[:, None]  # (..., T, 15)
+        if self.reduce == "max":
+            s = s.max(axis=-1, keepdims=True)
+        elif self.reduce == "mean":
+            s = s.mean(axis=-1, keepdims=True)
+        shape = np.broadcast_shapes(s.shape[:-2], pred.shape[:-3]) + (horizon, NUM_JOINTS)
+        return np.broadcast_to((s + self.floor_mps) * t[:, None], shape)
+
+
+def _scale_from_json(value, where: str) -> Scale:
+    if not isinstance(value, dict):
+        raise CalibrationError(f"calibration {where}: field 'scale' must be an object "
+                               "{kind, reduce, floor_mps, frames}, got "
+                               f"{type(value).__name__}")
+    unknown = sorted(set(value) - {"kind", "reduce", "floor_mps", "frames"})
+    if unknown:
+        raise CalibrationError(f"calibration {where}: field 'scale' has unknown keys {unknown}")
+    missing = [k for k in ("kind", "reduce", "floor_mps", "frames") if k not in value]
+    if missing:
+        raise CalibrationError(f"calibration {where}: field 'scale' misses {missing}")
+    scale = object.__new__(Scale)  # validate with the file's name, not "<Scale>"
+    for k in ("kind", "reduce", "floor_mps", "frames"):
+        object.__setattr__(scale, k, value[k])
+    scale.check(where)
+    return scale
 
 
 # -- the calibration ---------------------------------------------------------------------------
@@ -100,6 +197,9 @@ class Calibration:
         forecaster: forecaster name or checkpoint file name.
         checkpoint_sha256: SHA-256 of the checkpoint file calibrated ("" for the baselines);
             :func:`calibration_for` refuses a file whose checkpoint has changed since.
+        scale: the observed scale of locally weighted margins (None: unconditional only).
+        scale_quantiles: ``(len(alphas), len(groups), horizon)`` conformal quantiles of the
+            normalised scores (error / sigma, dimensionless) when ``scale`` is set, else None.
     """
 
     alphas: tuple[float, ...]
@@ -111,6 +211,8 @@ class Calibration:
     sources: tuple[str, ...] = ()
     forecaster: str = ""
     checkpoint_sha256: str = ""
+    scale: Scale | None = None
+    scale_quantiles: np.ndarray | None = None
     _joint_group: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -121,6 +223,10 @@ class Calibration:
         radii.setflags(write=False)
         object.__setattr__(self, "radii_m", radii)
         object.__setattr__(self, "sources", tuple(str(s) for s in self.sources))
+        if self.scale_quantiles is not None:
+            q = np.array(self.scale_quantiles, dtype=np.float64)
+            q.setflags(write=False)
+            object.__setattr__(self, "scale_quantiles", q)
         _check(self, "<Calibration>")
         object.__setattr__(self, "_joint_group", _joint_group(self.groups))
 
@@ -131,7 +237,10 @@ class Calibration:
                 self.forecaster, self.checkpoint_sha256) == (
                     other.alphas, other.horizon, other.dt, other.groups, other.n_windows,
                     other.sources, other.forecaster, other.checkpoint_sha256) \
-            and np.array_equal(self.radii_m, other.radii_m)
+            and np.array_equal(self.radii_m, other.radii_m) and self.scale == other.scale \
+            and (self.scale_quantiles is None) == (other.scale_quantiles is None) \
+            and (self.scale_quantiles is None
+                 or np.array_equal(self.scale_quantiles, other.scale_quantiles))
 
     __hash__ = None  # type: ignore[assignment]  # holds a dict and an array
 
@@ -152,6 +261,26 @@ class Calibration:
     def limb_margins(self, alpha: float = DEFAULT_ALPHA) -> np.ndarray:
         """``(horizon, 17)`` margin of each limb capsule (``hrc_env.skeleton.LIMB_NAMES``)."""
         return joint_to_limb_margins(self.margins(alpha))
+
+    def joint_quantiles(self, alpha: float = DEFAULT_ALPHA) -> np.ndarray:
+        """``(horizon, 15)`` normalised-score quantile of each joint (its group's) per frame;
+        CalibrationError when the calibration has no scale."""
+        if self.scale is None or self.scale_quantiles is None:
+            raise CalibrationError(f"calibration of {self.forecaster!r} has no observed scale "
+                                   "(unconditional radii only); recalibrate with `chico-hrc "
+                                   "forecaster calibrate --scale speed`")
+        return self.scale_quantiles[self.alpha_index(alpha)][self._joint_group].T.copy()
+
+    def adaptive_margins(self, alpha: float, past: np.ndarray, pred: np.ndarray) -> np.ndarray:
+        """``(..., horizon, 15)`` radius (m) of each joint for observed ``past`` ``(..., P, 15,
+        3)`` and forecast ``pred`` ``(..., horizon, 15, 3)``: quantile x sigma(x)."""
+        q = self.joint_quantiles(alpha)
+        return q * self.scale.sigma(past, pred, self.dt)
+
+    def margin_model(self, alphas: Sequence[float]) -> "AdaptiveMargins":
+        """The per-step limb margins of this calibration at each of ``alphas`` (for the
+        shield's hot path)."""
+        return AdaptiveMargins(self, alphas)
 
     def group_radius(self, group: str, alpha: float, seconds: float) -> float:
         """Radius (m) of ``group`` at ``alpha`` for the frame ``seconds`` ahead (nearest)."""
@@ -174,7 +303,10 @@ class Calibration:
             # rounded up to the micrometre, so a stored radius never shrinks below its score
             "radii_m": (np.ceil(self.radii_m * 1e6 - 1e-6) / 1e6).tolist(),
             "n_windows": self.n_windows, "sources": list(self.sources),
-        }
+        } | ({} if self.scale is None else {
+            "scale": self.scale.to_json(),
+            "scale_quantiles": (np.ceil(self.scale_quantiles * 1e6 - 1e-6) / 1e6).tolist(),
+        })
 
     def save(self, path: str | Path, overwrite: bool = False) -> Path:
         """Write JSON atomically (temp file + ``os.replace``); an existing file is kept unless
@@ -206,7 +338,7 @@ def _dumps(data: dict) -> str:
     """JSON with one line per field and per (alpha, group) row of radii, for reading diffs."""
     lines = []
     for key, value in data.items():
-        if key == "radii_m":
+        if key in ("radii_m", "scale_quantiles"):
             rows = ",\n".join("  [" + ",\n   ".join(json.dumps(r) for r in a) + "]" for a in value)
             lines.append(f'"{key}": [\n{rows}\n ]')
         elif key == "sources":
@@ -241,6 +373,20 @@ def _check(cal: Calibration, where: str) -> None:
         raise bad("radii_m", "has NaN or infinite radii")
     if (radii < 0).any():
         raise bad("radii_m", f"has negative radii (min {radii.min():.4g} m)")
+    if (cal.scale is None) != (cal.scale_quantiles is None):
+        raise bad("scale_quantiles" if cal.scale is not None else "scale",
+                  "is missing ('scale' and 'scale_quantiles' come together)")
+    if cal.scale is not None:
+        if not isinstance(cal.scale, Scale):
+            raise bad("scale", f"must be a Scale, got {type(cal.scale).__name__}")
+        q = cal.scale_quantiles
+        if q.shape != shape:
+            raise bad("scale_quantiles", f"has shape {q.shape}, expected (alphas, groups, "
+                                         f"horizon) = {shape}")
+        if not np.isfinite(q).all():
+            raise bad("scale_quantiles", "has NaN or infinite values")
+        if (q < 0).any():
+            raise bad("scale_quantiles", f"has negative values (min {q.min():.4g})")
 
 
 def _is_int(value, low: int) -> bool:
@@ -337,9 +483,25 @@ def load(path: str | Path, horizon: int | None = None, dt: float | None = None) 
                                f"forecaster forecasts {horizon} frames; recalibrate it")
     if dt is not None and abs(float(file_dt) - float(dt)) > 1e-9:
         raise CalibrationError(f"calibration {where}: field 'dt' is {file_dt} s, expected {dt} s")
+    scale, quantiles = None, None
+    if "scale" in data or "scale_quantiles" in data:
+        if data.get("version", VERSION) < 2:
+            raise CalibrationError(f"calibration {where}: field 'scale' needs version >= 2, the "
+                                   f"file says version {data.get('version')!r}")
+        if "scale" not in data:
+            raise CalibrationError(f"calibration {where}: missing field 'scale' (it comes with "
+                                   "'scale_quantiles')")
+        scale = _scale_from_json(data["scale"], where)
+        raw = _require(data, "scale_quantiles", where, list, "a nested list of numbers")
+        try:
+            quantiles = np.array(raw, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise CalibrationError(f"calibration {where}: field 'scale_quantiles' must be a "
+                                   "nested list of numbers of shape (alphas, groups, horizon)") \
+                from None
     try:
         return Calibration(tuple(alphas), file_horizon, float(file_dt), groups, radii, n_windows,
-                           tuple(sources), name, sha)
+                           tuple(sources), name, sha, scale, quantiles)
     except CalibrationError as exc:  # name the file instead of "<Calibration>"
         raise CalibrationError(str(exc).replace("<Calibration>", where, 1)) from None
 
@@ -362,9 +524,9 @@ def _read_object(path: Path, where: str) -> dict:
         raise CalibrationError(f"calibration {where}: field 'format' is {data['format']!r}, "
                                f"expected {FORMAT!r}")
     version = data.get("version", VERSION)
-    if not _is_int(version, 1) or version > VERSION:
+    if not _is_int(version, MIN_VERSION) or version > VERSION:
         raise CalibrationError(f"calibration {where}: field 'version' is {version!r}; this "
-                               f"chico-hrc reads version {VERSION} (upgrade it)")
+                               f"chico-hrc reads versions {MIN_VERSION}-{VERSION} (upgrade it)")
     return data
 
 
@@ -423,6 +585,33 @@ def default_margins(horizon: int = 25, dt: float = 0.04) -> np.ndarray:
 def default_limb_margins(horizon: int = 25, dt: float = 0.04) -> np.ndarray:
     """``(horizon, 17)`` limb margins of :func:`default_margins`."""
     return joint_to_limb_margins(default_margins(horizon, dt))
+
+
+class AdaptiveMargins:
+    """Per-step limb margins of a scaled calibration, at several alphas at once.
+
+    Built once (the quantiles per joint and the limb-joint dependence are precomputed); each
+    call is a few small vectorised numpy operations, for the shield's hot path (one call per
+    env step).
+    """
+
+    def __init__(self, cal: "Calibration", alphas: Sequence[float]) -> None:
+        self.calibration = cal
+        self.scale = cal.scale
+        self.dt = cal.dt
+        self.horizon = cal.horizon
+        self._q = np.stack([cal.joint_quantiles(a) for a in alphas])  # (A, T, 15)
+        self._dep = limb_joint_dependence()  # (17, 15)
+
+    def joint(self, past: np.ndarray, pred: np.ndarray) -> np.ndarray:
+        """``(A, T, 15)`` joint radii (m) for one window: ``past`` ``(P, 15, 3)``, ``pred``
+        ``(T, 15, 3)``."""
+        return self._q * self.scale.sigma(past, pred, self.dt)[None]
+
+    def __call__(self, past: np.ndarray, pred: np.ndarray) -> np.ndarray:
+        """``(A, T, 17)`` limb margins (m), each limb the largest of its joints' radii."""
+        joint = self.joint(past, pred)
+        return np.where(self._dep, joint[..., None, :], -np.inf).max(axis=-1)
 
 
 # -- finding shipped files ---------------------------------------------------------------------
@@ -577,19 +766,24 @@ def joint_radii(scores: np.ndarray, valid: np.ndarray, alphas: Sequence[float]) 
 
 
 def group_scores(pred: np.ndarray, true: np.ndarray, mask: np.ndarray,
-                 groups: Mapping[str, Sequence[int]]) -> tuple[np.ndarray, np.ndarray]:
-    """Per window, frame and group: the largest joint error (m) over the group's valid joints.
+                 groups: Mapping[str, Sequence[int]],
+                 sigma: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per window, frame and group: the largest joint error (m) over the group's valid joints
+    (divided joint by joint by ``sigma`` first when given: the normalised score).
 
     Args:
         pred, true: ``(N, T, 15, 3)`` forecast and true future.
         mask: ``(N, T, 15)`` True where the true joint was recorded.
         groups: group name -> joint indices.
+        sigma: optional ``(N, T, 15)`` scale (m, > 0) of locally weighted scores.
 
     Returns:
         ``scores (N, G, T)`` and ``valid (N, G, T)`` (False where the group has no recorded
         joint, e.g. legs in Vicon clips).
     """
     err = np.linalg.norm(np.asarray(pred, np.float64) - np.asarray(true, np.float64), axis=-1)
+    if sigma is not None:
+        err = err / sigma
     err = np.where(mask, err, -np.inf)
     scores, valid = [], []
     for joints in groups.values():
@@ -706,7 +900,7 @@ def calibrate(model, windows_or_specs, alphas: Sequence[float] = DEFAULT_ALPHAS,
               forecaster_name: str = "", stride: int | Mapping[str, int] | None = None,
               chunk: int = 1024, allow_train: bool = False, progress: bool = False,
               dt: float = 0.04, joint: bool = True,
-              checkpoint_sha256: str = "") -> Calibration:
+              checkpoint_sha256: str = "", scale: Scale | None = None) -> Calibration:
     """Split-conformal radii of ``model``'s forecast error.
 
     Args:
@@ -726,6 +920,9 @@ def calibrate(model, windows_or_specs, alphas: Sequence[float] = DEFAULT_ALPHAS,
         joint: radii that cover all groups of a window at once (:func:`joint_radii`, the
             default: the shield needs the whole body inside its margins); False: each group's
             own conformal radius (:func:`conformal_radii`), which covers each group alone.
+        scale: also calibrate locally weighted margins with this observed scale (the
+            quantiles of error / sigma(x), same grouping and joint rule); None: unconditional
+            radii only.
     """
     from forecaster.data import Windows
 
@@ -760,10 +957,23 @@ def calibrate(model, windows_or_specs, alphas: Sequence[float] = DEFAULT_ALPHAS,
                                    "window (e.g. legs in Vicon clips); choose other groups")
     radii = (joint_radii(scores, valid, alphas) if joint
              else conformal_radii(scores, alphas, valid))  # (A, G, T)
+    quantiles = None
+    if scale is not None:
+        quantiles = scaled_radii(scale, windows, pred, groups, alphas, joint, dt)
     return Calibration(alphas, int(windows.future.shape[1]), float(dt),
                        {k: tuple(v) for k, v in groups.items()}, radii, len(windows),
                        tuple(c.spec for c in windows.clips), forecaster_name,
-                       checkpoint_sha256)
+                       checkpoint_sha256, scale, quantiles)
+
+
+def scaled_radii(scale: Scale, windows, pred: np.ndarray, groups: Mapping[str, Sequence[int]],
+                 alphas: Sequence[float], joint: bool = True, dt: float = 0.04) -> np.ndarray:
+    """``(A, G, T)`` conformal quantiles of the normalised scores (error / sigma(x)) of
+    ``windows`` forecast as ``pred``."""
+    sigma = scale.sigma(windows.past, pred, dt)
+    nscores, valid = group_scores(pred, windows.future, windows.mask, groups, sigma)
+    return (joint_radii(nscores, valid, alphas) if joint
+            else conformal_radii(nscores, alphas, valid))
 
 
 # -- coverage ----------------------------------------------------------------------------------
@@ -786,27 +996,40 @@ def coverage(cal: Calibration, model, windows, chunk: int = 1024, progress: bool
                                f"calibration covers {cal.horizon}")
     if pred is None:
         pred = predict_batched(model, windows.past, chunk, progress)
-    scores, valid = group_scores(pred, windows.future, windows.mask, cal.groups)  # (N, G, T)
-    inside = (scores[None] <= cal.radii_m[:, None] + 1e-12) | ~valid[None]  # (A, N, G, T)
-    return _coverage_report(cal, inside, valid, windows, np.ones(len(windows), bool))
+    if cal.scale is None:
+        scores, valid = group_scores(pred, windows.future, windows.mask, cal.groups)  # (N,G,T)
+        inside = (scores[None] <= cal.radii_m[:, None] + 1e-12) | ~valid[None]  # (A, N, G, T)
+        size = np.broadcast_to(cal.radii_m.max(axis=1)[:, None], (len(cal.alphas), len(pred),
+                                                                   cal.horizon))
+    else:
+        sigma = cal.scale.sigma(windows.past, pred, cal.dt)  # (N, T, 15)
+        scores, valid = group_scores(pred, windows.future, windows.mask, cal.groups, sigma)
+        inside = (scores[None] <= cal.scale_quantiles[:, None] + 1e-12) | ~valid[None]
+        size = np.stack([cal.adaptive_margins(a, windows.past, pred).max(axis=-1)
+                         for a in cal.alphas])  # (A, N, T): whole-body radius per window
+    report = _coverage_report(cal, inside, valid, windows, np.ones(len(windows), bool), size)
+    report["scale"] = None if cal.scale is None else cal.scale.to_json()
+    return report
 
 
 def leave_one_clip_out(model, windows, alphas: Sequence[float] = DEFAULT_ALPHAS,
                        groups: Mapping[str, Sequence[int]] | str = DEFAULT_GROUPING,
                        held_out: Sequence[str] = ("vicon", "bvh"), joint: bool = True,
                        chunk: int = 1024, progress: bool = False, forecaster_name: str = "",
-                       dt: float = 0.04) -> dict:
+                       dt: float = 0.04, scale: Scale | None = None) -> dict:
     """Coverage on each clip of the ``held_out`` sources when it is left out of calibration.
 
     For recorded clips there is no test split (the forecaster trained on every other clip), so
     this is their honest estimate: for each such clip, calibrate on all other windows, measure
     the coverage on that clip; results pool the held-out clips per source, as :func:`coverage`.
+    With ``scale`` the normalised scores are calibrated (locally weighted margins).
     """
     if isinstance(groups, str):
         groups = GROUPINGS[groups]
     alphas = tuple(sorted(float(a) for a in alphas))
     pred = predict_batched(model, windows.past, chunk, progress)
-    scores, valid = group_scores(pred, windows.future, windows.mask, groups)
+    sigma = None if scale is None else scale.sigma(windows.past, pred, dt)
+    scores, valid = group_scores(pred, windows.future, windows.mask, groups, sigma)
     inside = np.ones((len(alphas),) + scores.shape, dtype=bool)
     tested = np.zeros(len(windows), bool)
     for c, clip in enumerate(windows.clips):
@@ -825,11 +1048,12 @@ def leave_one_clip_out(model, windows, alphas: Sequence[float] = DEFAULT_ALPHAS,
                       (), forecaster_name)
     report = _coverage_report(cal, inside, valid, windows, tested)
     report["method"] = "leave-one-clip-out"
+    report["scale"] = None if scale is None else scale.to_json()
     return report
 
 
 def _coverage_report(cal: Calibration, inside: np.ndarray, valid: np.ndarray, windows,
-                     tested: np.ndarray) -> dict:
+                     tested: np.ndarray, size: np.ndarray | None = None) -> dict:
     source_of = np.array([c.source for c in windows.clips])[windows.clip]
     out_sources: dict[str, dict] = {}
     names = list(cal.groups)
@@ -852,6 +1076,11 @@ def _coverage_report(cal: Calibration, inside: np.ndarray, valid: np.ndarray, wi
                 "covered_all_frames": round(float(ins.all(axis=(1, 2)).mean()), 5),
                 "covered_group": per_group,
             }
+            if size is not None:  # whole-body radius (m) per frame: mean and median
+                per_alpha[_alpha_key(alpha)]["radius_mean_m"] = [
+                    round(float(x), 5) for x in size[a, sel].mean(0)]
+                per_alpha[_alpha_key(alpha)]["radius_median_m"] = [
+                    round(float(x), 5) for x in np.median(size[a, sel], axis=0)]
         out_sources[source] = {"windows": int(sel.sum()), "clips": len(clips),
                                "per_alpha": per_alpha}
     return {"forecaster": cal.forecaster, "horizon": cal.horizon, "dt": cal.dt,
@@ -870,8 +1099,17 @@ def format_coverage(report: dict, alphas: Sequence[float] | None = None,
     alphas = report["alphas"] if alphas is None else list(alphas)
     head = f"{'source':<14}{'windows':>8}{'alpha':>7}{'target':>8}" + "".join(
         f"{f'{s * 1000:.0f} ms':>9}" for s in seconds) + f"{'min':>9}{'all 25':>9}"
-    lines = [f"coverage of {report['forecaster']!r}: whole body at one frame (min: the worst "
-             "frame; all 25: at every frame of the window at once)", head]
+    sized = any("radius_mean_m" in c for r in report["sources"].values()
+                for c in r["per_alpha"].values())
+    if sized:
+        head += "".join(f"{f'r {s * 1000:.0f}ms':>10}" for s in seconds)
+    scale = report.get("scale")
+    kind = "unconditional radii" if not scale else (
+        f"adaptive radii, scale {scale['kind']}/{scale['reduce']}, floor {scale['floor_mps']} "
+        f"m/s, {scale['frames']} frames")
+    lines = [f"coverage of {report['forecaster']!r} ({kind}): whole body at one frame (min: the "
+             "worst frame; all 25: at every frame of the window at once; r: mean whole-body "
+             "radius, m)", head]
     for source, row in report["sources"].items():
         for alpha in alphas:
             cell = row["per_alpha"].get(_alpha_key(alpha))
@@ -880,7 +1118,9 @@ def format_coverage(report: dict, alphas: Sequence[float] | None = None,
             cov = cell["covered"]
             lines.append(f"{source:<14}{row['windows']:>8}{alpha:>7g}{cell['target']:>8.3f}"
                          + "".join(f"{cov[k]:>9.3f}" for k in cols) + f"{min(cov):>9.3f}"
-                         + f"{cell['covered_all_frames']:>9.3f}")
+                         + f"{cell['covered_all_frames']:>9.3f}"
+                         + ("".join(f"{cell['radius_mean_m'][k]:>10.3f}" for k in cols)
+                            if "radius_mean_m" in cell else ""))
     return "\n".join(lines)
 
 

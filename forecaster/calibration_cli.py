@@ -7,13 +7,18 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
+
 from forecaster.calibration import (
     DEFAULT_ALPHA,
     DEFAULT_ALPHAS,
     DEFAULT_GROUPING,
     DEFAULT_STRIDE,
     GROUPINGS,
+    SCALE_KINDS,
+    SCALE_REDUCE,
     CalibrationError,
+    Scale,
 )
 
 
@@ -54,6 +59,17 @@ def _select(specs: list[str], keep: tuple[str, ...], log) -> list[str]:
     return out
 
 
+def _scale(args) -> Scale | None:
+    """The observed scale of ``--scale`` (None for ``none``)."""
+    if args.scale == "none":
+        return None
+    try:
+        return Scale(args.scale, args.scale_reduce, args.scale_floor, args.scale_frames)
+    except CalibrationError as exc:
+        raise CalibrationError(str(exc).replace("calibration <Scale>: field 'scale.",
+                                                "option '--scale-", 1)) from None
+
+
 def _log(message: str) -> None:
     import sys
 
@@ -77,6 +93,7 @@ def calibrate_command(args: argparse.Namespace) -> int:
                                "X.pt writes X.calibration.json beside it by default)")
     if out.exists() and not args.overwrite:  # fail before the long part
         raise CalibrationError(f"{str(out)!r} exists; pass --overwrite to replace it")
+    scale = _scale(args)
     keep = ("val", "train") if args.allow_train else ("val",)
     specs = _select(expand_data(args.data), keep, _log)
     if not specs:
@@ -87,7 +104,8 @@ def calibrate_command(args: argparse.Namespace) -> int:
     ckpt = checkpoint_file(args.checkpoint)
     cal = calibrate(model, windows, args.alpha, args.groups, forecaster_name=label,
                     progress=not args.no_progress, joint=not args.per_group,
-                    checkpoint_sha256=file_sha256(ckpt) if ckpt is not None else "")
+                    checkpoint_sha256=file_sha256(ckpt) if ckpt is not None else "",
+                    scale=scale)
     cal.save(out, overwrite=args.overwrite)
     counts: dict[str, int] = {}
     for c in windows.clip:
@@ -95,6 +113,16 @@ def calibrate_command(args: argparse.Namespace) -> int:
         counts[source] = counts.get(source, 0) + 1
     radii = {g: {f"{s:g} s": round(cal.group_radius(g, a, s), 4) for s in (0.4, 1.0)}
              for a in cal.alphas if abs(a - DEFAULT_ALPHA) < 1e-9 for g in cal.groups}
+    if scale is not None:
+        from forecaster.calibration import predict_batched
+
+        a = min(cal.alphas, key=lambda x: abs(x - DEFAULT_ALPHA))
+        size = cal.adaptive_margins(a, windows.past, predict_batched(model, windows.past)).max(-1)
+        ks = [int(round(s / cal.dt)) - 1 for s in (0.4, 1.0)]
+        radii["adaptive (whole body, median / p90 over windows)"] = {
+            f"{(k + 1) * cal.dt:g} s": [round(float(np.median(size[:, k])), 4),
+                                        round(float(np.percentile(size[:, k], 90)), 4)]
+            for k in ks}
     print(json.dumps({"out": str(out), "forecaster": label, "windows": cal.n_windows,
                       "clips": len(windows.clips), "windows_per_source": counts,
                       "alphas": list(cal.alphas),
@@ -134,7 +162,7 @@ def coverage_command(args: argparse.Namespace) -> int:
     if args.leave_one_clip_out:
         report = leave_one_clip_out(model, windows, cal.alphas, cal.groups,
                                     progress=not args.no_progress, forecaster_name=label,
-                                    dt=cal.dt)
+                                    dt=cal.dt, scale=cal.scale)
     else:
         report = coverage(cal, model, windows, progress=not args.no_progress)
     report.update(calibration=str(cal_path), checkpoint=label, data=list(args.data),
@@ -199,6 +227,17 @@ def register(groups) -> None:
     p.add_argument("--per-group", action="store_true",
                    help="each group's own quantile (covers each group alone) instead of radii "
                         "that cover all groups of a window at once")
+    p.add_argument("--scale", default="none", choices=["none", *SCALE_KINDS],
+                   help="locally weighted margins: divide each error by an observed scale "
+                        "(speed: the operator's recent joint speeds; displacement: the "
+                        "forecast's own displacement), so the radius grows with motion "
+                        "(default none: unconditional radii only; the file keeps both)")
+    p.add_argument("--scale-reduce", default=Scale.reduce, choices=SCALE_REDUCE,
+                   help=f"pool the scale over joints (default {Scale.reduce})")
+    p.add_argument("--scale-floor", type=float, default=Scale.floor_mps, metavar="M_PER_S",
+                   help=f"floor speed added to the scale, m/s (default {Scale.floor_mps})")
+    p.add_argument("--scale-frames", type=int, default=Scale.frames, metavar="N",
+                   help=f"observed frames the speed is measured over (default {Scale.frames})")
     p.add_argument("--out", default=None, metavar="FILE.json",
                    help="output (default for a checkpoint X.pt: X.calibration.json beside it)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")

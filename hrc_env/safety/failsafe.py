@@ -109,9 +109,13 @@ class FailsafeShield:
         robot: the kinematic model (``link_capsules``, ``capsule_radii``, ``capsule_names``).
         times: ``(H,)`` look-ahead of the forecast frames, s (frame k at ``times[k]``).
         margins: ``(H, 17)`` calibrated margin of each limb at each look-ahead, m (at
-            ``config.alpha``), for the frames in which a candidate plan still moves.
+            ``config.alpha``), for the frames in which a candidate plan still moves: the fixed
+            margins, used on every step that :meth:`decide` is not given per-step margins.
         parked_margins: the same at ``config.parked_alpha``, for the frames after a candidate
             plan has come to rest (default: ``margins``).
+
+    Per-step margins (locally weighted calibration: small while the operator is still, large
+    while they move) reach the check through ``decide(..., margins=(moving, parked))``.
     """
 
     def __init__(self, config, robot, times: np.ndarray, margins: np.ndarray,
@@ -131,6 +135,7 @@ class FailsafeShield:
         # Inflated limb radii per look-ahead frame, while moving and once at rest: the capsules
         # a candidate plan must stay clear of.
         base = LIMB_RADII[None, :] + float(config.clearance)
+        self._base_radii = base
         self._limb_radii = np.stack([base + self.margins, base + parked])
         self._settle_frames = int(round(config.settle_s / self.dt))
         self.path = PathMemory(config.path_memory)
@@ -144,6 +149,17 @@ class FailsafeShield:
                              f"{len(LIMB_NAMES)}), got {margins.shape}")
         return margins
 
+    def step_radii(self, margins) -> np.ndarray:
+        """``(2, H, 17)`` inflated limb radii (moving, parked) from this step's margins
+        ``(moving (H, 17), parked (H, 17))`` or one ``(2, H, 17)`` array (checked: finite,
+        >= 0, of the right shape)."""
+        m = np.asarray(margins, dtype=np.float64)
+        shape = (2, len(self.times), len(LIMB_NAMES))
+        if m.shape != shape or not np.isfinite(m).all() or (m < 0).any():
+            raise ValueError(f"per-step margins must be finite, >= 0 and of shape {shape}, got "
+                             f"{m.shape}")
+        return self._base_radii[None] + m
+
     def reset(self, q0) -> None:
         self.path.reset(q0)
         self.interventions = 0
@@ -151,9 +167,13 @@ class FailsafeShield:
         self._retreat_index: int | None = None
 
     # ------------------------------------------------------------------ geometry
-    def check(self, forecast: np.ndarray, plans: np.ndarray) -> Verdict:
+    def check(self, forecast: np.ndarray, plans: np.ndarray,
+              limb_radii: np.ndarray | None = None) -> Verdict:
         """Clearance of each candidate plan ``(N, H, 7)`` against ``forecast`` ``(H, 15, 3)``:
-        one batched forward-kinematics call and one distance call for all N x H frames."""
+        one batched forward-kinematics call and one distance call for all N x H frames.
+        ``limb_radii``: ``(2, H, 17)`` inflated limb radii of this step (:meth:`step_radii`);
+        None: the fixed margins'."""
+        limb_radii = self._limb_radii if limb_radii is None else limb_radii
         n, h = plans.shape[:2]
         caps = self.robot.link_capsules(plans.reshape(n * h, 7))[:, self._links]
         axes = limb_axes(forecast)
@@ -162,7 +182,7 @@ class FailsafeShield:
         step = np.abs(np.diff(plans, axis=1)).max(axis=2) > _REST
         moving = np.concatenate([np.flip(np.cumsum(np.flip(step, 1), 1), 1) > 0,
                                  step[:, -1:]], axis=1)
-        radii = np.where(moving[..., None], self._limb_radii[0], self._limb_radii[1])
+        radii = np.where(moving[..., None], limb_radii[0], limb_radii[1])
         dist, pair = closest_capsule_pairs(limbs, radii.reshape(n * h, -1),
                                            capsule_axes(caps), self.link_radii)
         dist = dist.reshape(n, h)
@@ -192,14 +212,21 @@ class FailsafeShield:
         return program.branch().retreat(q_back, self.config.retreat_speed).sample(self.times)
 
     # ------------------------------------------------------------------ decision
-    def decide(self, forecast: np.ndarray, requested: float, program) -> SafetyCommand:
+    def decide(self, forecast: np.ndarray, requested: float, program,
+               margins=None) -> SafetyCommand:
         """The command for this step, given the forecast ``(H, 15, 3)`` of the operator (world
         frame), the agent's requested speed scale and the robot program (read through its
-        branch API only)."""
+        branch API only). ``margins``: this step's limb margins ``(moving, parked)``, each
+        ``(H, 17)`` m; None: the fixed margins given at construction."""
         cfg = self.config
-        margin = float(self.margins[-1].max())
+        if margins is None:
+            radii = self._limb_radii
+            margin = float(self.margins[-1].max())
+        else:
+            radii = self.step_radii(margins)
+            margin = float(np.asarray(margins[0])[-1].max())
         if requested > 0.0:
-            first = self.check(forecast, self._go_then_brake(program, requested)[None])
+            first = self.check(forecast, self._go_then_brake(program, requested)[None], radii)
             if first.clearance[0] > 0.0 and first.settle[0] > 0.0:
                 return self._command("nominal", requested, float(first.clearance[0]), margin)
         speeds = [requested * f for f in cfg.speed_fractions
@@ -211,7 +238,7 @@ class FailsafeShield:
         plans = [self._go_then_brake(program, s) for s in speeds]
         plans.append(self._go_then_brake(program, 0.0))
         plans += [self._retreat(program, q) for q in targets]
-        verdict = self.check(forecast, np.asarray(plans))
+        verdict = self.check(forecast, np.asarray(plans), radii)
         clear = verdict.clearance > 0.0
         ns = len(speeds)
         for i in range(ns):  # fastest slowed request first

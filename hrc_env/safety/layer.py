@@ -219,15 +219,19 @@ class ForecastSafety(NoSafety):
         shield: the threshold shield's hysteresis.
         program: the robot program, read through its branch API (plans, what-if branches).
         failsafe: the verified shield (None for ``ShieldConfig(kind="threshold")``).
+        margin_model: per-step limb margins ``(past, forecast) -> (2, H, 17)`` at alpha and
+            parked alpha (:class:`forecaster.calibration.AdaptiveMargins`, for
+            ``ShieldConfig(margins="adaptive")``); None: the failsafe's fixed margins.
     """
 
     def __init__(self, forecaster, detector: ForecastCollisionDetector, shield: Shield,
-                 program, failsafe=None) -> None:
+                 program, failsafe=None, margin_model=None) -> None:
         self.pipeline = ForecastShield(forecaster, detector, shield)
         self.forecaster = forecaster
         self.needs_future = bool(getattr(forecaster, "needs_future", False))
         self.program = program
         self.failsafe = failsafe
+        self.margin_model = margin_model
         self.times = detector.config.times
         self._checked: CheckedForecast | None = None
         self._command = NOMINAL
@@ -277,7 +281,10 @@ class ForecastSafety(NoSafety):
             self._command = shield.fault(reason)
             return self._command
         if self.failsafe is not None:
-            self._command = self.failsafe.decide(checked.forecast, inp.requested, self.program)
+            margins = None if self.margin_model is None else \
+                self.margin_model(inp.operator_past, checked.forecast)
+            self._command = self.failsafe.decide(checked.forecast, inp.requested, self.program,
+                                                 margins)
             return self._command
         # Threshold shield: the plan checked is the one the agent asks for (not the shield's
         # current slowdown or stop), so a stopped robot resumes exactly when its requested
@@ -349,6 +356,35 @@ def shield_margins(shield_cfg: ShieldConfig, forecaster_spec, horizon: int,
     return default, default
 
 
+def shield_margin_model(shield_cfg: ShieldConfig, forecaster_spec, horizon: int, dt: float):
+    """The per-step margin model of ``ShieldConfig(margins="adaptive")``
+    (:class:`forecaster.calibration.AdaptiveMargins` at ``alpha`` and ``parked_alpha``), or
+    None: for ``margins="fixed"``, for the oracle (zero margins) and for a forecaster without
+    any calibration file (the default margin of :func:`shield_margins`, with its warning).
+    A calibration without an observed scale is refused (ConfigError naming the file)."""
+    from forecaster import calibration as cal
+
+    if shield_cfg.margins != "adaptive" or (shield_cfg.calibration is None
+                                            and forecaster_spec == "oracle"):
+        return None
+    if shield_cfg.calibration is not None:
+        found, where = cal.load(shield_cfg.calibration, horizon=horizon, dt=dt), \
+            shield_cfg.calibration
+    elif isinstance(forecaster_spec, str):
+        found = cal.calibration_for(forecaster_spec, horizon=horizon, dt=dt)
+        where = cal.calibration_path(forecaster_spec)
+    else:
+        found = None
+    if found is None:
+        return None
+    if found.scale is None:
+        raise ConfigError(f"ShieldConfig(margins='adaptive') needs a calibration with an "
+                          f"observed scale, but {str(where)!r} has unconditional radii only "
+                          "(field 'scale' missing); recalibrate with `chico-hrc forecaster "
+                          "calibrate --scale speed` or use margins='fixed'")
+    return found.margin_model((shield_cfg.alpha, shield_cfg.parked_alpha))
+
+
 def make_safety_layer(cfg, robot, program, dynamics=None):
     """Build the layer for an :class:`~hrc_env.config.EnvConfig` (``program``: the env's
     :class:`~hrc_env.task.RobotProgram`; ``dynamics``: a callable returning the robot's
@@ -385,4 +421,6 @@ def make_safety_layer(cfg, robot, program, dynamics=None):
 
         margins, parked = shield_margins(shield_cfg, cfg.forecaster, cfg.horizon, cfg.frame_dt)
         failsafe = FailsafeShield(shield_cfg, robot, det_cfg.times, margins, parked)
+        model = shield_margin_model(shield_cfg, cfg.forecaster, cfg.horizon, cfg.frame_dt)
+        return ForecastSafety(forecaster, detector, shield, program, failsafe, model)
     return ForecastSafety(forecaster, detector, shield, program, failsafe)

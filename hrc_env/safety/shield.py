@@ -36,6 +36,8 @@ SAFETY_MODES = MODES + ("retreat",)
 #: Shield kinds: the failsafe shield verified every step (default), or the paper's fixed
 #: detector threshold with time-to-collision rules and hysteresis.
 SHIELD_KINDS = ("verified", "threshold")
+#: How the verified shield's forecast margins reach its check (``ShieldConfig.margins``).
+MARGIN_KINDS = ("fixed", "adaptive")
 _RANK = {m: i for i, m in enumerate(MODES)}
 
 #: Frames of operator history a forecaster observes (the paper's 400 ms).
@@ -83,6 +85,11 @@ class ShieldConfig:
     calibration: str | None = None
     """Verified: calibration JSON of the forecast margins; None: the forecaster's shipped file
     (a documented default margin, with a warning, when it has none)."""
+    margins: str = "fixed"
+    """Verified: ``"fixed"`` (the calibration's unconditional radii, the same every step) or
+    ``"adaptive"`` (locally weighted: quantile x the observed scale of this step, small while
+    the operator is still; needs a calibration file with a ``scale``,
+    ``chico-hrc forecaster calibrate --scale speed``)."""
     slow_cap: float = 0.3
     """Speed cap while slowing, as a fraction of the nominal velocity limits."""
     stop_ttc: float = 0.5
@@ -134,6 +141,9 @@ class ShieldConfig:
                                   f"{getattr(self, name)!r}")
             order = np.sort(values)[::-1] if name == "speed_fractions" else np.sort(values)
             object.__setattr__(self, name, tuple(float(v) for v in order))
+        if self.margins not in MARGIN_KINDS:
+            raise ConfigError(f"ShieldConfig.margins must be one of {choices(MARGIN_KINDS)}, got "
+                              f"{self.margins!r}")
         if not (isinstance(self.settle_s, (int, float)) and 0.0 <= self.settle_s <= 10.0):
             raise ConfigError(f"ShieldConfig.settle_s must be in [0, 10] s, got "
                               f"{self.settle_s!r}")
