@@ -600,8 +600,15 @@ class AdaptiveMargins:
         self.scale = cal.scale
         self.dt = cal.dt
         self.horizon = cal.horizon
+        self._t = cal.dt * np.arange(1, cal.horizon + 1)
         self._q = np.stack([cal.joint_quantiles(a) for a in alphas])  # (A, T, 15)
-        self._dep = limb_joint_dependence()  # (17, 15)
+        dep = limb_joint_dependence()  # (17, 15)
+        # each limb's joints as a padded index list (repeating its first joint), for a max
+        width = int(dep.sum(axis=1).max())
+        self._dep_idx = np.array([np.resize(np.flatnonzero(row), width) for row in dep])
+        # pooled scales give every joint the same sigma: the limb margin is sigma times the
+        # largest quantile of its joints, precomputed with the look-ahead (A, T, 17)
+        self._q_limb_t = self._q[..., self._dep_idx].max(axis=-1) * self._t[None, :, None]
 
     def joint(self, past: np.ndarray, pred: np.ndarray) -> np.ndarray:
         """``(A, T, 15)`` joint radii (m) for one window: ``past`` ``(P, 15, 3)``, ``pred``
@@ -609,9 +616,22 @@ class AdaptiveMargins:
         return self._q * self.scale.sigma(past, pred, self.dt)[None]
 
     def __call__(self, past: np.ndarray, pred: np.ndarray) -> np.ndarray:
-        """``(A, T, 17)`` limb margins (m), each limb the largest of its joints' radii."""
-        joint = self.joint(past, pred)
-        return np.where(self._dep, joint[..., None, :], -np.inf).max(axis=-1)
+        """``(A, T, 17)`` limb margins (m), each limb the largest of its joints' radii (the
+        same as ``joint_to_limb_margins(self.joint(past, pred))``, computed in fewer steps)."""
+        scale = self.scale
+        if scale.reduce == "joint":
+            joint = self.joint(past, pred)
+            return joint[..., self._dep_idx].max(axis=-1)
+        if scale.kind == "speed":
+            m = min(scale.frames, past.shape[-3] - 1)
+            d = past[-1] - past[-1 - m]
+            s = np.sqrt((d * d).sum(axis=-1)) / (m * self.dt)  # (15,)
+            s = s.max() if scale.reduce == "max" else s.mean()
+            return (s + scale.floor_mps) * self._q_limb_t
+        d = pred - past[-1]
+        s = np.sqrt((d * d).sum(axis=-1)) / self._t[:, None]  # (T, 15)
+        s = s.max(axis=1) if scale.reduce == "max" else s.mean(axis=1)
+        return (s + scale.floor_mps)[None, :, None] * self._q_limb_t
 
 
 # -- finding shipped files ---------------------------------------------------------------------

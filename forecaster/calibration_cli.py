@@ -147,6 +147,10 @@ def coverage_command(args: argparse.Namespace) -> int:
         raise CalibrationError(f"no calibration file known for {args.checkpoint!r}; pass "
                                "--calibration FILE")
     cal = load(cal_path, horizon=25)
+    if args.fixed and cal.scale is not None:  # the same file's unconditional radii
+        import dataclasses
+
+        cal = dataclasses.replace(cal, scale=None, scale_quantiles=None)
     specs = expand_data(args.data)
     if args.split != "all":
         specs = _select(specs, (args.split,), _log)
@@ -268,5 +272,8 @@ def register(groups) -> None:
                    help="honest coverage of recorded clips (no test split exists for them): "
                         "recalibrate on --data without each vicon/bvh clip in turn (groups and "
                         "alphas of --calibration) and measure it on that clip")
+    p.add_argument("--fixed", action="store_true",
+                   help="report the file's unconditional radii even when it has an observed "
+                        "scale (default: the adaptive radii of a scaled file)")
     p.add_argument("--json", default=None, metavar="OUT", help="write the report here")
     p.set_defaults(func=coverage_command)

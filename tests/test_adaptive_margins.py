@@ -230,3 +230,19 @@ def test_the_env_passes_adaptive_margins_from_the_observed_motion(tmp_path):
                                 "zero_velocity", T, DT)
     with pytest.raises(ConfigError, match="margins"):
         ShieldConfig(margins="wide")
+
+
+@pytest.mark.parametrize("kind", C.SCALE_KINDS)
+@pytest.mark.parametrize("reduce", C.SCALE_REDUCE)
+@pytest.mark.parametrize("grouping", ["all", "arms_body"])
+def test_the_hot_path_margins_equal_the_limb_margins_of_the_joint_radii(kind, reduce, grouping):
+    rng = np.random.default_rng(3)
+    groups = C.GROUPINGS[grouping]
+    q = rng.uniform(0.5, 2.0, (2, len(groups), T))
+    cal = C.Calibration((0.1, 0.5), T, DT, groups, np.zeros((2, len(groups), T)), 10,
+                        scale=C.Scale(kind, reduce, 0.15, 4), scale_quantiles=q)
+    model = cal.margin_model((0.1, 0.5))
+    past, pred = rng.normal(size=(10, NUM_JOINTS, 3)), rng.normal(size=(T, NUM_JOINTS, 3))
+    expect = np.stack([C.joint_to_limb_margins(cal.adaptive_margins(a, past, pred))
+                       for a in (0.1, 0.5)])
+    np.testing.assert_allclose(model(past, pred), expect, rtol=1e-12)
