@@ -11,6 +11,9 @@ the figures of docs/results/margins.md.
 3. With ``--episodes N --calibration F`` (a scaled calibration file): N validation operators
    under the verified shield with ``margins="adaptive"``; the adaptive whole-body radius at
    0.4 s in steps where the shield lets the request run and in steps where it intervenes.
+4. With ``--bench STEPS --calibration F``: env steps/s (one core) with ``safety="forecast"``,
+   margins fixed and adaptive from the same file, alternating three times in one process, and
+   the ratio (adaptive / fixed).
 """
 
 from __future__ import annotations
@@ -105,17 +108,52 @@ def in_episode(calibration: str, episodes: int) -> None:
               f"{r[~nominal].mean():.3f} median {np.median(r[~nominal]):.3f}")
 
 
+def bench(calibration: str, steps: int) -> None:
+    import time
+
+    import torch
+
+    from hrc_env.env import ChicoHRCEnv
+    from hrc_env.safety.shield import ShieldConfig
+
+    torch.set_num_threads(1)
+    rates: dict[str, list[float]] = {"fixed": [], "adaptive": []}
+    for _ in range(3):
+        for margins in rates:
+            env = ChicoHRCEnv(motion="procedural:span_light:0", safety="forecast",
+                              forecaster="sesgcn",
+                              shield=ShieldConfig(margins=margins, calibration=calibration))
+            env.reset(seed=0)
+            for _ in range(50):
+                env.step(np.ones(1, np.float32))
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                _, _, term, trunc, _ = env.step(np.ones(1, np.float32))
+                if term or trunc:
+                    env.reset()
+            rates[margins].append(steps / (time.perf_counter() - t0))
+            env.close()
+    best = {k: max(v) for k, v in rates.items()}
+    print(f"\n4. env steps/s, best of 3: fixed {best['fixed']:.0f}, adaptive "
+          f"{best['adaptive']:.0f}, ratio {best['adaptive'] / best['fixed']:.3f}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", default="sesgcn")
     p.add_argument("--episodes", type=int, default=0)
     p.add_argument("--calibration", default=None)
+    p.add_argument("--bench", type=int, default=0, metavar="STEPS")
+    p.add_argument("--skip-offline", action="store_true", help="only parts 3 and 4")
     args = p.parse_args()
-    offline(args.checkpoint)
+    if (args.episodes or args.bench) and not args.calibration:
+        p.error("--episodes and --bench need --calibration (a file made with --scale)")
+    if not args.skip_offline:
+        offline(args.checkpoint)
     if args.episodes:
-        if not args.calibration:
-            p.error("--episodes needs --calibration (a file made with --scale)")
         in_episode(args.calibration, args.episodes)
+    if args.bench:
+        bench(args.calibration, args.bench)
 
 
 if __name__ == "__main__":
