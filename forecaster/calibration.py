@@ -483,27 +483,31 @@ def load(path: str | Path, horizon: int | None = None, dt: float | None = None) 
                                f"forecaster forecasts {horizon} frames; recalibrate it")
     if dt is not None and abs(float(file_dt) - float(dt)) > 1e-9:
         raise CalibrationError(f"calibration {where}: field 'dt' is {file_dt} s, expected {dt} s")
-    scale, quantiles = None, None
-    if "scale" in data or "scale_quantiles" in data:
-        if data.get("version", VERSION) < 2:
-            raise CalibrationError(f"calibration {where}: field 'scale' needs version >= 2, the "
-                                   f"file says version {data.get('version')!r}")
-        if "scale" not in data:
-            raise CalibrationError(f"calibration {where}: missing field 'scale' (it comes with "
-                                   "'scale_quantiles')")
-        scale = _scale_from_json(data["scale"], where)
-        raw = _require(data, "scale_quantiles", where, list, "a nested list of numbers")
-        try:
-            quantiles = np.array(raw, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise CalibrationError(f"calibration {where}: field 'scale_quantiles' must be a "
-                                   "nested list of numbers of shape (alphas, groups, horizon)") \
-                from None
+    scale, quantiles = _parse_scale(data, where)
     try:
         return Calibration(tuple(alphas), file_horizon, float(file_dt), groups, radii, n_windows,
                            tuple(sources), name, sha, scale, quantiles)
     except CalibrationError as exc:  # name the file instead of "<Calibration>"
         raise CalibrationError(str(exc).replace("<Calibration>", where, 1)) from None
+
+
+def _parse_scale(data: dict, where: str) -> tuple[Scale | None, np.ndarray | None]:
+    """The ``scale`` and ``scale_quantiles`` fields of a file (both None when absent)."""
+    if "scale" not in data and "scale_quantiles" not in data:
+        return None, None
+    if data.get("version", VERSION) < 2:
+        raise CalibrationError(f"calibration {where}: field 'scale' needs version >= 2, the "
+                               f"file says version {data.get('version')!r}")
+    if "scale" not in data:
+        raise CalibrationError(f"calibration {where}: missing field 'scale' (it comes with "
+                               "'scale_quantiles')")
+    scale = _scale_from_json(data["scale"], where)
+    raw = _require(data, "scale_quantiles", where, list, "a nested list of numbers")
+    try:
+        return scale, np.array(raw, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise CalibrationError(f"calibration {where}: field 'scale_quantiles' must be a nested "
+                               "list of numbers of shape (alphas, groups, horizon)") from None
 
 
 def _read_object(path: Path, where: str) -> dict:

@@ -219,12 +219,7 @@ class FailsafeShield:
         branch API only). ``margins``: this step's limb margins ``(moving, parked)``, each
         ``(H, 17)`` m; None: the fixed margins given at construction."""
         cfg = self.config
-        if margins is None:
-            radii = self._limb_radii
-            margin = float(self.margins[-1].max())
-        else:
-            radii = self.step_radii(margins)
-            margin = float(np.asarray(margins[0])[-1].max())
+        radii, margin = self._radii_and_margin(margins)
         if requested > 0.0:
             first = self.check(forecast, self._go_then_brake(program, requested)[None], radii)
             if first.clearance[0] > 0.0 and first.settle[0] > 0.0:
@@ -267,6 +262,13 @@ class FailsafeShield:
             self.path.truncate(int(index[k]))
         return self._command("retreat", cfg.retreat_speed, float(verdict.clearance[i]), margin,
                              verdict, i, retreat_q=targets[k])
+
+    def _radii_and_margin(self, margins) -> tuple[np.ndarray, float]:
+        """This step's inflated limb radii ``(2, H, 17)`` and the reported margin (the largest
+        moving-frame limb margin at the horizon's end, m)."""
+        if margins is None:
+            return self._limb_radii, float(self.margins[-1].max())
+        return self.step_radii(margins), float(np.asarray(margins[0])[-1].max())
 
     def _command(self, mode: str, speed: float, clearance: float, margin: float,
                  verdict: Verdict | None = None, i: int = 0,

@@ -107,6 +107,9 @@ class ShieldConfig:
         if self.kind not in SHIELD_KINDS:
             raise ConfigError(f"unknown shield kind {self.kind!r}; valid: {choices(SHIELD_KINDS)}")
         self._check_verified()
+        if self.margins not in MARGIN_KINDS:
+            raise ConfigError(f"ShieldConfig.margins must be one of {choices(MARGIN_KINDS)}, got "
+                              f"{self.margins!r}")
         if not (np.isfinite(self.slow_cap) and 0.0 <= self.slow_cap <= 1.0):
             raise ConfigError(f"ShieldConfig.slow_cap must be in [0, 1], got {self.slow_cap!r}")
         for name in ("stop_ttc", "slow_ttc", "hold_time"):
@@ -141,9 +144,6 @@ class ShieldConfig:
                                   f"{getattr(self, name)!r}")
             order = np.sort(values)[::-1] if name == "speed_fractions" else np.sort(values)
             object.__setattr__(self, name, tuple(float(v) for v in order))
-        if self.margins not in MARGIN_KINDS:
-            raise ConfigError(f"ShieldConfig.margins must be one of {choices(MARGIN_KINDS)}, got "
-                              f"{self.margins!r}")
         if not (isinstance(self.settle_s, (int, float)) and 0.0 <= self.settle_s <= 10.0):
             raise ConfigError(f"ShieldConfig.settle_s must be in [0, 10] s, got "
                               f"{self.settle_s!r}")
