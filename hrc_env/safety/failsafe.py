@@ -66,9 +66,13 @@ class FailsafeShield:
         robot: the kinematic model (``link_capsules``, ``capsule_radii``, ``capsule_names``).
         times: ``(H,)`` look-ahead of the forecast frames, s (frame k at ``times[k]``).
         margins: ``(H, 17)`` calibrated margin of each limb at each look-ahead, m (at
-            ``config.alpha``), for the frames in which a candidate plan still moves.
+            ``config.alpha``), for the frames in which a candidate plan still moves: the fixed
+            margins, used on every step that :meth:`decide` is not given per-step margins.
         parked_margins: the same at ``config.parked_alpha``, for the frames after a candidate
             plan has come to rest (default: ``margins``).
+
+    Per-step margins (locally weighted calibration: small while the operator is still, large
+    while they move) reach the check through ``decide(..., margins=(moving, parked))``.
     """
 
     def __init__(self, config, robot, times: np.ndarray, margins: np.ndarray,
@@ -88,6 +92,7 @@ class FailsafeShield:
         # Inflated limb radii per look-ahead frame, while moving and once at rest: the capsules
         # a candidate plan must stay clear of.
         base = LIMB_RADII[None, :] + float(config.clearance)
+        self._base_radii = base
         self._limb_radii = np.stack([base + self.margins, base + parked])
         self._settle_frames = int(round(config.settle_s / self.dt))
         self.reset(None)
@@ -100,16 +105,30 @@ class FailsafeShield:
                              f"{len(LIMB_NAMES)}), got {margins.shape}")
         return margins
 
+    def step_radii(self, margins) -> np.ndarray:
+        """``(2, H, 17)`` inflated limb radii (moving, parked) from this step's margins
+        ``(moving (H, 17), parked (H, 17))`` or one ``(2, H, 17)`` array (checked: finite,
+        >= 0, of the right shape)."""
+        m = np.asarray(margins, dtype=np.float64)
+        shape = (2, len(self.times), len(LIMB_NAMES))
+        if m.shape != shape or not np.isfinite(m).all() or (m < 0).any():
+            raise ValueError(f"per-step margins must be finite, >= 0 and of shape {shape}, got "
+                             f"{m.shape}")
+        return self._base_radii[None] + m
+
     def reset(self, q0) -> None:
         self.interventions = 0
         self._mode = "nominal"
         self._retreat_index: int | None = None
 
     # ------------------------------------------------------------------ geometry
-    def check(self, forecast: np.ndarray, plans: np.ndarray) -> Verdict:
+    def check(self, forecast: np.ndarray, plans: np.ndarray,
+              limb_radii: np.ndarray | None = None) -> Verdict:
         """Clearance of each candidate plan ``(N, H, 7)`` against ``forecast`` ``(H, 15, 3)``:
-        one batched forward-kinematics call and one distance call for all N x H frames."""
-        return check_batch([(self, forecast, plans)])[0]
+        one batched forward-kinematics call and one distance call for all N x H frames.
+        ``limb_radii``: ``(2, H, 17)`` inflated limb radii of this step (:meth:`step_radii`);
+        None: the fixed margins'."""
+        return check_batch([(self, forecast, plans, limb_radii)])[0]
 
     # ------------------------------------------------------------------ candidates
     def _go_then_brake(self, program, speed: float) -> np.ndarray:
@@ -126,29 +145,32 @@ class FailsafeShield:
         return program.branch().retreat(q_back, self.config.retreat_speed).sample(self.times)
 
     # ------------------------------------------------------------------ decision
-    def decide(self, forecast: np.ndarray, requested: float, program) -> SafetyCommand:
+    def decide(self, forecast: np.ndarray, requested: float, program,
+               margins=None) -> SafetyCommand:
         """The command for this step, given the forecast ``(H, 15, 3)`` of the operator (world
-        frame), the agent's requested speed command (negative: back off along the path) and
-        the robot program (read through its branch API and path memory only)."""
-        return run_checks(self.decide_steps(forecast, requested, program))
+        frame), the agent's requested speed command (negative: back off along the path), the
+        robot program (read through its branch API and path memory only) and ``margins``:
+        this step's limb margins ``(moving, parked)``, each ``(H, 17)`` m (None: the fixed
+        margins given at construction)."""
+        return run_checks(self.decide_steps(forecast, requested, program, margins))
 
-    def decide_steps(self, forecast: np.ndarray, requested: float, program):
+    def decide_steps(self, forecast: np.ndarray, requested: float, program, margins=None):
         """:meth:`decide` as a generator: it yields each geometry check it needs as
-        ``(shield, forecast, plans)`` and is sent back its :class:`Verdict`; it returns the
-        command. :func:`run_checks` runs one; a vector env runs many with one
+        ``(shield, forecast, plans, limb_radii)`` and is sent back its :class:`Verdict`; it
+        returns the command. :func:`run_checks` runs one; a vector env runs many with one
         :func:`check_batch` per round, so the same decision code serves both."""
         cfg = self.config
-        margin = float(self.margins[-1].max())
+        radii, margin = self._radii_and_margin(margins)
         if requested < 0.0:  # the agent backs off along the path: verified like a request
             target = program.reverse_target()
             if target is not None:
                 plan = program.branch().retreat(target, -requested).sample(self.times)
-                back = yield self, forecast, plan[None]
+                back = yield self, forecast, plan[None], radii
                 if back.clearance[0] > 0.0 and back.settle[0] > 0.0:
                     return self._command("nominal", -requested, float(back.clearance[0]), margin)
             requested = 0.0  # not clear (or nothing to retrace): decide as for a stop request
         if requested > 0.0:
-            first = yield self, forecast, self._go_then_brake(program, requested)[None]
+            first = yield self, forecast, self._go_then_brake(program, requested)[None], radii
             if first.clearance[0] > 0.0 and first.settle[0] > 0.0:
                 return self._command("nominal", requested, float(first.clearance[0]), margin)
         speeds = [requested * f for f in cfg.speed_fractions
@@ -160,7 +182,7 @@ class FailsafeShield:
         plans = [self._go_then_brake(program, s) for s in speeds]
         plans.append(self._go_then_brake(program, 0.0))
         plans += [self._retreat(program, q) for q in targets]
-        verdict = yield self, forecast, np.asarray(plans)
+        verdict = yield self, forecast, np.asarray(plans), radii
         clear = verdict.clearance > 0.0
         ns = len(speeds)
         for i in range(ns):  # fastest slowed request first
@@ -189,6 +211,13 @@ class FailsafeShield:
             program.path.truncate(int(index[k]))
         return self._command("retreat", cfg.retreat_speed, float(verdict.clearance[i]), margin,
                              verdict, i, retreat_q=targets[k])
+
+    def _radii_and_margin(self, margins) -> tuple[np.ndarray, float]:
+        """This step's inflated limb radii ``(2, H, 17)`` and the reported margin (the largest
+        moving-frame limb margin at the horizon's end, m)."""
+        if margins is None:
+            return self._limb_radii, float(self.margins[-1].max())
+        return self.step_radii(margins), float(np.asarray(margins[0])[-1].max())
 
     def _command(self, mode: str, speed: float, clearance: float, margin: float,
                  verdict: Verdict | None = None, i: int = 0,

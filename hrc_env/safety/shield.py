@@ -36,6 +36,8 @@ SAFETY_MODES = MODES + ("retreat",)
 #: Shield kinds: the failsafe shield verified every step (default), or the paper's fixed
 #: detector threshold with time-to-collision rules and hysteresis.
 SHIELD_KINDS = ("verified", "threshold")
+#: How the verified shield's forecast margins reach its check (``ShieldConfig.margins``).
+MARGIN_KINDS = ("fixed", "adaptive")
 _RANK = {m: i for i, m in enumerate(MODES)}
 
 #: Frames of operator history a forecaster observes (the paper's 400 ms).
@@ -82,6 +84,11 @@ class ShieldConfig:
     calibration: str | None = None
     """Verified: calibration JSON of the forecast margins; None: the forecaster's shipped file
     (a documented default margin, with a warning, when it has none)."""
+    margins: str = "fixed"
+    """Verified: ``"fixed"`` (the calibration's unconditional radii, the same every step) or
+    ``"adaptive"`` (locally weighted: quantile x the observed scale of this step, small while
+    the operator is still; needs a calibration file with a ``scale``,
+    ``chico-hrc forecaster calibrate --scale speed``)."""
     slow_cap: float = 0.3
     """Speed cap while slowing, as a fraction of the nominal velocity limits."""
     stop_ttc: float = 0.5
@@ -99,6 +106,9 @@ class ShieldConfig:
         if self.kind not in SHIELD_KINDS:
             raise ConfigError(f"unknown shield kind {self.kind!r}; valid: {choices(SHIELD_KINDS)}")
         self._check_verified()
+        if self.margins not in MARGIN_KINDS:
+            raise ConfigError(f"ShieldConfig.margins must be one of {choices(MARGIN_KINDS)}, got "
+                              f"{self.margins!r}")
         if not (np.isfinite(self.slow_cap) and 0.0 <= self.slow_cap <= 1.0):
             raise ConfigError(f"ShieldConfig.slow_cap must be in [0, 1], got {self.slow_cap!r}")
         for name in ("stop_ttc", "slow_ttc", "hold_time"):
