@@ -58,6 +58,11 @@ class Controller:
         return {f.name: getattr(self, f.name) for f in fields(self) if f.init}
 
     @property
+    def curve(self) -> str:
+        """Name of the curve this controller's point belongs to (default: its name)."""
+        return self.name
+
+    @property
     def spec(self) -> str:
         """Spec string that :func:`from_spec` turns back into this controller."""
         values = ",".join(f"{k}={v}" for k, v in self.params().items())
@@ -167,6 +172,11 @@ class ForecastYield(Controller):
     settle_s: float = 0.4
     """Verified: seconds of rest after a go or slow plan stops that must be clear too
     (``ShieldConfig.settle_s``)."""
+    contact: str = "none"
+    """Verified: ``none`` (contact-free) or ``pfl`` (a forecast contact under the body region's
+    ISO/TS 15066 energy limit does not force a stop; ``ShieldConfig.contact``)."""
+    pfl_fraction: float = 1.0
+    """Verified, ``contact=pfl``: share of the permissible energy (``ShieldConfig.pfl_fraction``)."""
     name: ClassVar[str] = "forecast_yield"
     SWEEP: ClassVar = tuple({"alpha": a} for a in (0.5, 0.3, 0.1)) + (
         {"alpha": 0.3, "settle_s": 0.0},) + tuple(
@@ -185,7 +195,22 @@ class ForecastYield(Controller):
         _check_range("forecast_yield threshold", self.threshold, 1e-3, 5.0)
         _check_range("forecast_yield slowdown", self.slowdown, 0.0, 1.0)
         _check_range("forecast_yield margin_rate", self.margin_rate, 0.0, 1.0)
+        _check_range("forecast_yield pfl_fraction", self.pfl_fraction, 1e-6, 1.0)
+        from hrc_env.safety.shield import CONTACT_MODES
+
+        if self.contact not in CONTACT_MODES:
+            raise ConfigError(f"forecast_yield contact must be one of {choices(CONTACT_MODES)}, "
+                              f"got {self.contact!r}")
+        if self.contact != "none" and self.shield != "verified":
+            raise ConfigError("forecast_yield contact=pfl needs the verified shield "
+                              f"(shield=verified), got shield={self.shield!r}")
         check_forecaster_name(self.forecaster)
+
+    @property
+    def curve(self) -> str:
+        """The curve of this point: ``forecast_yield``, or ``forecast_yield+pfl`` for the
+        shield that allows contacts under the PFL limits."""
+        return self.name + ("+pfl" if self.contact == "pfl" else "")
 
     def act(self, obs, info):
         return FULL_SPEED_ACTION.copy()
@@ -198,7 +223,8 @@ class ForecastYield(Controller):
                 "detector": DetectorConfig(threshold=self.threshold, margin_rate=self.margin_rate),
                 "shield": ShieldConfig(kind=self.shield, alpha=self.alpha,
                                        clearance=self.clearance, settle_s=self.settle_s,
-                                       slow_cap=self.slowdown)}
+                                       slow_cap=self.slowdown, contact=self.contact,
+                                       pfl_fraction=self.pfl_fraction)}
 
 
 @dataclass(frozen=True)

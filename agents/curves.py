@@ -133,7 +133,8 @@ def points(cfg: CurveConfig) -> list[tuple[str, str]]:
         name = item.partition(":")[0]
         controller_class(name)  # unknown names fail here, before any episode runs
         if ":" in item:
-            out.append((name, from_spec(item).spec))
+            controller = from_spec(item)
+            out.append((controller.curve, controller.spec))
         elif name == "ppo":
             raise ConfigError("give PPO policies as --policy DIR (or a controller 'ppo:DIR')")
         elif name == "forecast_yield" and cfg.forecaster is not None:

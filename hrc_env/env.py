@@ -132,6 +132,7 @@ class ChicoHRCEnv(gym.Env):
     | safety_interventions, time_stopped_s | shield interventions so far; time spent stopped (s) |
     | safety_mode | shield's mode this step: "nominal", "slow", "stop" or "retreat" (backing off along the robot's path; verified shield) |
     | safety_speed, safety_clearance_m, safety_margin_m | (forecast) the shield's speed scale (cap, or back-off speed), the verified clearance of the chosen plan (m; inf for the threshold shield), and the largest calibrated limb margin at the horizon's end (m) |
+    | safety_pfl_passes | (forecast, ``ShieldConfig(contact="pfl")``) decisions so far whose chosen plan had a moving-frame forecast contact that counted as clear under the PFL limits |
     | reward_progress, reward_time, reward_cost | the reward terms |
     | planner_status | "ok" or the ruckig error the planner fell back from |
     | invalid_action | True if the action was NaN or infinite (the robot then stops) |

@@ -24,6 +24,15 @@ the nearest back-off clear in both ("retreat"); else braking if it is clear whil
 (nothing clear) the candidate of largest clearance among braking and backing off. The shield
 resumes as soon as a check passes,
 and it can only slow or back the robot off relative to the request, never speed it up.
+
+With ``ShieldConfig(contact="pfl")`` the clearance judgement follows ISO/TS 15066's power and
+force limiting instead of forbidding every contact: a frame whose inflated limbs touch the
+candidate's robot still counts as clear when every touching pair would transfer at most
+``pfl_fraction`` of its body region's permissible energy (:func:`pfl_contact_clear`). This
+applies to every frame (moving, settling and parked: a resting robot brings no energy of its
+own, so there only the forecast limb's speed can exceed a limit). Only that judgement changes:
+the margins, the candidates and the choice among them are those of the contact-free shield, so
+PFL can only let more candidates pass.
 """
 
 from __future__ import annotations
@@ -32,9 +41,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hrc_env.geometry import capsule_axes, closest_capsule_pairs
+from hrc_env.contact import (
+    REGION_MASS,
+    REGION_QUASI_STATIC,
+    REGION_TRANSIENT,
+    ContactConfig,
+    bench_box,
+    limb_region,
+    transferred_energy,
+)
+from hrc_env.geometry import (
+    capsule_axes,
+    capsule_distances,
+    closest_capsule_pairs,
+    segment_closest_points,
+)
 from hrc_env.safety.shield import SafetyCommand
-from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, limb_axes
+from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, limb_axes, limb_segments
+from hrc_env.workcell import DEFAULT_WORKCELL, Workcell
 
 #: Joint moves (rad, largest joint) smaller than this do not extend the path memory.
 _PATH_STEP = 1e-3
@@ -57,6 +81,85 @@ class Verdict:
     """``(N,)`` m: ``parked`` over the first ``ShieldConfig.settle_s`` of rest only."""
     limb: tuple[str, ...]
     link: tuple[str, ...]
+    pfl_frames: np.ndarray | None = None
+    """``(N,)`` frames whose forecast contact passed as under the PFL limits
+    (``contact="pfl"`` only; None otherwise)."""
+
+
+def pfl_contact_clear(limbs: np.ndarray, limb_velocities: np.ndarray, limb_radii: np.ndarray,
+                      links: np.ndarray, link_velocities: np.ndarray, link_radii: np.ndarray,
+                      fraction: float = 1.0, contact: ContactConfig = ContactConfig(),
+                      workcell: Workcell = DEFAULT_WORKCELL) -> np.ndarray:
+    """Whether each of ``M`` forecast frames' contacts all stay under the PFL limits.
+
+    Args:
+        limbs: ``(M, L, 2, 3)`` limb capsule axes, m; ``limb_velocities`` the same shape, m/s.
+        limb_radii: ``(M, L)`` limb radii, m, inflated by the shield's margins and clearance:
+            every pair closer than these touches.
+        links: ``(M, K, 2, 3)`` robot capsule axes, m; ``link_velocities`` the same shape,
+            m/s (velocities of the end points; a point between them is interpolated, exact for
+            a rigid link's axis); ``link_radii`` ``(K,)``.
+        fraction: share of the region's permissible energy a contact may transfer.
+
+    Every touching pair (inflated distance <= 0) is judged as a contact of its body region
+    (:func:`hrc_env.contact.limb_region`) along the normal between the closest axis points
+    (robot -> limb; where they cross, the relative velocity's direction). The closing speed is
+    ``max(n.(v_robot - v_limb), n.v_robot)``: the forecast limb's motion may add to the robot's
+    but is never trusted to take speed off it. The energy is ``1/2 m_H v^2``, i.e. the robot's
+    effective mass taken as infinite (the reduced mass at most the region's own mass, the most
+    conservative value; exact masses would need a MuJoCo solve per pair). The quasi-static
+    limit applies where the limb could be clamped: its inflated capsule's bounding box within
+    ``contact.clamp_distance`` of the bench slab (with ``contact.require_opposed``, a limb
+    wholly above the top only when the robot pushes down) or its inflated capsule within that
+    distance of a second robot capsule (any side). Both tests err towards clamped. One
+    distance call for all frames and pairs; no loop.
+    """
+    limbs = np.asarray(limbs, dtype=np.float64)
+    links = np.asarray(links, dtype=np.float64)
+    m, nl = limbs.shape[:2]
+    radii = np.asarray(limb_radii, dtype=np.float64)
+    dist = capsule_distances(limbs, np.zeros(nl), links, link_radii) - radii[:, :, None]
+    fi, li, ki = np.nonzero(dist <= 0.0)                                   # touching pairs
+    if fi.size == 0:
+        return np.ones(m, dtype=bool)
+    a, b = limbs[fi, li], links[fi, ki]                                    # (P, 2, 3)
+    s, t = segment_closest_points(a[:, 0], a[:, 1], b[:, 0], b[:, 1])
+    lerp = lambda x, u: x[:, 0] + u[:, None] * (x[:, 1] - x[:, 0])  # noqa: E731
+    v_robot = lerp(np.asarray(link_velocities, dtype=np.float64)[fi, ki], t)
+    v_limb = lerp(np.asarray(limb_velocities, dtype=np.float64)[fi, li], s)
+    gap = lerp(a, s) - lerp(b, t)
+    norm = np.linalg.norm(gap, axis=1)
+    rel = v_robot - v_limb
+    fallback = rel / np.maximum(np.linalg.norm(rel, axis=1), 1e-12)[:, None]
+    normal = np.where((norm > 1e-9)[:, None], gap / np.maximum(norm, 1e-9)[:, None], fallback)
+    robot_speed = np.einsum("pi,pi->p", normal, v_robot)
+    closing = np.maximum(np.einsum("pi,pi->p", normal, rel), robot_speed)
+    region = limb_region(li, s)
+    energy = transferred_energy(REGION_MASS[region], closing)
+    # Clamping: the bench, or a second robot capsule near the same inflated limb.
+    clamped = _near_bench(a, radii[fi, li], contact.clamp_distance, workcell)
+    if contact.require_opposed:  # a limb lying on the top is pinned only by a downward push
+        on_top = a[:, :, 2].min(axis=1) - radii[fi, li] >= workcell.table_height - 1e-9
+        clamped &= ~on_top | (normal[:, 2] < 0.0)
+    near = dist[fi, li] <= contact.clamp_distance                          # (P, K)
+    clamped |= near.sum(axis=1) > 1  # the touched capsule itself is always near
+    limit = fraction * np.where(clamped, REGION_QUASI_STATIC[region], REGION_TRANSIENT[region])
+    over = np.zeros(m, dtype=bool)
+    np.logical_or.at(over, fi, energy > limit)
+    return ~over
+
+
+def _near_bench(segments: np.ndarray, radii: np.ndarray, distance: float,
+                workcell: Workcell) -> np.ndarray:
+    """``(P,)`` whether capsules ``(P, 2, 3)`` of ``radii`` come within ``distance`` of the
+    bench slab, by their bounding boxes: never misses a capsule that is that close (it may
+    call one close that is not, near the slab's corners: conservative), and costs a few array
+    operations instead of :func:`hrc_env.contact.bench_contact`'s sampling."""
+    centre, half = bench_box(workcell)
+    pad = (np.asarray(radii, dtype=np.float64) + distance)[:, None]
+    low = segments.min(axis=1) - pad
+    high = segments.max(axis=1) + pad
+    return np.all((low <= centre + half) & (high >= centre - half), axis=1)
 
 
 class PathMemory:
@@ -112,11 +215,15 @@ class FailsafeShield:
             ``config.alpha``), for the frames in which a candidate plan still moves.
         parked_margins: the same at ``config.parked_alpha``, for the frames after a candidate
             plan has come to rest (default: ``margins``).
+        workcell: the bench (for the clamping test of ``config.contact == "pfl"``).
     """
 
     def __init__(self, config, robot, times: np.ndarray, margins: np.ndarray,
-                 parked_margins: np.ndarray | None = None) -> None:
+                 parked_margins: np.ndarray | None = None,
+                 workcell: Workcell = DEFAULT_WORKCELL) -> None:
         self.config = config
+        self.workcell = workcell
+        self.pfl = getattr(config, "contact", "none") == "pfl"
         self.robot = robot
         self.times = np.asarray(times, dtype=float)
         self.dt = float(self.times[0])
@@ -147,13 +254,21 @@ class FailsafeShield:
     def reset(self, q0) -> None:
         self.path.reset(q0)
         self.interventions = 0
+        self.pfl_passes = 0
+        """Decisions whose chosen plan passed only under the PFL limits (a forecast contact)."""
         self._mode = "nominal"
         self._retreat_index: int | None = None
 
     # ------------------------------------------------------------------ geometry
-    def check(self, forecast: np.ndarray, plans: np.ndarray) -> Verdict:
+    def check(self, forecast: np.ndarray, plans: np.ndarray, q0: np.ndarray | None = None,
+              operator_now: np.ndarray | None = None) -> Verdict:
         """Clearance of each candidate plan ``(N, H, 7)`` against ``forecast`` ``(H, 15, 3)``:
-        one batched forward-kinematics call and one distance call for all N x H frames."""
+        one batched forward-kinematics call and one distance call for all N x H frames.
+
+        With ``contact="pfl"``, ``q0`` ``(7,)`` (the joints the plans start from) and
+        ``operator_now`` ``(15, 3)`` (the frame before the forecast) give the first frame's
+        robot and limb velocities (without them: the second frame's backward difference); a
+        frame in contact counts as clear when :func:`pfl_contact_clear` says so."""
         n, h = plans.shape[:2]
         caps = self.robot.link_capsules(plans.reshape(n * h, 7))[:, self._links]
         axes = limb_axes(forecast)
@@ -166,6 +281,15 @@ class FailsafeShield:
         dist, pair = closest_capsule_pairs(limbs, radii.reshape(n * h, -1),
                                            capsule_axes(caps), self.link_radii)
         dist = dist.reshape(n, h)
+        pfl_frames = None
+        if self.pfl:  # touching frames whose contacts stay under the PFL limits are clear
+            touched = np.flatnonzero(dist <= 0.0)
+            pfl_frames = np.zeros(n, dtype=np.intp)
+            if touched.size:
+                ok = self._pfl_clear(forecast, plans, caps, radii.reshape(n * h, -1), touched,
+                                     q0, operator_now)
+                dist.flat[touched[ok]] = np.inf
+                pfl_frames = np.bincount(touched[ok] // h, minlength=n)
         hard = np.where(moving, dist, np.inf)
         worst = hard.argmin(axis=1)
         tight = pair.reshape(n, h)[np.arange(n), worst]
@@ -175,7 +299,32 @@ class FailsafeShield:
         return Verdict(hard[np.arange(n), worst], np.where(moving, np.inf, dist).min(axis=1),
                        np.where(moving | ~settle, np.inf, dist).min(axis=1),
                        tuple(LIMB_NAMES[i // nk] for i in tight),
-                       tuple(self.link_names[i % nk] for i in tight))
+                       tuple(self.link_names[i % nk] for i in tight), pfl_frames)
+
+    def _pfl_clear(self, forecast, plans, caps, radii, touched, q0, operator_now) -> np.ndarray:
+        """:func:`pfl_contact_clear` of the flat frames ``touched`` (indices into N x H) of
+        the candidate ``plans`` (their capsules ``caps`` ``(N*H, K, 2, 3)``, inflated limb
+        radii ``radii`` ``(N*H, L)``)."""
+        n, h = plans.shape[:2]
+        cand, frame = np.divmod(touched, h)
+        segs = limb_segments(np.asarray(forecast, dtype=np.float64))          # (H, L, 2, 3)
+        before = limb_segments(np.asarray(operator_now, dtype=np.float64))[None] \
+            if operator_now is not None else 2.0 * segs[:1] - segs[1:2]
+        limb_v = np.diff(np.concatenate([before, segs]), axis=0) / self.dt
+        # The robot a frame earlier: the previous planned frame, or q0 before the first.
+        prev_q = plans[cand, np.maximum(frame - 1, 0)]
+        first = frame == 0
+        if first.any():
+            prev_q = prev_q.copy()
+            if q0 is not None:
+                prev_q[first] = np.asarray(q0, dtype=np.float64)
+            else:  # mirror the second frame: the same speed as from frame 0 to frame 1
+                prev_q[first] = 2.0 * plans[cand[first], 0] - plans[cand[first], 1]
+        prev = self.robot.link_capsules(prev_q)[:, self._links]
+        link_v = (caps[touched] - prev) / self.dt
+        return pfl_contact_clear(segs[frame], limb_v[frame], radii[touched], caps[touched],
+                                 link_v, self.link_radii, self.config.pfl_fraction,
+                                 workcell=self.workcell)
 
     # ------------------------------------------------------------------ candidates
     def _go_then_brake(self, program, speed: float) -> np.ndarray:
@@ -192,16 +341,21 @@ class FailsafeShield:
         return program.branch().retreat(q_back, self.config.retreat_speed).sample(self.times)
 
     # ------------------------------------------------------------------ decision
-    def decide(self, forecast: np.ndarray, requested: float, program) -> SafetyCommand:
+    def decide(self, forecast: np.ndarray, requested: float, program,
+               operator_now: np.ndarray | None = None) -> SafetyCommand:
         """The command for this step, given the forecast ``(H, 15, 3)`` of the operator (world
         frame), the agent's requested speed scale and the robot program (read through its
-        branch API only)."""
+        branch API only); ``operator_now`` ``(15, 3)``, the frame before the forecast, gives
+        the PFL test its first limb velocities."""
         cfg = self.config
         margin = float(self.margins[-1].max())
+        q0 = program.q if self.pfl else None
         if requested > 0.0:
-            first = self.check(forecast, self._go_then_brake(program, requested)[None])
+            first = self.check(forecast, self._go_then_brake(program, requested)[None], q0,
+                               operator_now)
             if first.clearance[0] > 0.0 and first.settle[0] > 0.0:
-                return self._command("nominal", requested, float(first.clearance[0]), margin)
+                return self._command("nominal", requested, float(first.clearance[0]), margin,
+                                     pfl=first.pfl_frames is not None and first.pfl_frames[0] > 0)
         speeds = [requested * f for f in cfg.speed_fractions
                   if requested * f >= program.planner.config.min_speed_scale]
         targets, index = self.path.targets(cfg.retreat_distances)
@@ -211,7 +365,7 @@ class FailsafeShield:
         plans = [self._go_then_brake(program, s) for s in speeds]
         plans.append(self._go_then_brake(program, 0.0))
         plans += [self._retreat(program, q) for q in targets]
-        verdict = self.check(forecast, np.asarray(plans))
+        verdict = self.check(forecast, np.asarray(plans), q0, operator_now)
         clear = verdict.clearance > 0.0
         ns = len(speeds)
         for i in range(ns):  # fastest slowed request first
@@ -243,15 +397,20 @@ class FailsafeShield:
 
     def _command(self, mode: str, speed: float, clearance: float, margin: float,
                  verdict: Verdict | None = None, i: int = 0,
-                 retreat_q: np.ndarray | None = None) -> SafetyCommand:
+                 retreat_q: np.ndarray | None = None, pfl: bool = False) -> SafetyCommand:
         if mode != "nominal" and self._mode == "nominal":
             self.interventions += 1
         self._mode = mode
         reason = ""
         if verdict is not None:
+            pfl = pfl or bool(verdict.pfl_frames is not None and verdict.pfl_frames[i] > 0)
             state = "clear" if clearance > 0 else "not clear"
             reason = (f"{mode}: {verdict.limb[i]} vs {verdict.link[i]}, {state} by "
                       f"{clearance:.3f} m with margins")
+        if pfl:
+            self.pfl_passes += 1
+            reason = (reason + "; " if reason else "") + \
+                "a forecast contact passed under the PFL limits"
         return SafetyCommand(speed_cap=float(speed), mode=mode, reason=reason,
                              retreat_q=retreat_q, clearance=clearance, margin=margin)
 
@@ -265,4 +424,4 @@ class FailsafeShield:
         return self._mode
 
 
-__all__ = ["FailsafeShield", "PathMemory", "Verdict"]
+__all__ = ["FailsafeShield", "PathMemory", "Verdict", "pfl_contact_clear"]

@@ -277,7 +277,8 @@ class ForecastSafety(NoSafety):
             self._command = shield.fault(reason)
             return self._command
         if self.failsafe is not None:
-            self._command = self.failsafe.decide(checked.forecast, inp.requested, self.program)
+            self._command = self.failsafe.decide(checked.forecast, inp.requested, self.program,
+                                                 inp.operator_now)
             return self._command
         # Threshold shield: the plan checked is the one the agent asks for (not the shield's
         # current slowdown or stop), so a stopped robot resumes exactly when its requested
@@ -290,8 +291,11 @@ class ForecastSafety(NoSafety):
     def info(self) -> dict[str, Any]:
         det = self.pipeline.last_detection
         cmd = self._command
+        extra = {}
         if self.failsafe is not None:
             mode, interventions = self.failsafe.mode, self.failsafe.interventions
+            if self.failsafe.pfl:
+                extra["safety_pfl_passes"] = self.failsafe.pfl_passes
         else:
             mode = self.pipeline.shield.mode
             interventions = self.pipeline.shield.stats.interventions
@@ -304,6 +308,7 @@ class ForecastSafety(NoSafety):
             "forecast_alarm": bool(det is not None and det.alarm),
             "time_to_collision_s": float(det.time_to_collision) if det is not None else math.inf,
             "forecast_min_separation_m": float(det.min_separation) if det is not None else math.inf,
+            **extra,
         }
 
 
@@ -384,5 +389,6 @@ def make_safety_layer(cfg, robot, program, dynamics=None):
         from hrc_env.safety.failsafe import FailsafeShield
 
         margins, parked = shield_margins(shield_cfg, cfg.forecaster, cfg.horizon, cfg.frame_dt)
-        failsafe = FailsafeShield(shield_cfg, robot, det_cfg.times, margins, parked)
+        failsafe = FailsafeShield(shield_cfg, robot, det_cfg.times, margins, parked,
+                                  workcell=cfg.workcell)
     return ForecastSafety(forecaster, detector, shield, program, failsafe)

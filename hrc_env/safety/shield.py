@@ -36,6 +36,10 @@ SAFETY_MODES = MODES + ("retreat",)
 #: Shield kinds: the failsafe shield verified every step (default), or the paper's fixed
 #: detector threshold with time-to-collision rules and hysteresis.
 SHIELD_KINDS = ("verified", "threshold")
+#: How the verified shield judges a forecast contact with a moving robot: ``"none"`` (every
+#: such contact is unsafe: contact-free), ``"pfl"`` (one whose predicted energy stays under the
+#: body region's ISO/TS 15066 limit is allowed).
+CONTACT_MODES = ("none", "pfl")
 _RANK = {m: i for i, m in enumerate(MODES)}
 
 #: Frames of operator history a forecaster observes (the paper's 400 ms).
@@ -80,6 +84,14 @@ class ShieldConfig:
     """Verified: speed scale of a back-off (fraction of the nominal velocity limits)."""
     path_memory: int = 400
     """Verified: executed path points remembered for backing off."""
+    contact: str = "none"
+    """Verified: ``"none"`` (default): a moving plan must keep every inflated limb clear (the
+    contact-free shield); ``"pfl"``: a moving-frame forecast contact counts as clear when the
+    energy it would transfer stays under ``pfl_fraction`` of the touched body region's ISO/TS
+    15066 limit (quasi-static where the limb could be clamped; see
+    :mod:`hrc_env.safety.failsafe`)."""
+    pfl_fraction: float = 1.0
+    """Verified, ``contact="pfl"``: share of the region's permissible energy, in (0, 1]."""
     calibration: str | None = None
     """Verified: calibration JSON of the forecast margins; None: the forecaster's shipped file
     (a documented default margin, with a warning, when it has none)."""
@@ -134,6 +146,13 @@ class ShieldConfig:
                                   f"{getattr(self, name)!r}")
             order = np.sort(values)[::-1] if name == "speed_fractions" else np.sort(values)
             object.__setattr__(self, name, tuple(float(v) for v in order))
+        if self.contact not in CONTACT_MODES:
+            raise ConfigError(f"unknown ShieldConfig.contact {self.contact!r}; valid: "
+                              f"{choices(CONTACT_MODES)}")
+        if not (isinstance(self.pfl_fraction, (int, float)) and np.isfinite(self.pfl_fraction)
+                and 0.0 < self.pfl_fraction <= 1.0):
+            raise ConfigError(f"ShieldConfig.pfl_fraction must be in (0, 1], got "
+                              f"{self.pfl_fraction!r}")
         if not (isinstance(self.settle_s, (int, float)) and 0.0 <= self.settle_s <= 10.0):
             raise ConfigError(f"ShieldConfig.settle_s must be in [0, 10] s, got "
                               f"{self.settle_s!r}")
