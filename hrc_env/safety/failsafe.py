@@ -136,16 +136,20 @@ def pfl_contact_clear(limbs: np.ndarray, limb_velocities: np.ndarray, limb_radii
     closing = np.maximum(np.einsum("pi,pi->p", normal, rel), robot_speed)
     region = limb_region(li, s)
     energy = transferred_energy(REGION_MASS[region], closing)
-    # Clamping: the bench, or a second robot capsule near the same inflated limb.
-    clamped = _near_bench(a, radii[fi, li], contact.clamp_distance, workcell)
-    if contact.require_opposed:  # a limb lying on the top is pinned only by a downward push
-        on_top = a[:, :, 2].min(axis=1) - radii[fi, li] >= workcell.table_height - 1e-9
-        clamped &= ~on_top | (normal[:, 2] < 0.0)
-    near = dist[fi, li] <= contact.clamp_distance                          # (P, K)
-    clamped |= near.sum(axis=1) > 1  # the touched capsule itself is always near
-    limit = fraction * np.where(clamped, REGION_QUASI_STATIC[region], REGION_TRANSIENT[region])
+    over_pair = energy > fraction * REGION_TRANSIENT[region]
+    # Only pairs between the quasi-static and the transient limit depend on clamping.
+    between = np.flatnonzero(~over_pair & (energy > fraction * REGION_QUASI_STATIC[region]))
+    if between.size:  # clamped by the bench, or by a second robot capsule near the same limb
+        p, r = a[between], radii[fi[between], li[between]]
+        clamped = _near_bench(p, r, contact.clamp_distance, workcell)
+        if contact.require_opposed:  # a limb lying on the top is pinned only by a downward push
+            on_top = p[:, :, 2].min(axis=1) - r >= workcell.table_height - 1e-9
+            clamped &= ~on_top | (normal[between, 2] < 0.0)
+        near = dist[fi[between], li[between]] <= contact.clamp_distance    # (B, K)
+        clamped |= near.sum(axis=1) > 1  # the touched capsule itself is always near
+        over_pair[between] = clamped
     over = np.zeros(m, dtype=bool)
-    np.logical_or.at(over, fi, energy > limit)
+    np.logical_or.at(over, fi, over_pair)
     return ~over
 
 
