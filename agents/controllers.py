@@ -176,7 +176,8 @@ class ForecastYield(Controller):
     """Verified: ``none`` (contact-free) or ``pfl`` (a forecast contact under the body region's
     ISO/TS 15066 energy limit does not force a stop; ``ShieldConfig.contact``)."""
     pfl_fraction: float = 1.0
-    """Verified, ``contact=pfl``: share of the permissible energy (``ShieldConfig.pfl_fraction``)."""
+    """Verified, ``contact=pfl``: share of the permissible energy
+    (``ShieldConfig.pfl_fraction``)."""
     name: ClassVar[str] = "forecast_yield"
     SWEEP: ClassVar = tuple({"alpha": a} for a in (0.5, 0.3, 0.1)) + (
         {"alpha": 0.3, "settle_s": 0.0},) + tuple(
