@@ -24,6 +24,15 @@ the nearest back-off clear in both ("retreat"); else braking if it is clear whil
 (nothing clear) the candidate of largest clearance among braking and backing off. The shield
 resumes as soon as a check passes,
 and it can only slow or back the robot off relative to the request, never speed it up.
+
+With ``ShieldConfig(contact="pfl")`` the clearance judgement follows ISO/TS 15066's power and
+force limiting instead of forbidding every contact: a frame whose inflated limbs touch the
+candidate's robot still counts as clear when every touching pair would transfer at most
+``pfl_fraction`` of its body region's permissible energy (:func:`pfl_contact_clear`). This
+applies to every frame (moving, settling and parked: a resting robot brings no energy of its
+own, so there only the forecast limb's speed can exceed a limit). Only that judgement changes:
+the margins, the candidates and the choice among them are those of the contact-free shield, so
+PFL can only let more candidates pass.
 """
 
 from __future__ import annotations
@@ -32,10 +41,25 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hrc_env.geometry import capsule_axes, closest_capsule_pairs
+from hrc_env.contact import (
+    REGION_MASS,
+    REGION_QUASI_STATIC,
+    REGION_TRANSIENT,
+    ContactConfig,
+    bench_box,
+    limb_region,
+    transferred_energy,
+)
+from hrc_env.geometry import (
+    capsule_axes,
+    capsule_distances,
+    closest_capsule_pairs,
+    segment_closest_points,
+)
 from hrc_env.safety.shield import SafetyCommand
-from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, limb_axes
+from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, limb_axes, limb_segments
 from hrc_env.task import PathMemory
+from hrc_env.workcell import DEFAULT_WORKCELL, Workcell
 
 #: A plan moving less than this between forecast frames (rad, largest joint) is at rest.
 _REST = 1e-6
@@ -56,6 +80,89 @@ class Verdict:
     """``(N,)`` m: ``parked`` over the first ``ShieldConfig.settle_s`` of rest only."""
     limb: tuple[str, ...]
     link: tuple[str, ...]
+    pfl_frames: np.ndarray | None = None
+    """``(N,)`` frames whose forecast contact passed as under the PFL limits
+    (``contact="pfl"`` only; None otherwise)."""
+
+
+def pfl_contact_clear(limbs: np.ndarray, limb_velocities: np.ndarray, limb_radii: np.ndarray,
+                      links: np.ndarray, link_velocities: np.ndarray, link_radii: np.ndarray,
+                      fraction: float = 1.0, contact: ContactConfig = ContactConfig(),
+                      workcell: Workcell = DEFAULT_WORKCELL) -> np.ndarray:
+    """Whether each of ``M`` forecast frames' contacts all stay under the PFL limits.
+
+    Args:
+        limbs: ``(M, L, 2, 3)`` limb capsule axes, m; ``limb_velocities`` the same shape, m/s.
+        limb_radii: ``(M, L)`` limb radii, m, inflated by the shield's margins and clearance:
+            every pair closer than these touches.
+        links: ``(M, K, 2, 3)`` robot capsule axes, m; ``link_velocities`` the same shape,
+            m/s (velocities of the end points; a point between them is interpolated, exact for
+            a rigid link's axis); ``link_radii`` ``(K,)``.
+        fraction: share of the region's permissible energy a contact may transfer.
+
+    Every touching pair (inflated distance <= 0) is judged as a contact of its body region
+    (:func:`hrc_env.contact.limb_region`) along the normal between the closest axis points
+    (robot -> limb; where they cross, the relative velocity's direction). The closing speed is
+    ``max(n.(v_robot - v_limb), n.v_robot)``: the forecast limb's motion may add to the robot's
+    but is never trusted to take speed off it. The energy is ``1/2 m_H v^2``, i.e. the robot's
+    effective mass taken as infinite (the reduced mass at most the region's own mass, the most
+    conservative value; exact masses would need a MuJoCo solve per pair). The quasi-static
+    limit applies where the limb could be clamped: its inflated capsule's bounding box within
+    ``contact.clamp_distance`` of the bench slab (with ``contact.require_opposed``, a limb
+    wholly above the top only when the robot pushes down) or its inflated capsule within that
+    distance of a second robot capsule (any side). Both tests err towards clamped. One
+    distance call for all frames and pairs; no loop.
+    """
+    limbs = np.asarray(limbs, dtype=np.float64)
+    links = np.asarray(links, dtype=np.float64)
+    m, nl = limbs.shape[:2]
+    radii = np.asarray(limb_radii, dtype=np.float64)
+    dist = capsule_distances(limbs, np.zeros(nl), links, link_radii) - radii[:, :, None]
+    fi, li, ki = np.nonzero(dist <= 0.0)                                   # touching pairs
+    if fi.size == 0:
+        return np.ones(m, dtype=bool)
+    a, b = limbs[fi, li], links[fi, ki]                                    # (P, 2, 3)
+    s, t = segment_closest_points(a[:, 0], a[:, 1], b[:, 0], b[:, 1])
+    lerp = lambda x, u: x[:, 0] + u[:, None] * (x[:, 1] - x[:, 0])  # noqa: E731
+    v_robot = lerp(np.asarray(link_velocities, dtype=np.float64)[fi, ki], t)
+    v_limb = lerp(np.asarray(limb_velocities, dtype=np.float64)[fi, li], s)
+    gap = lerp(a, s) - lerp(b, t)
+    norm = np.linalg.norm(gap, axis=1)
+    rel = v_robot - v_limb
+    fallback = rel / np.maximum(np.linalg.norm(rel, axis=1), 1e-12)[:, None]
+    normal = np.where((norm > 1e-9)[:, None], gap / np.maximum(norm, 1e-9)[:, None], fallback)
+    robot_speed = np.einsum("pi,pi->p", normal, v_robot)
+    closing = np.maximum(np.einsum("pi,pi->p", normal, rel), robot_speed)
+    region = limb_region(li, s)
+    energy = transferred_energy(REGION_MASS[region], closing)
+    over_pair = energy > fraction * REGION_TRANSIENT[region]
+    # Only pairs between the quasi-static and the transient limit depend on clamping.
+    between = np.flatnonzero(~over_pair & (energy > fraction * REGION_QUASI_STATIC[region]))
+    if between.size:  # clamped by the bench, or by a second robot capsule near the same limb
+        p, r = a[between], radii[fi[between], li[between]]
+        clamped = _near_bench(p, r, contact.clamp_distance, workcell)
+        if contact.require_opposed:  # a limb lying on the top is pinned only by a downward push
+            on_top = p[:, :, 2].min(axis=1) - r >= workcell.table_height - 1e-9
+            clamped &= ~on_top | (normal[between, 2] < 0.0)
+        near = dist[fi[between], li[between]] <= contact.clamp_distance    # (B, K)
+        clamped |= near.sum(axis=1) > 1  # the touched capsule itself is always near
+        over_pair[between] = clamped
+    over = np.zeros(m, dtype=bool)
+    np.logical_or.at(over, fi, over_pair)
+    return ~over
+
+
+def _near_bench(segments: np.ndarray, radii: np.ndarray, distance: float,
+                workcell: Workcell) -> np.ndarray:
+    """``(P,)`` whether capsules ``(P, 2, 3)`` of ``radii`` come within ``distance`` of the
+    bench slab, by their bounding boxes: never misses a capsule that is that close (it may
+    call one close that is not, near the slab's corners: conservative), and costs a few array
+    operations instead of :func:`hrc_env.contact.bench_contact`'s sampling."""
+    centre, half = bench_box(workcell)
+    pad = (np.asarray(radii, dtype=np.float64) + distance)[:, None]
+    low = segments.min(axis=1) - pad
+    high = segments.max(axis=1) + pad
+    return np.all((low <= centre + half) & (high >= centre - half), axis=1)
 
 
 class FailsafeShield:
@@ -70,14 +177,18 @@ class FailsafeShield:
             margins, used on every step that :meth:`decide` is not given per-step margins.
         parked_margins: the same at ``config.parked_alpha``, for the frames after a candidate
             plan has come to rest (default: ``margins``).
+        workcell: the bench (for the clamping test of ``config.contact == "pfl"``).
 
     Per-step margins (locally weighted calibration: small while the operator is still, large
     while they move) reach the check through ``decide(..., margins=(moving, parked))``.
     """
 
     def __init__(self, config, robot, times: np.ndarray, margins: np.ndarray,
-                 parked_margins: np.ndarray | None = None) -> None:
+                 parked_margins: np.ndarray | None = None,
+                 workcell: Workcell = DEFAULT_WORKCELL) -> None:
         self.config = config
+        self.workcell = workcell
+        self.pfl = getattr(config, "contact", "none") == "pfl"
         self.robot = robot
         self.times = np.asarray(times, dtype=float)
         self.dt = float(self.times[0])
@@ -118,17 +229,49 @@ class FailsafeShield:
 
     def reset(self, q0) -> None:
         self.interventions = 0
+        self.pfl_passes = 0
+        """Decisions whose chosen plan passed only under the PFL limits (a forecast contact)."""
         self._mode = "nominal"
         self._retreat_index: int | None = None
 
     # ------------------------------------------------------------------ geometry
     def check(self, forecast: np.ndarray, plans: np.ndarray,
-              limb_radii: np.ndarray | None = None) -> Verdict:
+              limb_radii: np.ndarray | None = None, q0: np.ndarray | None = None,
+              operator_now: np.ndarray | None = None) -> Verdict:
         """Clearance of each candidate plan ``(N, H, 7)`` against ``forecast`` ``(H, 15, 3)``:
         one batched forward-kinematics call and one distance call for all N x H frames.
         ``limb_radii``: ``(2, H, 17)`` inflated limb radii of this step (:meth:`step_radii`);
-        None: the fixed margins'."""
-        return check_batch([(self, forecast, plans, limb_radii)])[0]
+        None: the fixed margins'. With ``contact="pfl"``, ``q0`` ``(7,)`` (the joints the plans
+        start from) and ``operator_now`` ``(15, 3)`` (the frame before the forecast) give the
+        first frame's robot and limb velocities (without them: the second frame's backward
+        difference); a frame in contact counts as clear when :func:`pfl_contact_clear` says
+        so."""
+        return check_batch([(self, forecast, plans, limb_radii, q0, operator_now)])[0]
+
+    def _pfl_clear(self, forecast, plans, caps, radii, touched, q0, operator_now) -> np.ndarray:
+        """:func:`pfl_contact_clear` of the flat frames ``touched`` (indices into N x H) of
+        the candidate ``plans`` (their capsules ``caps`` ``(N*H, K, 2, 3)``, inflated limb
+        radii ``radii`` ``(N*H, L)``)."""
+        n, h = plans.shape[:2]
+        cand, frame = np.divmod(touched, h)
+        segs = limb_segments(np.asarray(forecast, dtype=np.float64))          # (H, L, 2, 3)
+        before = limb_segments(np.asarray(operator_now, dtype=np.float64))[None] \
+            if operator_now is not None else 2.0 * segs[:1] - segs[1:2]
+        limb_v = np.diff(np.concatenate([before, segs]), axis=0) / self.dt
+        # The robot a frame earlier: the previous planned frame, or q0 before the first.
+        prev_q = plans[cand, np.maximum(frame - 1, 0)]
+        first = frame == 0
+        if first.any():
+            prev_q = prev_q.copy()
+            if q0 is not None:
+                prev_q[first] = np.asarray(q0, dtype=np.float64)
+            else:  # mirror the second frame: the same speed as from frame 0 to frame 1
+                prev_q[first] = 2.0 * plans[cand[first], 0] - plans[cand[first], 1]
+        prev = self.robot.link_capsules(prev_q)[:, self._links]
+        link_v = (caps[touched] - prev) / self.dt
+        return pfl_contact_clear(segs[frame], limb_v[frame], radii[touched], caps[touched],
+                                 link_v, self.link_radii, self.config.pfl_fraction,
+                                 workcell=self.workcell)
 
     # ------------------------------------------------------------------ candidates
     def _go_then_brake(self, program, speed: float) -> np.ndarray:
@@ -146,33 +289,39 @@ class FailsafeShield:
 
     # ------------------------------------------------------------------ decision
     def decide(self, forecast: np.ndarray, requested: float, program,
-               margins=None) -> SafetyCommand:
+               margins=None, operator_now: np.ndarray | None = None) -> SafetyCommand:
         """The command for this step, given the forecast ``(H, 15, 3)`` of the operator (world
         frame), the agent's requested speed command (negative: back off along the path), the
         robot program (read through its branch API and path memory only) and ``margins``:
         this step's limb margins ``(moving, parked)``, each ``(H, 17)`` m (None: the fixed
-        margins given at construction)."""
-        return run_checks(self.decide_steps(forecast, requested, program, margins))
+        margins given at construction); ``operator_now`` ``(15, 3)``, the frame before the
+        forecast, gives the PFL test (``contact="pfl"``) its first limb velocities."""
+        return run_checks(self.decide_steps(forecast, requested, program, margins, operator_now))
 
-    def decide_steps(self, forecast: np.ndarray, requested: float, program, margins=None):
+    def decide_steps(self, forecast: np.ndarray, requested: float, program, margins=None,
+                     operator_now: np.ndarray | None = None):
         """:meth:`decide` as a generator: it yields each geometry check it needs as
-        ``(shield, forecast, plans, limb_radii)`` and is sent back its :class:`Verdict`; it
+        ``(shield, forecast, plans, limb_radii, q0, operator_now)`` (a :func:`check_batch`
+        request) and is sent back its :class:`Verdict`; it
         returns the command. :func:`run_checks` runs one; a vector env runs many with one
         :func:`check_batch` per round, so the same decision code serves both."""
         cfg = self.config
         radii, margin = self._radii_and_margin(margins)
+        q0 = program.q if self.pfl else None
         if requested < 0.0:  # the agent backs off along the path: verified like a request
             target = program.reverse_target()
             if target is not None:
                 plan = program.branch().retreat(target, -requested).sample(self.times)
-                back = yield self, forecast, plan[None], radii
+                back = yield self, forecast, plan[None], radii, q0, operator_now
                 if back.clearance[0] > 0.0 and back.settle[0] > 0.0:
                     return self._command("nominal", -requested, float(back.clearance[0]), margin)
             requested = 0.0  # not clear (or nothing to retrace): decide as for a stop request
         if requested > 0.0:
-            first = yield self, forecast, self._go_then_brake(program, requested)[None], radii
+            first = yield (self, forecast, self._go_then_brake(program, requested)[None], radii, q0,
+                           operator_now)
             if first.clearance[0] > 0.0 and first.settle[0] > 0.0:
-                return self._command("nominal", requested, float(first.clearance[0]), margin)
+                return self._command("nominal", requested, float(first.clearance[0]), margin,
+                                     pfl=first.pfl_frames is not None and first.pfl_frames[0] > 0)
         speeds = [requested * f for f in cfg.speed_fractions
                   if requested * f >= program.planner.config.min_speed_scale]
         targets, index = program.path.targets(cfg.retreat_distances)
@@ -182,7 +331,7 @@ class FailsafeShield:
         plans = [self._go_then_brake(program, s) for s in speeds]
         plans.append(self._go_then_brake(program, 0.0))
         plans += [self._retreat(program, q) for q in targets]
-        verdict = yield self, forecast, np.asarray(plans), radii
+        verdict = yield self, forecast, np.asarray(plans), radii, q0, operator_now
         clear = verdict.clearance > 0.0
         ns = len(speeds)
         for i in range(ns):  # fastest slowed request first
@@ -221,15 +370,20 @@ class FailsafeShield:
 
     def _command(self, mode: str, speed: float, clearance: float, margin: float,
                  verdict: Verdict | None = None, i: int = 0,
-                 retreat_q: np.ndarray | None = None) -> SafetyCommand:
+                 retreat_q: np.ndarray | None = None, pfl: bool = False) -> SafetyCommand:
         if mode != "nominal" and self._mode == "nominal":
             self.interventions += 1
         self._mode = mode
         reason = ""
         if verdict is not None:
+            pfl = pfl or bool(verdict.pfl_frames is not None and verdict.pfl_frames[i] > 0)
             state = "clear" if clearance > 0 else "not clear"
             reason = (f"{mode}: {verdict.limb[i]} vs {verdict.link[i]}, {state} by "
                       f"{clearance:.3f} m with margins")
+        if pfl:
+            self.pfl_passes += 1
+            reason = (reason + "; " if reason else "") + \
+                "a forecast contact passed under the PFL limits"
         return SafetyCommand(speed_cap=float(speed), mode=mode, reason=reason,
                              retreat_q=retreat_q, clearance=clearance, margin=margin)
 
@@ -245,8 +399,10 @@ def check_batch(requests) -> list[Verdict]:
     The shields must share one robot geometry and configuration (as the envs of one vector env
     do); each frame's distance is computed as in a check of its own. A request may carry a
     fourth item, its own ``(2, H, 17)`` inflated limb radii (moving, parked), in place of the
-    shield's fixed ones (None: the fixed ones)."""
-    requests = [tuple(r) + (None,) * (4 - len(r)) for r in requests]
+    shield's fixed ones (None: the fixed ones), and for ``contact="pfl"`` a fifth and sixth,
+    the joints the plans start from and the operator's frame before the forecast (see
+    :meth:`FailsafeShield.check`)."""
+    requests = [tuple(r) + (None,) * (6 - len(r)) for r in requests]
     shield = requests[0][0]
     counts = [len(r[2]) for r in requests]
     plans = np.concatenate([r[2] for r in requests]) if len(requests) > 1 else requests[0][2]
@@ -268,6 +424,8 @@ def check_batch(requests) -> list[Verdict]:
     dist, pair = closest_capsule_pairs(limbs, radii.reshape(n * h, -1), capsule_axes(caps),
                                        shield.link_radii)
     dist = dist.reshape(n, h)
+    pfl_frames = _pass_pfl_contacts(requests, counts, plans, caps, radii, dist) \
+        if shield.pfl else None
     hard = np.where(moving, dist, np.inf)
     worst = hard.argmin(axis=1)
     tight = pair.reshape(n, h)[np.arange(n), worst]
@@ -282,9 +440,30 @@ def check_batch(requests) -> list[Verdict]:
         part = slice(start, start + count)
         out.append(Verdict(clearance[part], parked[part], settled[part],
                            tuple(LIMB_NAMES[i // nk] for i in tight[part]),
-                           tuple(shield.link_names[i % nk] for i in tight[part])))
+                           tuple(shield.link_names[i % nk] for i in tight[part]),
+                           None if pfl_frames is None else pfl_frames[part]))
         start += count
     return out
+
+
+def _pass_pfl_contacts(requests, counts, plans, caps, radii, dist) -> np.ndarray:
+    """``contact="pfl"``: mark the touching frames (``dist`` <= 0) whose contacts all stay
+    under the PFL limits as clear (``dist`` set to inf, in place), one request (one env) at a
+    time; the ``(N,)`` count of such frames per candidate."""
+    n, h = dist.shape
+    pfl_frames = np.zeros(n, dtype=np.intp)
+    flat_radii = radii.reshape(n * h, -1)
+    start = 0
+    for (shield, forecast, _, _, q0, operator_now), count in zip(requests, counts):
+        rows = slice(start * h, (start + count) * h)
+        touched = np.flatnonzero(dist[start:start + count] <= 0.0)
+        if touched.size:
+            ok = shield._pfl_clear(forecast, plans[start:start + count], caps[rows],
+                                   flat_radii[rows], touched, q0, operator_now)
+            dist[start:start + count].flat[touched[ok]] = np.inf
+            pfl_frames[start:start + count] = np.bincount(touched[ok] // h, minlength=count)
+        start += count
+    return pfl_frames
 
 
 def run_checks(steps):
@@ -298,4 +477,5 @@ def run_checks(steps):
         return done.value
 
 
-__all__ = ["FailsafeShield", "PathMemory", "Verdict", "check_batch", "run_checks"]
+__all__ = ["FailsafeShield", "PathMemory", "Verdict", "check_batch", "pfl_contact_clear",
+           "run_checks"]

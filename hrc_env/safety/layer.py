@@ -285,7 +285,7 @@ class ForecastSafety(NoSafety):
             margins = None if self.margin_model is None else \
                 self.margin_model(inp.operator_past, checked.forecast)
             self._command = yield from self.failsafe.decide_steps(
-                checked.forecast, inp.requested, self.program, margins)
+                checked.forecast, inp.requested, self.program, margins, inp.operator_now)
             return self._command
         # Threshold shield: the plan checked is the one the agent asks for (not the shield's
         # current slowdown or stop), so a stopped robot resumes exactly when its requested
@@ -298,8 +298,11 @@ class ForecastSafety(NoSafety):
     def info(self) -> dict[str, Any]:
         det = self.pipeline.last_detection
         cmd = self._command
+        extra = {}
         if self.failsafe is not None:
             mode, interventions = self.failsafe.mode, self.failsafe.interventions
+            if self.failsafe.pfl:
+                extra["safety_pfl_passes"] = self.failsafe.pfl_passes
         else:
             mode = self.pipeline.shield.mode
             interventions = self.pipeline.shield.stats.interventions
@@ -312,6 +315,7 @@ class ForecastSafety(NoSafety):
             "forecast_alarm": bool(det is not None and det.alarm),
             "time_to_collision_s": float(det.time_to_collision) if det is not None else math.inf,
             "forecast_min_separation_m": float(det.min_separation) if det is not None else math.inf,
+            **extra,
         }
 
 
@@ -458,7 +462,8 @@ def make_safety_layer(cfg, robot, program, dynamics=None):
         from hrc_env.safety.failsafe import FailsafeShield
 
         margins, parked = shield_margins(shield_cfg, cfg.forecaster, cfg.horizon, cfg.frame_dt)
-        failsafe = FailsafeShield(shield_cfg, robot, det_cfg.times, margins, parked)
+        failsafe = FailsafeShield(shield_cfg, robot, det_cfg.times, margins, parked,
+                                  workcell=cfg.workcell)
         model = shield_margin_model(shield_cfg, cfg.forecaster, cfg.horizon, cfg.frame_dt)
         return ForecastSafety(forecaster, detector, shield, program, failsafe, model)
     return ForecastSafety(forecaster, detector, shield, program, failsafe)
