@@ -64,6 +64,13 @@ def _train_ppo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_plot(args: argparse.Namespace) -> int:
+    from agents.training_curves import plot_training
+
+    print(json.dumps({"plot": str(plot_training(args.runs, args.out))}))
+    return 0
+
+
 def _train_seeds(cfg, args: argparse.Namespace) -> int:
     """``train ppo --seeds``: one run per seed (locally or on Ray), one JSON line per run."""
     from tqdm import tqdm
@@ -228,6 +235,14 @@ def register(groups) -> None:
     p.add_argument("--verbose", type=int, default=0,
                    help="SB3 verbosity: 0 quiet, 1 training logs, 2 debug (default 0)")
     p.set_defaults(func=_train_ppo)
+
+    p = groups["train"].add_parser(
+        "plot", help="training curves of PPO runs (return, cost, cycles/min, moving collisions)",
+        description="Draw return, episode cost, cycles/min and moving collisions/h against env "
+                    "steps from each run's logs/progress.csv, one line per run, into a PNG.")
+    p.add_argument("runs", nargs="+", metavar="RUN", help="`train ppo` run folders")
+    p.add_argument("--out", required=True, help="PNG file to write")
+    p.set_defaults(func=_train_plot)
 
     p = groups["eval"].add_parser(
         "curves", help="safety-vs-throughput curves of the controllers",

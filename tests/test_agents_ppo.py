@@ -445,3 +445,16 @@ def test_initial_action_starts_the_policy_at_the_requested_speed(trained, tmp_pa
     assert float(started.act(obs, info)[0]) == pytest.approx(0.8, abs=0.15)
     with pytest.raises(ConfigError, match="initial_action"):
         _cfg(tmp_path / "bad", tiny_yaml, initial_action=1.5)
+
+
+def test_train_plot_draws_the_logged_curves_and_refuses_other_folders(trained, tmp_path):
+    from agents.training_curves import plot_training, read_progress
+
+    series = read_progress(trained.out)
+    assert series["rollout/ep_rew_mean"], "no return logged"
+    steps = [s for s, _ in series["rollout/ep_rew_mean"]]
+    assert steps == sorted(steps) and steps[-1] <= 256
+    out = plot_training([trained.out, trained.out], tmp_path / "curves.png")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ConfigError, match="progress.csv"):
+        plot_training([tmp_path], tmp_path / "x.png")
