@@ -59,6 +59,7 @@ def plot_training(runs: list[str | Path], out: str | Path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import EngFormatter
 
     if not runs:
         raise ConfigError("plot_training needs at least one run folder")
@@ -71,6 +72,7 @@ def plot_training(runs: list[str | Path], out: str | Path) -> Path:
                 ax.plot([p[0] for p in points], [p[1] for p in points], label=Path(label).name)
         ax.set_title(title)
         ax.set_xlabel("env steps")
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize="small")
     fig.tight_layout()
