@@ -349,6 +349,9 @@ class _BatchShy:
     {"safety": "forecast", "shield": {"kind": "threshold"}},  # no verified-shield checks
     {"safety": "forecast", "forecaster": _BatchShy()},  # a batch fails: per-env fallback
     {"safety": "ssm"},
+    # PFL contacts judged per env inside the batched check; this operator makes them pass
+    {"safety": "forecast", "shield": {"contact": "pfl"},
+     "motion": ["procedural:span_light:1", "procedural:place-lp:101"]},
 ])
 def test_same_episodes_for_other_layers(kw):
     venv = gym.make_vec(hrc_env.ENV_ID, num_envs=2, vectorization_mode="vector_entry_point",
@@ -366,6 +369,9 @@ def test_same_episodes_for_other_layers(kw):
             o, r, _, _, inf = env.step(actions[i])
             assert np.array_equal(o, obs[i]) and r == rewards[i]
             assert all(_same(v, infos[k][i]) for k, v in inf.items())
+    if kw.get("shield", {}).get("contact") == "pfl":  # two operators, both with PFL passes:
+        assert len(set(infos["motion"])) == 2  # each env's contacts were judged on its own
+        assert infos["safety_pfl_passes"].min() > 0  # forecast in the batched check
 
 
 def test_merge_infos_with_differing_keys_equals_gymnasium():
