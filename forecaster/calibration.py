@@ -365,28 +365,24 @@ def _check(cal: Calibration, where: str) -> None:
     _check_scalars(cal, bad)
     _check_groups(cal.groups, bad)
     shape = (len(cal.alphas), len(cal.groups), cal.horizon)
-    radii = cal.radii_m
-    if radii.shape != shape:
-        raise bad("radii_m", f"has shape {radii.shape}, expected (alphas, groups, horizon) = "
-                             f"{shape}")
-    if not np.isfinite(radii).all():
-        raise bad("radii_m", "has NaN or infinite radii")
-    if (radii < 0).any():
-        raise bad("radii_m", f"has negative radii (min {radii.min():.4g} m)")
+
+    def check_table(fieldname: str, table: np.ndarray, what: str, unit: str) -> None:
+        if table.shape != shape:
+            raise bad(fieldname, f"has shape {table.shape}, expected (alphas, groups, horizon) "
+                                 f"= {shape}")
+        if not np.isfinite(table).all():
+            raise bad(fieldname, f"has NaN or infinite {what}")
+        if (table < 0).any():
+            raise bad(fieldname, f"has negative {what} (min {table.min():.4g}{unit})")
+
+    check_table("radii_m", cal.radii_m, "radii", " m")
     if (cal.scale is None) != (cal.scale_quantiles is None):
         raise bad("scale_quantiles" if cal.scale is not None else "scale",
                   "is missing ('scale' and 'scale_quantiles' come together)")
     if cal.scale is not None:
         if not isinstance(cal.scale, Scale):
             raise bad("scale", f"must be a Scale, got {type(cal.scale).__name__}")
-        q = cal.scale_quantiles
-        if q.shape != shape:
-            raise bad("scale_quantiles", f"has shape {q.shape}, expected (alphas, groups, "
-                                         f"horizon) = {shape}")
-        if not np.isfinite(q).all():
-            raise bad("scale_quantiles", "has NaN or infinite values")
-        if (q < 0).any():
-            raise bad("scale_quantiles", f"has negative values (min {q.min():.4g})")
+        check_table("scale_quantiles", cal.scale_quantiles, "values", "")
 
 
 def _is_int(value, low: int) -> bool:

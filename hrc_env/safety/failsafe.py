@@ -206,7 +206,7 @@ class FailsafeShield:
         self._base_radii = base
         self._limb_radii = np.stack([base + self.margins, base + parked])
         self._settle_frames = int(round(config.settle_s / self.dt))
-        self.reset(None)
+        self.reset()
 
     def _checked(self, margins) -> np.ndarray:
         margins = np.asarray(margins, dtype=np.float64)
@@ -227,12 +227,13 @@ class FailsafeShield:
                              f"{m.shape}")
         return self._base_radii[None] + m
 
-    def reset(self, q0) -> None:
+    def reset(self) -> None:
+        """A new episode: counters and mode cleared (the path it backs off along is the
+        program's, reset with it)."""
         self.interventions = 0
         self.pfl_passes = 0
         """Decisions whose chosen plan passed only under the PFL limits (a forecast contact)."""
         self._mode = "nominal"
-        self._retreat_index: int | None = None
 
     # ------------------------------------------------------------------ geometry
     def check(self, forecast: np.ndarray, plans: np.ndarray,

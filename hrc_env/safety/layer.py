@@ -243,7 +243,7 @@ class ForecastSafety(NoSafety):
         self.pipeline.reset()
         self._command = NOMINAL
         if self.failsafe is not None:
-            self.failsafe.reset(self.program.q)
+            self.failsafe.reset()
 
     @property
     def last_forecast(self):
