@@ -29,11 +29,17 @@ NAMES = MAKEABLE
 
 def make(name: str, layout: PoseLayout = CHICO_LAYOUT, **config):
     """A fresh (untrained, for learnt models) forecaster by name; ``config`` overrides
-    :class:`forecaster.models.GCNConfig` fields for ``"sesgcn"`` and ``"sts"``."""
+    :class:`forecaster.models.GCNConfig` fields for ``"sesgcn"`` and ``"sts"``, and
+    :class:`forecaster.mlp.MLPConfig` fields for ``"dctmlp"``."""
     if name == "zero_velocity":
         return ZeroVelocity(layout)
     if name == "const_velocity":
         return ConstantVelocity(layout)
+    if name == "dctmlp":
+        from forecaster.mlp import DCTMLPNet, MLPConfig
+        from forecaster.models import GraphForecaster
+
+        return GraphForecaster(DCTMLPNet(MLPConfig(layout=layout, **config)))
     if name in NAMES:  # the learnt ones
         from forecaster.models import GCNConfig, GCNForecasterNet, GraphForecaster
 

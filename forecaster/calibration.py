@@ -76,6 +76,7 @@ DEFAULT_MARGIN_OFFSET_M = 0.15
 SHIPPED_FILES: dict[str, str] = {
     "sesgcn": "sesgcn_student.calibration.json",
     "sts": "sts_gcn.calibration.json",
+    "dctmlp": "dctmlp.calibration.json",
     "zero_velocity": "zero_velocity.calibration.json",
     "const_velocity": "const_velocity.calibration.json",
 }

@@ -19,7 +19,7 @@ VERSION = 1
 NORMALISATION = "body frame: last observed pelvis origin, heading about z"
 
 
-def checkpoint_dict(net: GCNForecasterNet, extra: dict | None = None) -> dict:
+def checkpoint_dict(net, extra: dict | None = None) -> dict:
     """The dict saved to disk for ``net`` (``extra``: training state, metrics, provenance)."""
     return {
         "format": FORMAT,
@@ -31,7 +31,7 @@ def checkpoint_dict(net: GCNForecasterNet, extra: dict | None = None) -> dict:
     }
 
 
-def save(path: str | Path, net: GCNForecasterNet, extra: dict | None = None) -> Path:
+def save(path: str | Path, net, extra: dict | None = None) -> Path:
     """Write ``net`` (weights, masks, config) and ``extra`` to ``path`` atomically."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -93,19 +93,36 @@ def load_failure(exc: BaseException) -> str:
     return f"{kind}: {text}" if text else kind
 
 
+def config_from_dict(d) -> "GCNConfig | MLPConfig":
+    """The model configuration of a checkpoint: a DCT-MLP's for ``arch == "dctmlp"``, else a
+    graph network's."""
+    from forecaster.mlp import ARCH, MLPConfig
+
+    if not isinstance(d, dict):
+        raise TypeError(f"config is a {type(d).__name__}, not a dict")
+    return MLPConfig.from_dict(d) if d.get("arch") == ARCH else GCNConfig.from_dict(d)
+
+
+def build_net(config):
+    """A fresh network for a model configuration (graph network or DCT-MLP)."""
+    from forecaster.mlp import DCTMLPNet, MLPConfig
+
+    return DCTMLPNet(config) if isinstance(config, MLPConfig) else GCNForecasterNet(config)
+
+
 def net_from_dict(ckpt: dict, expect_layout: PoseLayout | None = CHICO_LAYOUT,
-                  source: str = "checkpoint") -> GCNForecasterNet:
+                  source: str = "checkpoint"):
     """Rebuild the network of a checkpoint dict; ``expect_layout`` rejects other configurations."""
     try:
-        config = GCNConfig.from_dict(ckpt["config"])
-    except (KeyError, TypeError, ValueError) as exc:
+        config = config_from_dict(ckpt["config"])
+    except (KeyError, TypeError, ValueError, ForecasterError) as exc:
         raise ForecasterError(f"{source} has a malformed config: {exc}") from exc
     if expect_layout is not None and config.layout != expect_layout:
         raise ForecasterError(
             f"{source} was trained for {config.layout.input_frames} -> "
             f"{config.layout.output_frames} frames, {config.layout.num_joints} joints at "
             f"{config.layout.fps} fps ({config.layout}); expected {expect_layout}")
-    net = GCNForecasterNet(config)
+    net = build_net(config)
     try:
         net.load_state_dict(ckpt["state_dict"])
     except (KeyError, RuntimeError) as exc:
@@ -113,7 +130,6 @@ def net_from_dict(ckpt: dict, expect_layout: PoseLayout | None = CHICO_LAYOUT,
     return net.eval()
 
 
-def load_net(path: str | Path, expect_layout: PoseLayout | None = CHICO_LAYOUT
-             ) -> GCNForecasterNet:
+def load_net(path: str | Path, expect_layout: PoseLayout | None = CHICO_LAYOUT):
     """Read a checkpoint file and rebuild its network (eval mode)."""
     return net_from_dict(read(path), expect_layout, source=repr(str(path)))

@@ -50,10 +50,15 @@ def _train(args) -> int:
     from hrc_env.cli import output_dir
 
     output_dir(args.out)  # before minutes of clip loading and training
-    base = TrainConfig()
+    base = TrainConfig.for_arch(args.arch)
     milestones = None if args.milestones is None else tuple(sorted(args.milestones))
+    mlp = {k: v for k, v in (("mlp_hidden", args.hidden), ("mlp_blocks", args.blocks),
+                             ("dct_coefficients", args.dct_coefficients)) if v is not None}
+    if mlp and not base.is_mlp:
+        raise ForecasterError(f"--hidden, --blocks and --dct-coefficients are options of "
+                              f"--arch dctmlp, not {args.arch}")
     config = TrainConfig(
-        arch=args.arch, predict_offsets=not args.absolute,
+        **mlp, arch=args.arch, predict_offsets=not args.absolute,
         displacement_input=not args.pose_input, mirror=not args.no_mirror,
         teacher=phase_config(base.teacher, epochs=args.teacher_epochs, batch_size=args.batch,
                              lr=args.teacher_lr if args.teacher_lr is not None else args.lr,
@@ -69,6 +74,7 @@ def _train(args) -> int:
         time_scale=tuple(sorted(args.time_scale)), bone_scale=args.bone_scale,
         init_student=args.init_student,
     )
+    config.model_config()  # a bad --hidden / --dct-coefficients fails before the clips load
     stride = {"default": args.stride}
     for item in args.source_stride or []:
         source, sep, value = item.partition("=")
@@ -109,12 +115,9 @@ def _eval(args) -> int:
                                   f"{args.fit_linear or args.data}")
         linear = LinearRegression(ridge=args.ridge).fit(
             make_windows(load_motions(fit_specs), stride=2))
+    learnt = _learnt_models(args.checkpoint, fast=not args.eager)  # bad files fail before loading
     windows = make_windows(load_motions(specs), stride=args.stride)
-    if args.checkpoint:
-        model = forecaster.load(args.checkpoint, fast=not args.eager)
-    else:
-        model = forecaster.load_pretrained(fast=not args.eager)
-    models = {"sesgcn": model, **{name: forecaster.make(name) for name in registry.BASELINES}}
+    models = {**learnt, **{name: forecaster.make(name) for name in registry.BASELINES}}
     if linear is not None:
         models["linear"] = linear
     report = evaluate(models, windows, group=args.group)
@@ -131,6 +134,26 @@ def _eval(args) -> int:
     return 0
 
 
+def _learnt_models(checkpoints: list[str] | None, fast: bool) -> dict:
+    """Model label -> forecaster for ``forecaster eval``: the shipped student without
+    checkpoints, else each checkpoint labelled by its architecture (``sesgcn``, ``dctmlp``),
+    with its folder name added where two share one."""
+    import forecaster
+    from pathlib import Path
+
+    if not checkpoints:
+        return {"sesgcn": forecaster.load_pretrained(fast=fast)}
+    loaded = [(c, forecaster.load(c, fast=fast)) for c in checkpoints]
+    archs = [m.name.rsplit("_", 1)[0] for _, m in loaded]
+    out = {}
+    for (path, model), arch in zip(loaded, archs):
+        label = arch if archs.count(arch) == 1 else f"{arch}:{Path(path).parent.name}"
+        if label in out:
+            label = f"{arch}:{path}"
+        out[label] = model
+    return out
+
+
 def _bench(args) -> int:
     from forecaster.bench import benchmark
 
@@ -144,9 +167,10 @@ def register(groups) -> None:
 
     p = groups["forecaster"].add_parser(
         "train",
-        help="teacher-student training of SeS-GCN on motion specs",
+        help="teacher-student training of SeS-GCN (or training of the DCT-MLP) on motion specs",
         description="Train the dense teacher, derive masks |tanh(W)| > 0.03, train the sparse "
-                    "student; writes teacher.pt, student.pt, log.csv, last.pt (resume) to --out.")
+                    "student; writes teacher.pt, student.pt, log.csv, last.pt (resume) to --out. "
+                    "--arch dctmlp trains the DCT-MLP in one phase (student.pt, no teacher).")
     p.add_argument("--data", nargs="+", required=True, metavar="SPEC",
                    help="motion specs, files or folders (hrc_env.motion), e.g. "
                         "procedural:hammer:0 DATA/motion")
@@ -155,14 +179,22 @@ def register(groups) -> None:
                         "validation clips of forecaster.data's split among --data)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--arch", default="sesgcn", choices=registry.LEARNT,
-                   help="network: sesgcn (SeS-GCN) or sts (STS-GCN ablation) (default sesgcn)")
+                   help="network: sesgcn (SeS-GCN), sts (STS-GCN ablation) or dctmlp (residual "
+                        "MLP over DCT trajectory coefficients) (default sesgcn)")
+    p.add_argument("--hidden", type=int, default=None,
+                   help="dctmlp: width of the MLP (default 512)")
+    p.add_argument("--blocks", type=int, default=None,
+                   help="dctmlp: residual blocks (default 3)")
+    p.add_argument("--dct-coefficients", type=int, default=None, metavar="K",
+                   help="dctmlp: forecast DCT coefficients per coordinate, 1-25 (default 12)")
     p.add_argument("--teacher-epochs", type=int, default=None,
                    help="epochs of the dense teacher (default 25)")
     p.add_argument("--student-epochs", type=int, default=None,
-                   help="epochs of the sparse student (default 20)")
+                   help="epochs of the sparse student, or of the dctmlp's one phase (default "
+                        "20; 60 for dctmlp)")
     p.add_argument("--batch", type=int, default=None, help="batch size (default 64)")
     p.add_argument("--lr", type=float, default=None,
-                   help="learning rate of both phases (default 0.1)")
+                   help="learning rate of both phases (default 0.1; 1e-3 for dctmlp)")
     p.add_argument("--teacher-lr", type=float, default=None,
                    help="learning rate of the teacher (default: --lr)")
     p.add_argument("--student-lr", type=float, default=None,
@@ -227,7 +259,9 @@ def register(groups) -> None:
         help="MPJPE at 400 ms / 1000 ms of a checkpoint and the baselines",
         description="MPJPE per clip (or action) and per source for the model, zero velocity and "
                     "constant velocity; prints a table, writes JSON and a per-joint plot.")
-    p.add_argument("--checkpoint", default=None, help="checkpoint (default: the shipped student)")
+    p.add_argument("--checkpoint", nargs="+", default=None, metavar="CHECKPOINT",
+                   help="checkpoints to evaluate side by side, labelled by architecture "
+                        "(default: the shipped student)")
     p.add_argument("--data", nargs="+", required=True, metavar="SPEC",
                    help="motion specs, files or folders to evaluate on")
     p.add_argument("--split", default="all", choices=["all", "train", "val", "test"],

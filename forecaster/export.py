@@ -83,6 +83,14 @@ class FoldedGCN:
     parameters: int
     nonzero: int
 
+    def run_numpy(self, past_body: np.ndarray) -> np.ndarray:
+        """See :func:`run_numpy`."""
+        return run_numpy(self, past_body)
+
+    def onnx(self, world: bool = False):
+        """See :func:`to_onnx`."""
+        return to_onnx(self, world)
+
 
 def _bn_affine(bn: nn.BatchNorm2d) -> tuple[np.ndarray, np.ndarray]:
     """BatchNorm (eval) as ``k * x + c`` per channel."""
@@ -102,9 +110,17 @@ def graph_matrix(temporal: np.ndarray, spatial: np.ndarray) -> np.ndarray:
     return m.reshape(t * v, t * v)
 
 
+def fold(net):
+    """Fold a trained forecaster network for inference: a graph network into a
+    :class:`FoldedGCN`, a DCT-MLP into a ``forecaster.mlp.FoldedMLP``."""
+    from forecaster import mlp
+
+    return mlp.fold(net) if isinstance(net, mlp.DCTMLPNet) else fold_gcn(net)
+
+
 @torch.no_grad()
-def fold(net: GCNForecasterNet) -> FoldedGCN:
-    """Fold a (trained) network's BatchNorms, masks and graph matrices into dense arrays."""
+def fold_gcn(net: GCNForecasterNet) -> FoldedGCN:
+    """Fold a (trained) graph network's BatchNorms, masks and graph matrices into dense arrays."""
     net = net.eval()
     blocks = []
     for block in net.blocks:
@@ -201,39 +217,90 @@ def run_numpy(folded: FoldedGCN, past_body: np.ndarray) -> np.ndarray:
 
 # -- ONNX backend --------------------------------------------------------------------------
 
+class OnnxGraph:
+    """A small builder of ONNX graphs: constants, nodes with generated names, the body-frame
+    normalisation around a network, and the final model (shared by every folded forecaster)."""
+
+    def __init__(self) -> None:
+        self.nodes: list = []
+        self.inits: list = []
+        self._counter = iter(range(1_000_000))
+
+    def const(self, arr, name=None) -> str:
+        from onnx import numpy_helper
+
+        name = name or f"c{next(self._counter)}"
+        self.inits.append(numpy_helper.from_array(np.asarray(arr), name))
+        return name
+
+    def node(self, op, inputs, outputs: int = 1, **attrs):
+        """Append one node; returns its output name (a tuple of names for ``outputs > 1``)."""
+        from onnx import helper
+
+        names = [f"t{next(self._counter)}" for _ in range(outputs)]
+        self.nodes.append(helper.make_node(op, inputs, names, **attrs))
+        return names[0] if outputs == 1 else tuple(names)
+
+    def body_input(self, lay: PoseLayout, world: bool) -> tuple[str, str, tuple | None]:
+        """The body-frame history (the input ``past`` itself, or with ``world`` normalised
+        inside the graph), its last frame ``(B, 1, V, 3)`` and the frame ``(origin, rot)``
+        for :meth:`to_world` (None in the body frame)."""
+        t = lay.input_frames
+        body, frame = "past", None
+        if world:
+            body, origin, rot = _world_to_body(lay, self.node, self.const)
+            frame = (origin, rot)
+        last = self.node("Slice", [body, self.const(np.array([t - 1], np.int64)),
+                                   self.const(np.array([t], np.int64)),
+                                   self.const(np.array([1], np.int64))])
+        return body, last, frame
+
+    def to_world(self, out: str, frame: tuple, lay: PoseLayout) -> str:
+        """Body-frame forecast ``out`` back to the world: ``R p + o`` (``layout.to_world``)."""
+        origin, rot = frame
+        flat = self.node("Reshape", [out, self.const(np.array([0, -1, 3], np.int64))])
+        flat = self.node("MatMul", [flat, self.node("Transpose", [rot], perm=[0, 2, 1])])
+        flat = self.node("Add", [flat, self.node("Reshape", [
+            origin, self.const(np.array([-1, 1, 3], np.int64))])])
+        return self.node("Reshape", [flat, self.const(np.array(
+            [0, lay.output_frames, lay.num_joints, 3], np.int64))])
+
+    def model(self, out: str, lay: PoseLayout, name: str, opset: int = 17):
+        """The checked model with input ``past`` ``(batch, T_in, V, 3)`` and output ``future``
+        ``(batch, T_out, V, 3)``."""
+        import onnx
+        from onnx import TensorProto, helper
+
+        self.nodes.append(helper.make_node("Identity", [out], ["future"]))
+        graph = helper.make_graph(
+            self.nodes, name,
+            [helper.make_tensor_value_info("past", TensorProto.FLOAT,
+                                           ["batch", lay.input_frames, lay.num_joints, 3])],
+            [helper.make_tensor_value_info("future", TensorProto.FLOAT,
+                                           ["batch", lay.output_frames, lay.num_joints, 3])],
+            self.inits)
+        model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", opset)],
+                                  producer_name="chico-hrc")
+        model.ir_version = 8 if opset <= 17 else 9
+        onnx.checker.check_model(model)
+        return model
+
+
 def to_onnx(folded: FoldedGCN, world: bool = False):
     """An ONNX model (opset 17) of ``run_numpy``: input ``past`` ``(B, T_in, V, 3)``, output
     ``future`` ``(B, T_out, V, 3)``, batch size dynamic; in the body frame, or with ``world`` in
     the world frame with the body-frame normalisation of ``forecaster.layout`` inside the graph
     (one session call per forecast, no numpy glue around it)."""
-    import onnx
-    from onnx import TensorProto, helper, numpy_helper
-
     lay = folded.layout
-    nodes, inits = [], []
-    counter = iter(range(1_000_000))
-
-    def const(arr, name=None) -> str:
-        name = name or f"c{next(counter)}"
-        inits.append(numpy_helper.from_array(np.asarray(arr), name))
-        return name
-
-    def node(op, inputs, **attrs) -> str:
-        out = f"t{next(counter)}"
-        nodes.append(helper.make_node(op, inputs, [out], **attrs))
-        return out
-
+    g = OnnxGraph()
+    const, node = g.const, g.node
     t, v = lay.input_frames, lay.num_joints
     if any(blk.scale is not None for blk in folded.blocks):  # ReLU6 bounds
         six, zero = const(np.float32(6.0)), const(np.float32(0.0))
     # Features live as the 2-D view (T V B, C) (rows frame, joint, window): ONNX Runtime runs the
     # channel mixing as Gemm with the bias fused, and BatchNormalization (mean 0, var 1) does the
     # per-channel scale and shift in one node; the graph mixing views it as (T, V, B C).
-    body_in = "past"
-    if world:
-        body_in, origin, rot = _world_to_body(folded.layout, node, const)
-    last = node("Slice", [body_in, const(np.array([t - 1], np.int64)),
-                          const(np.array([t], np.int64)), const(np.array([1], np.int64))])
+    body_in, last, frame = g.body_input(lay, world)
     x = body_in
     if folded.displacement_input:  # frames before the last minus the last
         earlier = np.ones((t, 1, 1), np.float32)
@@ -288,24 +355,9 @@ def to_onnx(folded: FoldedGCN, world: bool = False):
                        const(np.float32(1.0 / folded.unit_scale))])
     if folded.predict_offsets:
         out = node("Add", [out, last])
-    if world:  # R p + o, as forecaster.layout.to_world
-        flat = node("Reshape", [out, const(np.array([0, -1, 3], np.int64))])
-        flat = node("MatMul", [flat, node("Transpose", [rot], perm=[0, 2, 1])])
-        flat = node("Add", [flat, node("Reshape", [origin, const(np.array([-1, 1, 3], np.int64))])])
-        out = node("Reshape", [flat, const(np.array([0, lay.output_frames, v, 3], np.int64))])
-    nodes.append(helper.make_node("Identity", [out], ["future"]))
-    graph = helper.make_graph(
-        nodes, "sesgcn_folded",
-        [helper.make_tensor_value_info("past", TensorProto.FLOAT,
-                                       ["batch", lay.input_frames, lay.num_joints, 3])],
-        [helper.make_tensor_value_info("future", TensorProto.FLOAT,
-                                       ["batch", lay.output_frames, lay.num_joints, 3])],
-        inits)
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)],
-                              producer_name="chico-hrc")
-    model.ir_version = 8
-    onnx.checker.check_model(model)
-    return model
+    if world:
+        out = g.to_world(out, frame, lay)
+    return g.model(out, lay, "sesgcn_folded")
 
 
 def _world_to_body(lay: PoseLayout, node, const) -> tuple[str, str, str]:
@@ -339,16 +391,16 @@ def _world_to_body(lay: PoseLayout, node, const) -> tuple[str, str, str]:
     return body, origin, rot
 
 
-def onnx_session(folded: FoldedGCN, threads: int = 1, world: bool = False):
-    """An ONNX Runtime CPU session of the folded model (``threads`` intra-op threads; ``world``:
-    see :func:`to_onnx`)."""
+def onnx_session(folded, threads: int = 1, world: bool = False):
+    """An ONNX Runtime CPU session of a folded model (:class:`FoldedGCN` or
+    ``forecaster.mlp.FoldedMLP``; ``threads`` intra-op threads; ``world``: see :func:`to_onnx`)."""
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = threads
     opts.inter_op_num_threads = 1
     opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    return ort.InferenceSession(to_onnx(folded, world).SerializeToString(), opts,
+    return ort.InferenceSession(folded.onnx(world).SerializeToString(), opts,
                                 providers=["CPUExecutionProvider"])
 
 
@@ -357,7 +409,7 @@ class FastForecaster(BodyFrameForecaster):
     that also holds the body-frame normalisation; ``backend="numpy"`` runs ``run_numpy`` inside
     the numpy glue of :class:`~forecaster.layout.BodyFrameForecaster`."""
 
-    def __init__(self, folded: FoldedGCN, backend: str = "onnx", name: str = "sesgcn",
+    def __init__(self, folded, backend: str = "onnx", name: str = "sesgcn",
                  threads: int = 1) -> None:
         if backend not in BACKENDS:
             raise ForecasterError(f"unknown backend {backend!r}; valid: {choices(BACKENDS)}")
@@ -392,7 +444,7 @@ class FastForecaster(BodyFrameForecaster):
     def predict_body(self, past_body: np.ndarray) -> np.ndarray:
         """Body-frame float32 ``(B, T_in, V, 3)`` -> body-frame forecast."""
         if self.backend == "numpy":
-            return run_numpy(self.folded, past_body)
+            return self.folded.run_numpy(past_body)
         if self._body is None:
             self._body = onnx_session(self.folded, self.threads)
         return self._body.run(None, {"past": past_body})[0]

@@ -245,9 +245,10 @@ def count_nonzero(net: GCNForecasterNet) -> int:
 
 
 class GraphForecaster(BodyFrameForecaster):
-    """World-frame numpy ``predict`` around a :class:`GCNForecasterNet` (eager torch)."""
+    """World-frame numpy ``predict`` around a body-frame torch network (eager): a
+    :class:`GCNForecasterNet`, or a ``forecaster.mlp.DCTMLPNet``."""
 
-    def __init__(self, net: GCNForecasterNet, name: str | None = None) -> None:
+    def __init__(self, net: nn.Module, name: str | None = None) -> None:
         self.net = net.eval()
         self.layout = net.config.layout
         self.name = name or net.config.arch

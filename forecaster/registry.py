@@ -5,7 +5,7 @@ Every place that names forecasters (the env's ``forecaster=``, ``chico-hrc eval 
 checks from here, so adding a forecaster is one entry in :data:`REGISTRY`::
 
     from forecaster import registry
-    registry.NAMES        # ('sesgcn', 'sts', 'zero_velocity', 'const_velocity', 'oracle')
+    registry.NAMES        # ('sesgcn', 'sts', 'dctmlp', 'zero_velocity', 'const_velocity', 'oracle')
     model = registry.resolve("sesgcn")  # the shipped student, ready for predict
     model = registry.resolve("runs/fc/best.pt")   # a checkpoint from `chico-hrc forecaster train`
 
@@ -41,6 +41,8 @@ REGISTRY: dict[str, ForecasterInfo] = {info.name: info for info in (
                    "sesgcn_student.pt"),
     ForecasterInfo("sts", "learnt", "STS-GCN ablation (4 plain graph layers), its own student",
                    "sts_gcn.pt"),
+    ForecasterInfo("dctmlp", "learnt", "residual MLP over DCT trajectory coefficients (ONNX "
+                   "fast path)", "dctmlp.pt"),
     ForecasterInfo("zero_velocity", "baseline", "repeats the last observed pose"),
     ForecasterInfo("const_velocity", "baseline", "extrapolates the last observed velocity"),
     ForecasterInfo("oracle", "oracle", "the true future (upper bound; fed by the env)"),

@@ -4,6 +4,10 @@
 2. Derive per-layer masks ``1[|tanh(W)| > 0.03]`` from the best teacher's ``A`` and ``T``.
 3. Train a fresh *student* from scratch with those masks fixed; keep its best validation epoch.
 
+The DCT-MLP (``arch="dctmlp"``, ``forecaster.mlp``) has no sparsity and so no teacher: it trains
+the student phase alone (``student.pt``), with its own optimiser settings
+(``TrainConfig.for_arch("dctmlp")``).
+
 Adam (weight decay 1e-5) with a step learning-rate decay (gamma 0.1) at fixed fractions of each
 phase (the official CHICO milestones [10, 25, 30, 40] of 60 epochs). Under a time budget a phase
 ends early and its schedule follows elapsed time instead of epochs, so the decay still happens.
@@ -27,6 +31,8 @@ from forecaster.augment import AugmentConfig, augment_windows, extra_frames, mir
 from forecaster.data import Windows, _layout_of
 from forecaster.layout import CHICO_LAYOUT
 from forecaster.errors import ForecasterError, choices
+from forecaster.mlp import ARCH as MLP_ARCH
+from forecaster.mlp import MLPConfig
 from forecaster.models import (
     ARCHITECTURES,
     GCNConfig,
@@ -68,12 +74,17 @@ class PhaseConfig:
     mixing undoes the shrinking, so such layers still work in the teacher)."""
 
 
+#: The DCT-MLP's single phase: Adam at 1e-3 (a graph network's 0.1 diverges an MLP), decayed
+#: twice; chosen in short runs on the validation clips (``docs/results/forecaster_walking.md``).
+MLP_PHASE = PhaseConfig(epochs=60, lr=1e-3, milestones=(0.6, 0.85))
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything a teacher-student run depends on (saved with its checkpoints)."""
 
     arch: str = "sesgcn"
-    """Architecture (see ``forecaster.models.ARCHITECTURES``)."""
+    """Architecture: ``forecaster.models.ARCHITECTURES`` or ``"dctmlp"`` (``forecaster.mlp``)."""
     predict_offsets: bool = True
     """Forecast displacements from the last observed pose (see ``GCNConfig``)."""
     displacement_input: bool = True
@@ -120,6 +131,31 @@ class TrainConfig:
     and keeps the checkpoint's sparsity (and so its folded layers and latency)."""
     progress: bool = True
     """Show a tqdm progress bar."""
+    mlp_hidden: int = MLPConfig.hidden
+    """DCT-MLP only: width of the residual MLP."""
+    mlp_blocks: int = MLPConfig.blocks
+    """DCT-MLP only: residual blocks."""
+    dct_coefficients: int = MLPConfig.dct_coefficients
+    """DCT-MLP only: forecast DCT coefficients per coordinate."""
+
+    @classmethod
+    def for_arch(cls, arch: str, **overrides) -> "TrainConfig":
+        """Defaults for ``arch``: the DCT-MLP's single phase is :data:`MLP_PHASE`."""
+        if arch == MLP_ARCH:
+            overrides.setdefault("student", MLP_PHASE)
+        return cls(arch=arch, **overrides)
+
+    @property
+    def is_mlp(self) -> bool:
+        return self.arch == MLP_ARCH
+
+    def model_config(self) -> GCNConfig | MLPConfig:
+        """The network configuration this run trains."""
+        if self.is_mlp:
+            return MLPConfig(hidden=self.mlp_hidden, blocks=self.mlp_blocks,
+                             dct_coefficients=self.dct_coefficients)
+        return GCNConfig.for_arch(self.arch, predict_offsets=self.predict_offsets,
+                                  displacement_input=self.displacement_input)
 
     @property
     def augment(self) -> AugmentConfig:
@@ -139,7 +175,8 @@ class TrainConfig:
 class TrainResult:
     """Files and figures of a finished run."""
 
-    teacher_path: Path
+    teacher_path: Path | None
+    """The teacher (the fine-tuned checkpoint with ``init_student``; None for the DCT-MLP)."""
     student_path: Path
     log_path: Path
     teacher_val: dict
@@ -384,7 +421,7 @@ def resume_state(out: Path, config: TrainConfig) -> dict | None:
     if state["train_config"].get("arch") != config.arch:
         raise ForecasterError(f"{path} belongs to a {state['train_config'].get('arch')!r} run; "
                               f"use another --out or the same architecture")
-    if state["phase"] == "student":
+    if state["phase"] == "student" and config.init_student is None and not config.is_mlp:
         checkpoint.read(Path(out) / "teacher.pt")  # the finished teacher the student needs
     return state
 
@@ -397,14 +434,17 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
     With ``resume`` a run continues from ``out_dir/last.pt`` if one is there. ``setup_s``: time
     already spent on the run (loading the clips), taken from ``config.time_budget_s``.
     """
-    if config.arch not in ARCHITECTURES:
+    if config.arch not in ARCHITECTURES and not config.is_mlp:
         raise ForecasterError(f"unknown architecture {config.arch!r}; "
-                              f"valid: {choices(ARCHITECTURES)}")
+                              f"valid: {choices(tuple(ARCHITECTURES) + (MLP_ARCH,))}")
     if len(train_windows) == 0 or len(val_windows) == 0:
         raise ForecasterError(f"need training and validation windows, got {len(train_windows)} "
                               f"and {len(val_windows)} (clips shorter than 35 frames give none)")
     if not 0.0 <= config.distill < 1.0:
         raise ForecasterError(f"distill weight must be in [0, 1), got {config.distill}")
+    if config.is_mlp and config.distill > 0:
+        raise ForecasterError("the DCT-MLP trains without a teacher, so there is nothing to "
+                              "distil; leave --distill at 0")
     if config.mirror and len(config.mirror_joints) != train_windows.past.shape[2]:
         raise ForecasterError(f"mirror_joints has {len(config.mirror_joints)} entries for "
                               f"{train_windows.past.shape[2]} joints")
@@ -418,16 +458,16 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
     train_data = {phase: _training_data(train_windows, val_windows, config, phase)
                   for phase in ("teacher", "student")}
     val_data = _tensors(val_windows, config.device)
-    net_config = GCNConfig.for_arch(config.arch, predict_offsets=config.predict_offsets,
-                                    displacement_input=config.displacement_input)
+    net_config = config.model_config()
 
     gen = torch.Generator().manual_seed(config.seed)
 
-    # Teacher (skipped when a previous run already finished it, or when fine-tuning).
+    # Teacher (skipped when a previous run already finished it, when fine-tuning, and for the
+    # DCT-MLP, which has no masks to derive).
     init = _initial_student(config, net_config)
-    if init is not None:
-        teacher = {"val": dict(validate(init.to(config.device), val_data), epoch=0),
-                   "epochs": 0, "elapsed": 0.0}
+    if init is not None or config.is_mlp:
+        teacher = {"val": {} if init is None else dict(
+            validate(init.to(config.device), val_data), epoch=0), "epochs": 0, "elapsed": 0.0}
         if state is not None and state["phase"] != "student":
             raise ForecasterError(f"{run.last_path} is from a run with a teacher phase; use "
                                   f"another --out to fine-tune")
@@ -451,6 +491,8 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
     torch.manual_seed(config.seed + 1)
     if init is not None:
         net, teacher_net = init.to(config.device), None
+    elif config.is_mlp:
+        net, teacher_net = checkpoint.build_net(net_config).to(config.device), None
     else:
         net = GCNForecasterNet(net_config).to(config.device)
         teacher_net = checkpoint.load_net(out / "teacher.pt",
@@ -470,14 +512,15 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
     if not (out / "student.pt").exists():
         raise ForecasterError("the student never finished an epoch (time budget too small?)")
     final = checkpoint.load_net(out / "student.pt", expect_layout=None)
-    teacher_path = Path(config.init_student) if init is not None else out / "teacher.pt"
+    teacher_path = (Path(config.init_student) if init is not None else
+                    None if config.is_mlp else out / "teacher.pt")
     return TrainResult(teacher_path, out / "student.pt", run.log_path, teacher["val"],
                        student["val"], teacher["epochs"], student["epochs"],
                        time.perf_counter() - wall_start, count_parameters(final),
                        count_nonzero(final))
 
 
-def _initial_student(config: TrainConfig, net_config: GCNConfig) -> GCNForecasterNet | None:
+def _initial_student(config: TrainConfig, net_config) -> GCNForecasterNet | None:
     """The student to fine-tune (``config.init_student``; weights and masks), checked against
     the run's configuration; None when the run trains a teacher and a fresh student."""
     if config.init_student is None:
@@ -486,6 +529,11 @@ def _initial_student(config: TrainConfig, net_config: GCNConfig) -> GCNForecaste
         raise ForecasterError("--init-student skips the teacher, so there is nothing to "
                               "distil; leave --distill at 0")
     net = checkpoint.load_net(config.init_student)
+    if config.is_mlp or net.config.arch == MLP_ARCH:
+        if net.config != net_config:
+            raise ForecasterError(f"{config.init_student!r} is a {net.config} model; this run "
+                                  f"trains {net_config}")
+        return net
     want = (net_config.arch, net_config.predict_offsets, net_config.displacement_input)
     got = (net.config.arch, net.config.predict_offsets, net.config.displacement_input)
     if got != want:

@@ -14,9 +14,10 @@ from hrc_env.safety.layer import OracleForecaster, make_forecaster
 
 
 def test_every_list_of_names_is_the_registry():
-    assert registry.NAMES == ("sesgcn", "sts", "zero_velocity", "const_velocity", "oracle")
+    assert registry.NAMES == ("sesgcn", "sts", "dctmlp", "zero_velocity", "const_velocity",
+                              "oracle")
     assert FORECASTERS == registry.NAMES and evaluate.FORECASTERS == registry.NAMES
-    assert evaluate.LEARNT == registry.LEARNT == ("sesgcn", "sts")
+    assert evaluate.LEARNT == registry.LEARNT == ("sesgcn", "sts", "dctmlp")
     assert forecaster.NAMES == registry.LEARNT + registry.BASELINES
     assert set(registry.NAMES) == set(registry.LEARNT + registry.BASELINES + ("oracle",))
     for info in registry.REGISTRY.values():
