@@ -105,3 +105,24 @@ def test_eval_can_add_a_fitted_linear_baseline(trained, tmp_path, capsys):
                "vicon:/x/ObjectInspection/6.csv"])
     assert rc == 2
     assert "--fit-linear: no training-split clips" in capsys.readouterr().err
+
+
+def test_dctmlp_trains_from_the_cli_and_evaluates_beside_the_student(trained, tmp_path, capsys):
+    out = tmp_path / "mlp"
+    rc = main(["forecaster", "train", "--arch", "dctmlp", "--hidden", "32", "--blocks", "1",
+               "--dct-coefficients", "8", "--data", "procedural:hammer:0", "--val",
+               "procedural:polish:2", "--out", str(out), "--student-epochs", "1", "--stride",
+               "25", "--no-progress"])
+    assert rc == 0
+    config = json.loads((out / "config.json").read_text())
+    assert (config["arch"], config["mlp_hidden"], config["dct_coefficients"]) == ("dctmlp", 32, 8)
+    assert config["student"]["lr"] == 1e-3  # the MLP's own default, not the graph nets' 0.1
+    assert not (out / "teacher.pt").exists()
+    capsys.readouterr()
+    out_json = tmp_path / "eval.json"
+    rc = main(["forecaster", "eval", "--checkpoint", str(trained / "student.pt"),
+               str(out / "student.pt"), "--data", "procedural:polish:2", "--stride", "25",
+               "--json", str(out_json)])
+    assert rc == 0
+    models = {r["model"] for r in json.loads(out_json.read_text())["results"]}
+    assert models == {"sesgcn", "dctmlp", "zero_velocity", "const_velocity"}
