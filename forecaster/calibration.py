@@ -685,8 +685,10 @@ def calibration_for(name_or_path: str | Path, horizon: int | None = None,
 
 
 def checkpoint_file(name_or_path: str | Path) -> Path | None:
-    """The weights file of a forecaster: the path of a checkpoint, the shipped file of
-    ``sesgcn`` / ``sts``; None for the baselines and the oracle."""
+    """The weights file of a forecaster: the path of a checkpoint, the shipped file of a learnt
+    name of ``forecaster.registry``; None for the baselines and the oracle."""
+    from forecaster import registry
+
     text = str(name_or_path)
     if text.endswith(".pt"):
         return Path(text)
@@ -694,9 +696,8 @@ def checkpoint_file(name_or_path: str | Path) -> Path | None:
         from forecaster.pretrained import shipped_path
 
         return shipped_path()
-    if text == "sts":
-        return _assets_dir() / "sts_gcn.pt"
-    return None
+    info = registry.REGISTRY.get(text)
+    return _assets_dir() / info.weights if info is not None and info.weights else None
 
 
 def file_sha256(path: str | Path) -> str:
@@ -1148,23 +1149,24 @@ def format_coverage(report: dict, alphas: Sequence[float] | None = None,
 # -- forecasters by name -----------------------------------------------------------------------
 
 def resolve_forecaster(name_or_path: str) -> tuple[object, str]:
-    """``(model, label)`` for a name (sesgcn: the shipped student, sts: the shipped STS-GCN,
-    zero_velocity, const_velocity) or a checkpoint path (``*.pt``)."""
+    """``(model, label)`` for a forecaster name of ``forecaster.registry`` that has no oracle
+    (a learnt name loads its shipped weights from ``assets/``; the label is their file name)
+    or a checkpoint path (``*.pt``)."""
     import forecaster
+    from forecaster import registry
+    from forecaster.errors import choices
 
     text = str(name_or_path)
     if text.endswith(".pt"):
         return forecaster.load(text), Path(text).name
-    if text == "sesgcn":
-        from forecaster.pretrained import SHIPPED
-
-        return forecaster.load_pretrained(), SHIPPED
-    if text == "sts":
-        weights = _assets_dir() / "sts_gcn.pt"
-        if not weights.is_file():
-            raise CalibrationError(f"no STS-GCN weights at {str(weights)!r}")
-        return forecaster.load(weights), weights.name
-    if text in ("zero_velocity", "const_velocity"):
+    info = registry.REGISTRY.get(text)
+    if info is None or info.kind == "oracle":
+        raise CalibrationError(f"unknown forecaster {text!r}; valid: "
+                               f"{choices(registry.MAKEABLE)} or a checkpoint path ending in .pt")
+    if info.kind == "baseline":
         return forecaster.make(text), text
-    raise CalibrationError(f"unknown forecaster {text!r}; valid: 'const_velocity', 'sesgcn', "
-                           "'sts', 'zero_velocity' or a checkpoint path ending in .pt")
+    weights = _assets_dir() / info.weights
+    if not weights.is_file():
+        raise CalibrationError(f"no shipped {text} weights at {str(weights)!r}")
+    model = forecaster.load_pretrained() if text == "sesgcn" else forecaster.load(weights)
+    return model, weights.name

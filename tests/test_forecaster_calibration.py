@@ -262,7 +262,7 @@ def test_shipped_files_load_with_horizon_25_and_no_test_data(name):
 
 
 @pytest.mark.parametrize("name, weights", [("sesgcn", "sesgcn_student.pt"),
-                                           ("sts", "sts_gcn.pt")])
+                                           ("sts", "sts_gcn.pt"), ("dctmlp", "dctmlp.pt")])
 def test_shipped_files_match_the_shipped_weights(name, weights):
     cal = C.load(ASSETS / C.SHIPPED_FILES[name])
     assert cal.forecaster == weights

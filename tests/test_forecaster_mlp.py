@@ -164,3 +164,28 @@ def test_make_builds_an_untrained_mlp_with_the_predict_interface():
     assert out.shape == (2, 25, 15, 3)
     # a fresh net's output and skip layers are zero: it starts as zero velocity
     np.testing.assert_allclose(out, np.repeat(past[:, -1:], 25, axis=1), atol=1e-6)
+
+
+def test_the_shipped_dctmlp_loads_by_name_with_its_calibration():
+    import warnings
+
+    from forecaster import calibration, registry
+    from hrc_env.safety.layer import shield_margins
+    from hrc_env.safety.shield import ShieldConfig
+
+    model = registry.resolve("dctmlp")
+    assert isinstance(model, FastForecaster) and model.name == "dctmlp_student"
+    past = _past()
+    out = model.predict(past)
+    assert out.shape == (6, 25, 15, 3)
+    # a trained forecaster: better than zero velocity at 1 s on a steadily walking body
+    walk = np.cumsum(np.full((1, 35, 15, 3), [0.04, 0.0, 0.0]), axis=1) + _past(batch=1)[:, -1:]
+    err = np.linalg.norm(model.predict(walk[:, :10])[0, -1] - walk[0, -1], axis=-1).mean()
+    assert err < np.linalg.norm(walk[0, 9] - walk[0, -1], axis=-1).mean() / 2
+    cal = calibration.calibration_for("dctmlp", horizon=25, dt=0.04)
+    assert cal is not None and cal.forecaster == "dctmlp.pt"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a forecaster without a calibration would warn
+        moving, parked = shield_margins(ShieldConfig(), "dctmlp", 25, 0.04)
+    sesgcn, _ = shield_margins(ShieldConfig(), "sesgcn", 25, 0.04)
+    assert moving.shape == (25, 17) and (moving[-1] < sesgcn[-1]).all()
