@@ -182,7 +182,7 @@ def register(groups) -> None:
                    help="network: sesgcn (SeS-GCN), sts (STS-GCN ablation) or dctmlp (residual "
                         "MLP over DCT trajectory coefficients) (default sesgcn)")
     p.add_argument("--hidden", type=int, default=None,
-                   help="dctmlp: width of the MLP (default 512)")
+                   help="dctmlp: width of the MLP (default 256)")
     p.add_argument("--blocks", type=int, default=None,
                    help="dctmlp: residual blocks (default 3)")
     p.add_argument("--dct-coefficients", type=int, default=None, metavar="K",

@@ -34,8 +34,9 @@ class MLPConfig:
 
     arch: str = ARCH
     """Always ``"dctmlp"`` (read back from checkpoints to pick the model class)."""
-    hidden: int = 512
-    """Width of the residual MLP."""
+    hidden: int = 256
+    """Width of the residual MLP (512 forecast about as well in a first trial and ran 2.5 x
+    slower at batch 1)."""
     blocks: int = 3
     """Residual MLP blocks."""
     dct_coefficients: int = 12

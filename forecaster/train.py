@@ -74,8 +74,9 @@ class PhaseConfig:
     mixing undoes the shrinking, so such layers still work in the teacher)."""
 
 
-#: The DCT-MLP's single phase: Adam at 1e-3 (a graph network's 0.1 diverges an MLP), decayed
-#: twice; chosen in short runs on the validation clips (``docs/results/forecaster_walking.md``).
+#: The DCT-MLP's single phase, as in the shipped run: Adam at 1e-3 (the rate of its first
+#: trial on the validation clips; the graph networks' 0.1 is far too large for an MLP), decayed
+#: at 60 % and 85 % of the phase (``docs/results/forecaster_walking.md``).
 MLP_PHASE = PhaseConfig(epochs=60, lr=1e-3, milestones=(0.6, 0.85))
 
 
