@@ -690,14 +690,7 @@ def checkpoint_file(name_or_path: str | Path) -> Path | None:
     from forecaster import registry
 
     text = str(name_or_path)
-    if text.endswith(".pt"):
-        return Path(text)
-    if text == "sesgcn":
-        from forecaster.pretrained import shipped_path
-
-        return shipped_path()
-    info = registry.REGISTRY.get(text)
-    return _assets_dir() / info.weights if info is not None and info.weights else None
+    return Path(text) if text.endswith(".pt") else registry.weights_path(text)
 
 
 def file_sha256(path: str | Path) -> str:
@@ -1165,8 +1158,7 @@ def resolve_forecaster(name_or_path: str) -> tuple[object, str]:
                                f"{choices(registry.MAKEABLE)} or a checkpoint path ending in .pt")
     if info.kind == "baseline":
         return forecaster.make(text), text
-    weights = _assets_dir() / info.weights
+    weights = registry.weights_path(text)
     if not weights.is_file():
         raise CalibrationError(f"no shipped {text} weights at {str(weights)!r}")
-    model = forecaster.load_pretrained() if text == "sesgcn" else forecaster.load(weights)
-    return model, weights.name
+    return forecaster.load(weights), weights.name

@@ -85,6 +85,13 @@ def _asset(filename: str) -> Path:
         return Path(__file__).resolve().parents[1] / "assets" / filename
 
 
+def weights_path(name: str) -> Path | None:
+    """Where the shipped weights of a learnt forecaster name live (the file may be missing);
+    None for baselines, the oracle and unknown names."""
+    info = REGISTRY.get(name)
+    return _asset(info.weights) if info is not None and info.weights else None
+
+
 def resolve(name_or_model, horizon: int = 25):
     """A ready forecaster from a registered name, a checkpoint path (``*.pt``, loaded on its
     fast path) or an object with ``predict`` (returned as it is).
@@ -108,7 +115,7 @@ def resolve(name_or_model, horizon: int = 25):
         return forecaster.make(info.name)
     if info.name == "sesgcn":
         return forecaster.load_pretrained()
-    weights = _asset(info.weights)
+    weights = weights_path(info.name)
     if not weights.is_file():
         raise ForecasterError(
             f"no trained {info.name} weights at {str(weights)!r}; train them with `chico-hrc "
