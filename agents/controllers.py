@@ -175,14 +175,18 @@ class ForecastYield(Controller):
     (the paper's fixed detector threshold; ``ShieldConfig.kind``)."""
     alpha: float = 0.1
     """Verified: miscoverage of the calibrated forecast margins (``ShieldConfig.alpha``)."""
+    parked_alpha: float = 0.5
+    """Verified: miscoverage of the margins on frames after a plan has come to rest, >= alpha
+    (``ShieldConfig.parked_alpha``)."""
     clearance: float = 0.02
     """Verified: separation kept beyond the inflated limbs, m (``ShieldConfig.clearance``)."""
     settle_s: float = 0.4
     """Verified: seconds of rest after a go or slow plan stops that must be clear too
     (``ShieldConfig.settle_s``)."""
     margins: str = "fixed"
-    """Verified: ``fixed`` (unconditional calibrated radii) or ``adaptive`` (locally weighted,
-    from the observed motion each step; ``ShieldConfig.margins``)."""
+    """Verified: ``fixed`` (unconditional whole-pose radii), ``adaptive`` (locally weighted,
+    from the observed motion each step) or ``clearance`` (radii of the forecast clearance
+    error; ``ShieldConfig.margins``)."""
     calibration: str = ""
     """Verified: calibration JSON of the margins ("": the forecaster's shipped file;
     ``ShieldConfig.calibration``)."""
@@ -210,6 +214,7 @@ class ForecastYield(Controller):
             raise ConfigError(f"forecast_yield margins must be one of {choices(MARGIN_KINDS)}, "
                               f"got {self.margins!r}")
         _check_range("forecast_yield alpha", self.alpha, 1e-6, 1.0 - 1e-6)
+        _check_range("forecast_yield parked_alpha", self.parked_alpha, self.alpha, 1.0 - 1e-6)
         _check_range("forecast_yield clearance", self.clearance, 0.0, 1.0)
         _check_range("forecast_yield settle_s", self.settle_s, 0.0, 10.0)
         _check_range("forecast_yield threshold", self.threshold, 1e-3, 5.0)
@@ -242,7 +247,7 @@ class ForecastYield(Controller):
         return {"safety": "forecast", "forecaster": self.forecaster,
                 "detector": DetectorConfig(threshold=self.threshold, margin_rate=self.margin_rate),
                 "shield": ShieldConfig(kind=self.shield, alpha=self.alpha,
-                                       clearance=self.clearance, settle_s=self.settle_s,
+                                       parked_alpha=self.parked_alpha, clearance=self.clearance, settle_s=self.settle_s,
                                        slow_cap=self.slowdown, margins=self.margins,
                                        calibration=self.calibration or None,
                                        contact=self.contact, pfl_fraction=self.pfl_fraction)}

@@ -21,6 +21,9 @@ the look-ahead), and the radius at run time is the conformal quantile of those s
 ``sigma(x)`` (:meth:`Calibration.adaptive_margins`). The per-frame guarantee is the same (sigma
 is a fixed function of the window's observed part), but the radius is small when the operator
 is still and large when they move.
+**Clearance radii** (``Calibration.clearance_m``, file version 3, :mod:`forecaster.clearance`):
+the quantiles of how much closer than forecast the operator truly comes to the robot, per
+look-ahead frame; ``ShieldConfig(margins="clearance")`` inflates every limb by them.
 Files are JSON (``save`` / ``load``), never pickles.
 """
 
@@ -82,7 +85,7 @@ SHIPPED_FILES: dict[str, str] = {
 }
 SUFFIX = ".calibration.json"
 FORMAT = "chico-hrc.calibration"
-VERSION = 2
+VERSION = 3
 #: Oldest file version read (version 1: unconditional radii only, no scale).
 MIN_VERSION = 1
 _ALPHA_TOL = 1e-9
@@ -201,6 +204,9 @@ class Calibration:
         scale: the observed scale of locally weighted margins (None: unconditional only).
         scale_quantiles: ``(len(alphas), len(groups), horizon)`` conformal quantiles of the
             normalised scores (error / sigma, dimensionless) when ``scale`` is set, else None.
+        clearance_m: ``(len(alphas), horizon)`` clearance radii (m, :mod:`forecaster.clearance`:
+            how much closer than forecast the operator truly comes to the robot), or None.
+        clearance_near_m: forecast distance under which windows scored for ``clearance_m``.
     """
 
     alphas: tuple[float, ...]
@@ -214,6 +220,8 @@ class Calibration:
     checkpoint_sha256: str = ""
     scale: Scale | None = None
     scale_quantiles: np.ndarray | None = None
+    clearance_m: np.ndarray | None = None
+    clearance_near_m: float | None = None
     _joint_group: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -228,6 +236,10 @@ class Calibration:
             q = np.array(self.scale_quantiles, dtype=np.float64)
             q.setflags(write=False)
             object.__setattr__(self, "scale_quantiles", q)
+        if self.clearance_m is not None:
+            c = np.array(self.clearance_m, dtype=np.float64)
+            c.setflags(write=False)
+            object.__setattr__(self, "clearance_m", c)
         _check(self, "<Calibration>")
         object.__setattr__(self, "_joint_group", _joint_group(self.groups))
 
@@ -241,7 +253,10 @@ class Calibration:
             and np.array_equal(self.radii_m, other.radii_m) and self.scale == other.scale \
             and (self.scale_quantiles is None) == (other.scale_quantiles is None) \
             and (self.scale_quantiles is None
-                 or np.array_equal(self.scale_quantiles, other.scale_quantiles))
+                 or np.array_equal(self.scale_quantiles, other.scale_quantiles)) \
+            and self.clearance_near_m == other.clearance_near_m \
+            and (self.clearance_m is None) == (other.clearance_m is None) \
+            and (self.clearance_m is None or np.array_equal(self.clearance_m, other.clearance_m))
 
     __hash__ = None  # type: ignore[assignment]  # holds a dict and an array
 
@@ -262,6 +277,18 @@ class Calibration:
     def limb_margins(self, alpha: float = DEFAULT_ALPHA) -> np.ndarray:
         """``(horizon, 17)`` margin of each limb capsule (``hrc_env.skeleton.LIMB_NAMES``)."""
         return joint_to_limb_margins(self.margins(alpha))
+
+    def clearance_margins(self, alpha: float = DEFAULT_ALPHA) -> np.ndarray:
+        """``(horizon, 17)`` margins of ``ShieldConfig(margins="clearance")``: the clearance
+        radius of each frame for every limb; CalibrationError when the file has none."""
+        if self.clearance_m is None:
+            raise CalibrationError(f"calibration of {self.forecaster!r} has no clearance radii "
+                                   "(field 'clearance_m'); recalibrate with `chico-hrc "
+                                   "forecaster calibrate --clearance`")
+        from hrc_env.skeleton import NUM_LIMBS
+
+        row = self.clearance_m[self.alpha_index(alpha)]
+        return np.repeat(row[:, None], NUM_LIMBS, axis=1)
 
     def joint_quantiles(self, alpha: float = DEFAULT_ALPHA) -> np.ndarray:
         """``(horizon, 15)`` normalised-score quantile of each joint (its group's) per frame;
@@ -307,6 +334,9 @@ class Calibration:
         } | ({} if self.scale is None else {
             "scale": self.scale.to_json(),
             "scale_quantiles": (np.ceil(self.scale_quantiles * 1e6 - 1e-6) / 1e6).tolist(),
+        }) | ({} if self.clearance_m is None else {
+            "clearance_near_m": self.clearance_near_m,
+            "clearance_m": (np.ceil(self.clearance_m * 1e6 - 1e-6) / 1e6 + 0.0).tolist(),
         })
 
     def save(self, path: str | Path, overwrite: bool = False) -> Path:
@@ -342,7 +372,7 @@ def _dumps(data: dict) -> str:
         if key in ("radii_m", "scale_quantiles"):
             rows = ",\n".join("  [" + ",\n   ".join(json.dumps(r) for r in a) + "]" for a in value)
             lines.append(f'"{key}": [\n{rows}\n ]')
-        elif key == "sources":
+        elif key in ("sources", "clearance_m"):
             lines.append(f'"{key}": [\n' + ",\n".join("  " + json.dumps(v) for v in value)
                          + "\n ]")
         else:
@@ -384,6 +414,22 @@ def _check(cal: Calibration, where: str) -> None:
         if not isinstance(cal.scale, Scale):
             raise bad("scale", f"must be a Scale, got {type(cal.scale).__name__}")
         check_table("scale_quantiles", cal.scale_quantiles, "values", "")
+    if (cal.clearance_m is None) != (cal.clearance_near_m is None):
+        raise bad("clearance_near_m" if cal.clearance_m is not None else "clearance_m",
+                  "is missing ('clearance_m' and 'clearance_near_m' come together)")
+    if cal.clearance_m is not None:
+        near = cal.clearance_near_m
+        if not (isinstance(near, (int, float)) and not isinstance(near, bool)
+                and math.isfinite(near) and near > 0):
+            raise bad("clearance_near_m", f"must be a distance > 0 m, got {near!r}")
+        table = cal.clearance_m
+        if table.shape != (len(cal.alphas), cal.horizon):
+            raise bad("clearance_m", f"has shape {table.shape}, expected (alphas, horizon) = "
+                                     f"{(len(cal.alphas), cal.horizon)}")
+        if not np.isfinite(table).all():
+            raise bad("clearance_m", "has NaN or infinite radii")
+        if (table < 0).any():
+            raise bad("clearance_m", f"has negative radii (min {table.min():.4g} m)")
 
 
 def _is_int(value, low: int) -> bool:
@@ -481,9 +527,10 @@ def load(path: str | Path, horizon: int | None = None, dt: float | None = None) 
     if dt is not None and abs(float(file_dt) - float(dt)) > 1e-9:
         raise CalibrationError(f"calibration {where}: field 'dt' is {file_dt} s, expected {dt} s")
     scale, quantiles = _parse_scale(data, where)
+    clearance, near = _parse_clearance(data, where)
     try:
         return Calibration(tuple(alphas), file_horizon, float(file_dt), groups, radii, n_windows,
-                           tuple(sources), name, sha, scale, quantiles)
+                           tuple(sources), name, sha, scale, quantiles, clearance, near)
     except CalibrationError as exc:  # name the file instead of "<Calibration>"
         raise CalibrationError(str(exc).replace("<Calibration>", where, 1)) from None
 
@@ -505,6 +552,23 @@ def _parse_scale(data: dict, where: str) -> tuple[Scale | None, np.ndarray | Non
     except (TypeError, ValueError):
         raise CalibrationError(f"calibration {where}: field 'scale_quantiles' must be a nested "
                                "list of numbers of shape (alphas, groups, horizon)") from None
+
+
+def _parse_clearance(data: dict, where: str) -> tuple[np.ndarray | None, float | None]:
+    """The ``clearance_m`` and ``clearance_near_m`` fields of a file (both None when absent;
+    checked by the Calibration)."""
+    if "clearance_m" not in data and "clearance_near_m" not in data:
+        return None, None
+    if data.get("version", VERSION) < 3:
+        raise CalibrationError(f"calibration {where}: field 'clearance_m' needs version >= 3, "
+                               f"the file says version {data.get('version')!r}")
+    raw = _require(data, "clearance_m", where, list, "a nested list of numbers")
+    near = _require(data, "clearance_near_m", where, (int, float), "a number")
+    try:
+        return np.array(raw, dtype=np.float64), float(near)
+    except (TypeError, ValueError):
+        raise CalibrationError(f"calibration {where}: field 'clearance_m' must be a nested list "
+                               "of numbers of shape (alphas, horizon)") from None
 
 
 def _read_object(path: Path, where: str) -> dict:

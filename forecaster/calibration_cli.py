@@ -106,6 +106,16 @@ def calibrate_command(args: argparse.Namespace) -> int:
                     progress=not args.no_progress, joint=not args.per_group,
                     checkpoint_sha256=file_sha256(ckpt) if ckpt is not None else "",
                     scale=scale)
+    if args.clearance:
+        import dataclasses
+
+        from forecaster import clearance
+
+        scores = clearance.rollout_scores(model, specs, args.clearance_stride,
+                                          progress=not args.no_progress)
+        cal = dataclasses.replace(
+            cal, clearance_m=clearance.clearance_radii(scores, cal.alphas, args.clearance_near),
+            clearance_near_m=args.clearance_near)
     cal.save(out, overwrite=args.overwrite)
     counts: dict[str, int] = {}
     for c in windows.clip:
@@ -123,6 +133,11 @@ def calibrate_command(args: argparse.Namespace) -> int:
             f"{(k + 1) * cal.dt:g} s": [round(float(np.median(size[:, k])), 4),
                                         round(float(np.percentile(size[:, k], 90)), 4)]
             for k in ks}
+    if cal.clearance_m is not None:
+        k = [int(round(x / cal.dt)) - 1 for x in (0.4, 1.0)]
+        radii["clearance"] = {f"{(i + 1) * cal.dt:g} s": round(float(
+            cal.clearance_m[cal.alpha_index(a), i]), 4) for i in k
+            for a in cal.alphas if abs(a - DEFAULT_ALPHA) < 1e-9}
     print(json.dumps({"out": str(out), "forecaster": label, "windows": cal.n_windows,
                       "clips": len(windows.clips), "windows_per_source": counts,
                       "alphas": list(cal.alphas),
@@ -169,15 +184,63 @@ def coverage_command(args: argparse.Namespace) -> int:
                                     dt=cal.dt, scale=cal.scale)
     else:
         report = coverage(cal, model, windows, progress=not args.no_progress)
+    if args.clearance:
+        report["clearance"] = _clearance_coverage(cal, model, specs, args)
     report.update(calibration=str(cal_path), checkpoint=label, data=list(args.data),
                   split=args.split, in_sample_clips=len(in_sample), clips=len(specs))
     print(format_coverage(report, args.alpha))
+    if args.clearance:
+        print(_format_clearance(report["clearance"], args.alpha or cal.alphas, cal.dt))
     if args.json:
         path = Path(args.json)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(report, indent=1) + "\n")
         print(f"wrote {path}")
     return 0
+
+
+def _clearance_coverage(cal, model, specs: list[str], args) -> dict:
+    """Coverage of the file's clearance radii on full-speed rollouts of ``specs``."""
+    from forecaster import clearance
+
+    if cal.clearance_m is None:
+        raise CalibrationError("--clearance: the calibration has no clearance radii (field "
+                               "'clearance_m'); recalibrate with `forecaster calibrate "
+                               "--clearance`")
+    scores = clearance.rollout_scores(model, specs, args.clearance_stride,
+                                      progress=not args.no_progress)
+    return clearance.clearance_coverage(scores, cal.clearance_m, cal.alphas,
+                                        cal.clearance_near_m)
+
+
+def _format_clearance(report: dict, alphas, dt: float) -> str:
+    cols = [int(round(s / dt)) - 1 for s in (0.4, 1.0)]
+    lines = [f"clearance coverage (true clearance >= forecast - radius, windows forecast within "
+             f"{report['near_m']} m of the full-speed robot)",
+             f"{'source':<14}{'alpha':>7}{'target':>8}{'400 ms':>9}{'1000 ms':>9}{'min':>9}"
+             f"{'r 400ms':>10}{'r 1000ms':>10}"]
+    for source, row in report["sources"].items():
+        for alpha in alphas:
+            cell = row["per_alpha"].get(f"{alpha:g}")
+            if cell is None:
+                continue
+            cov = [c for c in cell["covered"] if c is not None]
+            lines.append(f"{source:<14}{alpha:>7g}{cell['target']:>8.3f}"
+                         + "".join(f"{cell['covered'][k] or float('nan'):>9.3f}" for k in cols)
+                         + f"{min(cov) if cov else float('nan'):>9.3f}"
+                         + "".join(f"{cell['radius_m'][k]:>10.3f}" for k in cols))
+    return "\n".join(lines)
+
+
+def _clearance_args(p: argparse.ArgumentParser, near: bool) -> None:
+    from forecaster.clearance import DEFAULT_NEAR_M, DEFAULT_STRIDE
+
+    p.add_argument("--clearance-stride", type=int, default=DEFAULT_STRIDE, metavar="N",
+                   help=f"rollout steps between clearance windows (default {DEFAULT_STRIDE})")
+    if near:
+        p.add_argument("--clearance-near", type=float, default=DEFAULT_NEAR_M, metavar="M",
+                       help="only frames forecast within M metres of the robot score (default "
+                            f"{DEFAULT_NEAR_M})")
 
 
 def _normalise(spec: str) -> str:
@@ -247,6 +310,11 @@ def register(groups) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     p.add_argument("--allow-train", action="store_true",
                    help="also use training-split clips (their errors understate the forecaster's)")
+    p.add_argument("--clearance", action="store_true",
+                   help="also store clearance radii (ShieldConfig(margins='clearance')): roll the "
+                        "cell out at full speed on every clip and take the quantiles of how much "
+                        "closer than forecast the operator truly came to the robot")
+    _clearance_args(p, near=True)
     p.set_defaults(func=calibrate_command)
 
     p = groups["eval"].add_parser(
@@ -275,5 +343,9 @@ def register(groups) -> None:
     p.add_argument("--fixed", action="store_true",
                    help="report the file's unconditional radii even when it has an observed "
                         "scale (default: the adaptive radii of a scaled file)")
+    p.add_argument("--clearance", action="store_true",
+                   help="also report the coverage of the file's clearance radii on full-speed "
+                        "rollouts of the clips")
+    _clearance_args(p, near=False)
     p.add_argument("--json", default=None, metavar="OUT", help="write the report here")
     p.set_defaults(func=coverage_command)

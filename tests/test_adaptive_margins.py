@@ -108,7 +108,7 @@ def test_scaled_calibration_round_trips_and_old_files_still_load(tmp_path):
     cal = make_cal(C.Scale("speed", "max", 0.2, 3), w, pred)
     path = cal.save(tmp_path / "x.calibration.json")
     back = C.load(path, horizon=T, dt=DT)
-    assert back.scale == cal.scale and json.loads(path.read_text())["version"] == 2
+    assert back.scale == cal.scale and json.loads(path.read_text())["version"] == C.VERSION == 3
     assert np.all(back.scale_quantiles >= cal.scale_quantiles)  # rounded up, never down
     np.testing.assert_allclose(back.scale_quantiles, cal.scale_quantiles, atol=1e-6)
     # a version-1 file (no scale) still loads, with unconditional radii only

@@ -378,16 +378,25 @@ def shield_margins(shield_cfg: ShieldConfig, forecaster_spec, horizon: int,
     from forecaster import calibration as cal
 
     alphas = (shield_cfg.alpha, shield_cfg.parked_alpha)
-    if shield_cfg.calibration is not None:
-        found = cal.load(shield_cfg.calibration, horizon=horizon, dt=dt)
-        return tuple(found.limb_margins(a) for a in alphas)
-    if forecaster_spec == "oracle":
+    where = shield_cfg.calibration
+    if where is not None:
+        found = cal.load(where, horizon=horizon, dt=dt)
+    elif forecaster_spec == "oracle":
         zero = np.zeros((horizon, len(cal.limb_joint_dependence())))
         return zero, zero
-    found = cal.calibration_for(forecaster_spec, horizon=horizon, dt=dt) \
-        if isinstance(forecaster_spec, str) else None
+    else:
+        found = cal.calibration_for(forecaster_spec, horizon=horizon, dt=dt) \
+            if isinstance(forecaster_spec, str) else None
+        where = cal.calibration_path(forecaster_spec) if found is not None else None
     if found is not None:
-        return tuple(found.limb_margins(a) for a in alphas)
+        if shield_cfg.margins != "clearance":
+            return tuple(found.limb_margins(a) for a in alphas)
+        if found.clearance_m is None:
+            raise ConfigError(f"ShieldConfig(margins='clearance') needs clearance radii, but "
+                              f"{str(where)!r} has none (field 'clearance_m' missing); "
+                              "recalibrate with `chico-hrc forecaster calibrate --clearance` or "
+                              "use margins='fixed'")
+        return tuple(found.clearance_margins(a) for a in alphas)
     name = forecaster_spec if isinstance(forecaster_spec, str) else type(forecaster_spec).__name__
     warnings.warn(f"forecaster {name!r} has no calibration file: the verified shield uses the "
                   f"default margin ({cal.DEFAULT_MARGIN_OFFSET_M} m, growing to "

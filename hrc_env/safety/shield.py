@@ -37,7 +37,7 @@ SAFETY_MODES = MODES + ("retreat",)
 #: detector threshold with time-to-collision rules and hysteresis.
 SHIELD_KINDS = ("verified", "threshold")
 #: How the verified shield's forecast margins reach its check (``ShieldConfig.margins``).
-MARGIN_KINDS = ("fixed", "adaptive")
+MARGIN_KINDS = ("fixed", "adaptive", "clearance")
 #: How the verified shield judges a forecast contact with a moving robot: ``"none"`` (every
 #: such contact is unsafe: contact-free), ``"pfl"`` (one whose predicted energy stays under the
 #: body region's ISO/TS 15066 limit is allowed).
@@ -97,10 +97,12 @@ class ShieldConfig:
     """Verified: calibration JSON of the forecast margins; None: the forecaster's shipped file
     (a documented default margin, with a warning, when it has none)."""
     margins: str = "fixed"
-    """Verified: ``"fixed"`` (the calibration's unconditional radii, the same every step) or
-    ``"adaptive"`` (locally weighted: quantile x the observed scale of this step, small while
-    the operator is still; needs a calibration file with a ``scale``,
-    ``chico-hrc forecaster calibrate --scale speed``)."""
+    """Verified: ``"fixed"`` (the calibration's unconditional whole-pose radii, the same every
+    step), ``"adaptive"`` (locally weighted: quantile x the observed scale of this step, small
+    while the operator is still; needs a calibration file with a ``scale``,
+    ``chico-hrc forecaster calibrate --scale speed``) or ``"clearance"`` (every limb inflated by
+    the quantile of how much closer than forecast the operator truly comes to the robot,
+    :mod:`forecaster.clearance`; needs ``clearance_m`` in the file, ``calibrate --clearance``)."""
     slow_cap: float = 0.3
     """Speed cap while slowing, as a fraction of the nominal velocity limits."""
     stop_ttc: float = 0.5
