@@ -181,3 +181,20 @@ def test_cli_calibrate_clearance_then_coverage(tmp_path, capsys):
     rc = main(["forecaster", "calibrate", "--checkpoint", "zero_velocity", *data, "--clearance",
                "--clearance-near", "-1", "--out", str(tmp_path / "x.json"), "--no-progress"])
     assert rc == 2 and "near_m" in capsys.readouterr().err and not (tmp_path / "x.json").exists()
+
+
+@pytest.mark.parametrize("name", ["sesgcn", "dctmlp"])
+def test_shipped_learnt_forecasters_ship_clearance_radii(name):
+    cal = C.calibration_for(name, horizon=25)
+    assert cal.clearance_m.shape == (len(cal.alphas), 25)
+    # at the same alpha, a fraction of the whole-pose radius (the point of the score)
+    assert np.all(cal.clearance_m[cal.alpha_index(0.1)] < 0.5 * cal.radii_m[cal.alpha_index(0.1),
+                                                                            0] + 0.01)
+    import gymnasium as gym
+
+    from hrc_env.safety.shield import ShieldConfig
+
+    env = gym.make("hrc_env:CHICO-HRC-v0", safety="forecast", forecaster=name,
+                   shield=ShieldConfig(margins="clearance", alpha=0.02))
+    np.testing.assert_allclose(env.unwrapped.safety.failsafe.margins[:, 0],
+                               cal.clearance_m[cal.alpha_index(0.02)])
