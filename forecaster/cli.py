@@ -72,7 +72,7 @@ def _train(args) -> int:
         time_budget_s=args.time_budget, teacher_share=args.teacher_share, distill=args.distill,
         progress=not args.no_progress, rotate_deg=args.rotate,
         time_scale=tuple(sorted(args.time_scale)), bone_scale=args.bone_scale,
-        init_student=args.init_student,
+        init_student=args.init_student, distill_from=args.distill_from,
     )
     config.model_config()  # a bad --hidden / --dct-coefficients fails before the clips load
     stride = {"default": args.stride}
@@ -237,6 +237,10 @@ def register(groups) -> None:
                    help="weight in [0, 1) of the teacher's forecast as a second target of the "
                         "student (default 0: the official recipe, the teacher only gives the "
                         "masks)")
+    p.add_argument("--distill-from", default=None, metavar="CHECKPOINT",
+                   help="distil this trained forecaster (any architecture of the same layout, "
+                        "e.g. assets/dctmlp.pt) instead of the run's own teacher; needs "
+                        "--distill, works with --init-student")
     p.add_argument("--init-student", default=None, metavar="CHECKPOINT",
                    help="fine-tune this student (weights and masks, e.g. "
                         "assets/sesgcn_student.pt): no teacher phase, the student phase gets "

@@ -112,6 +112,10 @@ class TrainConfig:
     ``(1 - w) MPJPE(truth) + w MPJPE(teacher)``. 0 is the official recipe, where the teacher
     only gives the masks; the teacher's forecast carries what its deep layers learnt even when
     the masks remove them from the student."""
+    distill_from: str | None = None
+    """Checkpoint of another trained forecaster (any architecture of the same layout, e.g. the
+    DCT-MLP) whose forecasts are the student's second target instead of the run's own teacher
+    (weight ``distill``); works with ``init_student``."""
     mask_threshold: float = 0.03
     """Keep an adjacency entry when ``|tanh(w)|`` exceeds this."""
     seed: int = 0
@@ -443,9 +447,11 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
                               f"and {len(val_windows)} (clips shorter than 35 frames give none)")
     if not 0.0 <= config.distill < 1.0:
         raise ForecasterError(f"distill weight must be in [0, 1), got {config.distill}")
-    if config.is_mlp and config.distill > 0:
+    if config.is_mlp and config.distill > 0 and config.distill_from is None:
         raise ForecasterError("the DCT-MLP trains without a teacher, so there is nothing to "
-                              "distil; leave --distill at 0")
+                              "distil; leave --distill at 0 or pass --distill-from")
+    if config.distill_from is not None and config.distill <= 0:
+        raise ForecasterError("--distill-from needs a --distill weight in (0, 1)")
     if config.mirror and len(config.mirror_joints) != train_windows.past.shape[2]:
         raise ForecasterError(f"mirror_joints has {len(config.mirror_joints)} entries for "
                               f"{train_windows.past.shape[2]} joints")
@@ -507,6 +513,9 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
     if resume_student is None:  # mark the teacher as done before the first student epoch
         checkpoint.save(run.last_path, net, {"phase": "student", "train_config": config.to_dict(),
                                              **run.carry})
+    if config.distill_from is not None:  # another trained forecaster as the second target
+        teacher_net = checkpoint.load_net(config.distill_from,
+                                          expect_layout=net_config.layout).to(config.device)
     student = run.fit("student", net, config.student, train_data["student"], val_data, budget,
                       resume_student, gen,
                       teacher_net.eval() if config.distill > 0 and teacher_net else None)
@@ -526,9 +535,9 @@ def _initial_student(config: TrainConfig, net_config) -> GCNForecasterNet | None
     the run's configuration; None when the run trains a teacher and a fresh student."""
     if config.init_student is None:
         return None
-    if config.distill > 0:
+    if config.distill > 0 and config.distill_from is None:
         raise ForecasterError("--init-student skips the teacher, so there is nothing to "
-                              "distil; leave --distill at 0")
+                              "distil; leave --distill at 0 or pass --distill-from")
     net = checkpoint.load_net(config.init_student)
     if config.is_mlp or net.config.arch == MLP_ARCH:
         if net.config != net_config:

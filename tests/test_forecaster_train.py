@@ -204,6 +204,29 @@ def test_distillation_pulls_the_student_towards_its_teacher(tiny_run, tmp_path):
     assert not (tmp_path / "bad").exists()
 
 
+def test_distill_from_another_forecaster_while_fine_tuning(tiny_run, tmp_path):
+    """--distill-from: another trained model (a DCT-MLP, here a poor one, far from the truth)
+    is the fine-tuned student's second target; there is no teacher phase. The training loss
+    then measures the distance to that model too, so it is far above the plain fine-tune's."""
+    out, _, tw, vw, _ = tiny_run
+    mlp = TrainConfig.for_arch("dctmlp", mlp_hidden=32, mlp_blocks=1, progress=False,
+                               student=PhaseConfig(epochs=1, batch_size=32, lr=0.1))
+    train(tw, vw, tmp_path / "mlp", mlp, resume=False)
+    loss = {}
+    for w in (0.0, 0.9):
+        config = TrainConfig(student=PhaseConfig(epochs=1, batch_size=32, lr=0.01),
+                             init_student=str(out / "student.pt"), distill=w, progress=False,
+                             distill_from=str(tmp_path / "mlp" / "student.pt") if w else None)
+        result = train(tw, vw, tmp_path / str(w), config, resume=False)
+        assert result.teacher_epochs == 0 and result.nonzero < result.parameters
+        rows = list(csv.DictReader((tmp_path / str(w) / "log.csv").open()))
+        loss[w] = float(rows[0]["train_mpjpe_mm"])
+    assert loss[0.9] > 2.0 * loss[0.0]
+    with pytest.raises(ForecasterError, match="--distill-from needs a --distill weight"):
+        train(tw, vw, tmp_path / "bad", TrainConfig(distill_from=str(out / "student.pt"),
+                                                    progress=False))
+
+
 def test_adjacency_decay_can_be_switched_off_per_phase(tiny_run, tmp_path):
     _, _, tw, vw, _ = tiny_run
     norms = {}
