@@ -62,7 +62,8 @@ class ShieldConfig:
     """``"verified"`` or ``"threshold"`` (see the class docstring)."""
     alpha: float = 0.1
     """Verified: miscoverage of the calibrated forecast margins (the radius that covers the
-    whole true pose with probability 1 - alpha per look-ahead frame); the knob of its curve. Must
+    whole true pose, or with ``margins="clearance"`` the true clearance to the robot, with
+    probability 1 - alpha per look-ahead frame); the knob of its curve. Must
     be one of the levels in the forecaster's calibration file. 0.1 is the calibration's default;
     0.3 gives more throughput for more moving collisions (docs/results/shield.md)."""
     parked_alpha: float = 0.5
