@@ -247,9 +247,9 @@ class ForecastYield(Controller):
         return {"safety": "forecast", "forecaster": self.forecaster,
                 "detector": DetectorConfig(threshold=self.threshold, margin_rate=self.margin_rate),
                 "shield": ShieldConfig(kind=self.shield, alpha=self.alpha,
-                                       parked_alpha=self.parked_alpha, clearance=self.clearance, settle_s=self.settle_s,
-                                       slow_cap=self.slowdown, margins=self.margins,
-                                       calibration=self.calibration or None,
+                                       parked_alpha=self.parked_alpha, clearance=self.clearance,
+                                       settle_s=self.settle_s, slow_cap=self.slowdown,
+                                       margins=self.margins, calibration=self.calibration or None,
                                        contact=self.contact, pfl_fraction=self.pfl_fraction)}
 
 

@@ -224,10 +224,10 @@ def _format_clearance(report: dict, alphas, dt: float) -> str:
             cell = row["per_alpha"].get(f"{alpha:g}")
             if cell is None:
                 continue
-            cov = [c for c in cell["covered"] if c is not None]
+            cov = [float("nan") if c is None else c for c in cell["covered"]]
             lines.append(f"{source:<14}{alpha:>7g}{cell['target']:>8.3f}"
-                         + "".join(f"{cell['covered'][k] or float('nan'):>9.3f}" for k in cols)
-                         + f"{min(cov) if cov else float('nan'):>9.3f}"
+                         + "".join(f"{cov[k]:>9.3f}" for k in cols)
+                         + f"{np.nanmin(cov) if np.isfinite(cov).any() else np.nan:>9.3f}"
                          + "".join(f"{cell['radius_m'][k]:>10.3f}" for k in cols))
     return "\n".join(lines)
 

@@ -101,12 +101,12 @@ def rollout_scores(model, specs: Sequence[str], stride: int = DEFAULT_STRIDE,
         if env is None:
             env = gym.make("hrc_env:CHICO-HRC-v0", safety="none", motion=spec).unwrapped
             horizon, history = env.config.horizon, env.config.history
-        env.reset(seed=i, options={"motion": spec})
-        caps, frames = [env.scene.robot_capsules().copy()], [env._t]
+        _, info = env.reset(seed=i, options={"motion": spec})
+        caps, frames = [env.scene.robot_capsules().copy()], [info["frame"]]
         for _ in range(int(round(seconds / env.config.frame_dt))):
-            _, _, terminated, truncated, _ = env.step(full)
+            _, _, terminated, truncated, info = env.step(full)
             caps.append(env.scene.robot_capsules().copy())
-            frames.append(env._t)
+            frames.append(info["frame"])
             if terminated or truncated:
                 break
         starts = np.arange(0, len(frames) - horizon, stride)
