@@ -121,6 +121,16 @@ def test_forecast_yield_configures_detector_and_shield():
             assert i["speed_scale"] <= 0.25 + 1e-12
 
 
+def test_forecast_yield_passes_margin_kind_and_parked_alpha_to_the_shield():
+    shield = from_spec("forecast_yield:margins=clearance,alpha=0.02,parked_alpha=0.2"
+                       ).env_kwargs()["shield"]
+    assert (shield.margins, shield.alpha, shield.parked_alpha) == ("clearance", 0.02, 0.2)
+    with pytest.raises(ConfigError, match="parked_alpha must be a number in \\[0.1,"):
+        from_spec("forecast_yield:alpha=0.1,parked_alpha=0.05")
+    with pytest.raises(ConfigError, match="margins must be one of"):
+        from_spec("forecast_yield:margins=clearances")
+
+
 def test_cost_penalty_equals_reward_config_cost_weight():
     """CostPenalty(w) on cost_weight 0 gives exactly the reward of RewardConfig(cost_weight=w)."""
     w = 2.5
