@@ -161,6 +161,9 @@ def coverage_command(args: argparse.Namespace) -> int:
     if cal_path is None:
         raise CalibrationError(f"no calibration file known for {args.checkpoint!r}; pass "
                                "--calibration FILE")
+    if args.clearance and args.leave_one_clip_out:
+        raise CalibrationError("--clearance measures the file's own clearance radii; it does not "
+                               "combine with --leave-one-clip-out (which recalibrates)")
     cal = load(cal_path, horizon=25)
     if args.fixed and cal.scale is not None:  # the same file's unconditional radii
         import dataclasses

@@ -178,6 +178,9 @@ def test_cli_calibrate_clearance_then_coverage(tmp_path, capsys):
     assert "clearance coverage" in capsys.readouterr().out
     cell = json.loads(report_path.read_text())["clearance"]["sources"]["procedural"]
     assert min(cell["per_alpha"]["0.1"]["covered"]) >= 0.9  # in-sample: at least rank / n
+    rc = main(["eval", "coverage", "--calibration", str(out), "--checkpoint", "zero_velocity",
+               *data, "--clearance", "--leave-one-clip-out", "--no-progress"])
+    assert rc == 2 and "does not combine" in capsys.readouterr().err
     rc = main(["forecaster", "calibrate", "--checkpoint", "zero_velocity", *data, "--clearance",
                "--clearance-near", "-1", "--out", str(tmp_path / "x.json"), "--no-progress"])
     assert rc == 2 and "near_m" in capsys.readouterr().err and not (tmp_path / "x.json").exists()
