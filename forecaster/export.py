@@ -255,15 +255,11 @@ class OnnxGraph:
                                    self.const(np.array([1], np.int64))])
         return body, last, frame
 
-    def to_world(self, out: str, frame: tuple, lay: PoseLayout) -> str:
+    def to_world(self, out: str, frame: tuple) -> str:
         """Body-frame forecast ``out`` back to the world: ``R p + o`` (``layout.to_world``)."""
-        origin, rot = frame
-        flat = self.node("Reshape", [out, self.const(np.array([0, -1, 3], np.int64))])
-        flat = self.node("MatMul", [flat, self.node("Transpose", [rot], perm=[0, 2, 1])])
-        flat = self.node("Add", [flat, self.node("Reshape", [
-            origin, self.const(np.array([-1, 1, 3], np.int64))])])
-        return self.node("Reshape", [flat, self.const(np.array(
-            [0, lay.output_frames, lay.num_joints, 3], np.int64))])
+        origin, rot = frame  # (B, 1, 1, 3) and (B, 1, 3, 3): both broadcast over (B, T, V, 3)
+        turned = self.node("MatMul", [out, self.node("Transpose", [rot], perm=[0, 1, 3, 2])])
+        return self.node("Add", [turned, origin])
 
     def model(self, out: str, lay: PoseLayout, name: str, opset: int = 17):
         """The checked model with input ``past`` ``(batch, T_in, V, 3)`` and output ``future``
@@ -356,13 +352,14 @@ def to_onnx(folded: FoldedGCN, world: bool = False):
     if folded.predict_offsets:
         out = node("Add", [out, last])
     if world:
-        out = g.to_world(out, frame, lay)
+        out = g.to_world(out, frame)
     return g.model(out, lay, "sesgcn_folded")
 
 
 def _world_to_body(lay: PoseLayout, node, const) -> tuple[str, str, str]:
     """Graph nodes of ``forecaster.layout.body_frame`` + ``to_body`` on the input ``past``:
-    returns the body-frame poses, the origin ``(B, 1, 1, 3)`` and the rotation ``(B, 3, 3)``."""
+    returns the body-frame poses, the origin ``(B, 1, 1, 3)`` and the rotation
+    ``(B, 1, 3, 3)`` (rank 4, so that both broadcast over the poses without reshapes)."""
     t, v = lay.input_frames, lay.num_joints
     last = node("Slice", ["past", const(np.array([t - 1], np.int64)),
                           const(np.array([t], np.int64)), const(np.array([1], np.int64))])
@@ -370,24 +367,22 @@ def _world_to_body(lay: PoseLayout, node, const) -> tuple[str, str, str]:
     pick[0::3, 0] = pick[1::3, 1] = left_weights(lay)
     left = node("MatMul", [node("Reshape", [last, const(np.array([-1, v * 3], np.int64))]),
                            const(pick)])
-    norm = node("ReduceL2", [left], axes=[1], keepdims=1)
-    eps = const(np.float32(1e-9))
-    unit = node("Div", [left, node("Max", [norm, eps])])
-    # A degenerate pose (left/right joints on top of each other) keeps the world axes.
-    unit = node("Where", [node("Greater", [norm, eps]), unit,
-                          const(np.array([0.0, 1.0], np.float32))])
+    # A degenerate pose (left/right joints on top of each other, left = 0) keeps the world
+    # axes: a 1e-12 m nudge along y makes its direction (0, 1) and moves no real pose's
+    # direction by more than float32 rounding.
+    left = node("Add", [left, const(np.array([0.0, 1e-12], np.float32))])
+    unit = node("Div", [left, node("ReduceL2", [left], axes=[1], keepdims=1)])
     # rot (row-major 3x3) = [[ly, lx, 0], [-lx, ly, 0], [0, 0, 1]] as one affine map of (lx, ly)
     lin = np.zeros((2, 9), np.float32)
     lin[0, 1], lin[0, 3], lin[1, 0], lin[1, 4] = 1.0, -1.0, 1.0, 1.0
     bias = np.zeros(9, np.float32)
     bias[8] = 1.0
     rot = node("Reshape", [node("Gemm", [unit, const(lin), const(bias)]),
-                           const(np.array([-1, 3, 3], np.int64))])
+                           const(np.array([-1, 1, 3, 3], np.int64))])
     origin = node("Slice", [last, const(np.array([lay.pelvis], np.int64)),
                             const(np.array([lay.pelvis + 1], np.int64)),
                             const(np.array([2], np.int64))])
-    flat = node("Reshape", [node("Sub", ["past", origin]), const(np.array([0, -1, 3], np.int64))])
-    body = node("Reshape", [node("MatMul", [flat, rot]), const(np.array([0, t, v, 3], np.int64))])
+    body = node("MatMul", [node("Sub", ["past", origin]), rot])  # (B, T, V, 3) @ (B, 1, 3, 3)
     return body, origin, rot
 
 

@@ -204,7 +204,7 @@ class FoldedMLP:
         disp = g.node("Reshape", [disp, g.const(np.array(
             [0, lay.output_frames, lay.num_joints, 3], np.int64))])
         out = g.node("Add", [disp, last])
-        return g.model(g.to_world(out, frame, lay) if world else out, lay, "dctmlp")
+        return g.model(g.to_world(out, frame) if world else out, lay, "dctmlp")
 
 
 def _layer_norm(x: np.ndarray, w: np.ndarray, b: np.ndarray, eps: float) -> np.ndarray:
