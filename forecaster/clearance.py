@@ -120,7 +120,8 @@ def rollout_scores(model, specs: Sequence[str], stride: int = DEFAULT_STRIDE,
         pred = np.asarray(model.predict(past), dtype=np.float64)
         if pred.shape != true.shape or not np.isfinite(pred).all():
             raise ForecasterError(f"forecaster returned {pred.shape} (finite: "
-                                  f"{bool(np.isfinite(pred).all())}) for {spec!r}, expected "
+                                  f"{bool(np.isfinite(pred).all())}) for "
+                                  f"{getattr(spec, 'source', spec)!r}, expected "
                                   f"{true.shape} finite poses")
         radii = env.robot.capsule_radii
         forecasts.append(min_capsule_distance(limb_segments(pred), LIMB_RADII, robot,

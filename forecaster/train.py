@@ -452,6 +452,8 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
                               "distil; leave --distill at 0 or pass --distill-from")
     if config.distill_from is not None and config.distill <= 0:
         raise ForecasterError("--distill-from needs a --distill weight in (0, 1)")
+    distill_net = None if config.distill_from is None else checkpoint.load_net(  # fails early
+        config.distill_from, expect_layout=config.model_config().layout)
     if config.mirror and len(config.mirror_joints) != train_windows.past.shape[2]:
         raise ForecasterError(f"mirror_joints has {len(config.mirror_joints)} entries for "
                               f"{train_windows.past.shape[2]} joints")
@@ -513,9 +515,8 @@ def train(train_windows: Windows, val_windows: Windows, out_dir: str | Path,
     if resume_student is None:  # mark the teacher as done before the first student epoch
         checkpoint.save(run.last_path, net, {"phase": "student", "train_config": config.to_dict(),
                                              **run.carry})
-    if config.distill_from is not None:  # another trained forecaster as the second target
-        teacher_net = checkpoint.load_net(config.distill_from,
-                                          expect_layout=net_config.layout).to(config.device)
+    if distill_net is not None:  # another trained forecaster as the second target
+        teacher_net = distill_net.to(config.device)
     student = run.fit("student", net, config.student, train_data["student"], val_data, budget,
                       resume_student, gen,
                       teacher_net.eval() if config.distill > 0 and teacher_net else None)

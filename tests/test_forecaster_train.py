@@ -225,6 +225,10 @@ def test_distill_from_another_forecaster_while_fine_tuning(tiny_run, tmp_path):
     with pytest.raises(ForecasterError, match="--distill-from needs a --distill weight"):
         train(tw, vw, tmp_path / "bad", TrainConfig(distill_from=str(out / "student.pt"),
                                                     progress=False))
+    with pytest.raises(ForecasterError, match="nope.pt"):  # before any training
+        train(tw, vw, tmp_path / "bad", TrainConfig(distill_from=str(tmp_path / "nope.pt"),
+                                                    distill=0.5, progress=False))
+    assert not (tmp_path / "bad").exists()
 
 
 def test_adjacency_decay_can_be_switched_off_per_phase(tiny_run, tmp_path):
