@@ -186,8 +186,8 @@ def test_cli_calibrate_clearance_then_coverage(tmp_path, capsys):
     assert rc == 2 and "near_m" in capsys.readouterr().err and not (tmp_path / "x.json").exists()
 
 
-@pytest.mark.parametrize("name", ["sesgcn", "dctmlp"])
-def test_shipped_learnt_forecasters_ship_clearance_radii(name):
+@pytest.mark.parametrize("name", ["sesgcn", "dctmlp", "sts", "zero_velocity", "const_velocity"])
+def test_shipped_forecasters_ship_clearance_radii(name):
     cal = C.calibration_for(name, horizon=25)
     assert cal.clearance_m.shape == (len(cal.alphas), 25)
     # at the same alpha, a fraction of the whole-pose radius (the point of the score)
