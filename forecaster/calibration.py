@@ -397,10 +397,10 @@ def _check(cal: Calibration, where: str) -> None:
     _check_groups(cal.groups, bad)
     shape = (len(cal.alphas), len(cal.groups), cal.horizon)
 
-    def check_table(fieldname: str, table: np.ndarray, what: str, unit: str) -> None:
-        if table.shape != shape:
-            raise bad(fieldname, f"has shape {table.shape}, expected (alphas, groups, horizon) "
-                                 f"= {shape}")
+    def check_table(fieldname: str, table: np.ndarray, what: str, unit: str,
+                    expect: tuple = shape, axes: str = "alphas, groups, horizon") -> None:
+        if table.shape != expect:
+            raise bad(fieldname, f"has shape {table.shape}, expected ({axes}) = {expect}")
         if not np.isfinite(table).all():
             raise bad(fieldname, f"has NaN or infinite {what}")
         if (table < 0).any():
@@ -422,14 +422,8 @@ def _check(cal: Calibration, where: str) -> None:
         if not (isinstance(near, (int, float)) and not isinstance(near, bool)
                 and math.isfinite(near) and near > 0):
             raise bad("clearance_near_m", f"must be a distance > 0 m, got {near!r}")
-        table = cal.clearance_m
-        if table.shape != (len(cal.alphas), cal.horizon):
-            raise bad("clearance_m", f"has shape {table.shape}, expected (alphas, horizon) = "
-                                     f"{(len(cal.alphas), cal.horizon)}")
-        if not np.isfinite(table).all():
-            raise bad("clearance_m", "has NaN or infinite radii")
-        if (table < 0).any():
-            raise bad("clearance_m", f"has negative radii (min {table.min():.4g} m)")
+        check_table("clearance_m", cal.clearance_m, "radii", " m",
+                    (len(cal.alphas), cal.horizon), "alphas, horizon")
 
 
 def _is_int(value, low: int) -> bool:
