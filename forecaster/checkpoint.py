@@ -133,3 +133,36 @@ def net_from_dict(ckpt: dict, expect_layout: PoseLayout | None = CHICO_LAYOUT,
 def load_net(path: str | Path, expect_layout: PoseLayout | None = CHICO_LAYOUT):
     """Read a checkpoint file and rebuild its network (eval mode)."""
     return net_from_dict(read(path), expect_layout, source=repr(str(path)))
+
+
+def anchor(source: str | Path, seconds: float, out: str | Path, overwrite: bool = False) -> Path:
+    """Write a copy of the graph-network checkpoint ``source`` whose forecast is anchored to
+    constant velocity over its first frames (``GCNConfig.velocity_anchor_s = seconds``; 0 takes
+    the anchor off). The weights are unchanged; everything else in the file is kept, with the
+    previous setting under ``"anchored_from"``. ``out`` must differ from ``source`` and, unless
+    ``overwrite``, not exist."""
+    import dataclasses
+
+    from forecaster.mlp import MLPConfig
+
+    source, out = Path(source), Path(out)
+    if out.resolve() == source.resolve():
+        raise ForecasterError(f"--out {str(out)!r} is the checkpoint itself; write a new file")
+    if out.exists() and not overwrite:
+        raise ForecasterError(f"{str(out)!r} exists; pass --overwrite to replace it")
+    ckpt = read(source)
+    net = net_from_dict(ckpt, expect_layout=None, source=repr(str(source)))
+    if isinstance(net.config, MLPConfig):
+        raise ForecasterError(f"{str(source)!r} is a DCT-MLP; the velocity anchor is an option "
+                              "of the graph networks (sesgcn, sts)")
+    try:
+        config = dataclasses.replace(net.config, velocity_anchor_s=float(seconds))
+    except (TypeError, ValueError) as exc:
+        raise ForecasterError(f"bad velocity anchor {seconds!r}: {exc}") from None
+    anchored = build_net(config)
+    anchored.load_state_dict(net.state_dict())
+    extra = {k: v for k, v in ckpt.items()
+             if k not in ("format", "version", "config", "normalisation", "state_dict")}
+    extra["anchored_from"] = {"file": source.name,
+                              "velocity_anchor_s": float(net.config.velocity_anchor_s)}
+    return save(out, anchored, extra)

@@ -92,6 +92,14 @@ def _train(args) -> int:
     return 0
 
 
+def _anchor(args) -> int:
+    from forecaster.checkpoint import anchor
+
+    path = anchor(args.checkpoint, args.seconds, args.out, overwrite=args.overwrite)
+    print(json.dumps({"checkpoint": str(path), "velocity_anchor_s": args.seconds}))
+    return 0
+
+
 def _eval(args) -> int:
     from pathlib import Path
 
@@ -257,6 +265,21 @@ def register(groups) -> None:
     p.add_argument("--no-resume", action="store_true", help="ignore an existing last.pt")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_guard(_train))
+
+    p = groups["forecaster"].add_parser(
+        "anchor",
+        help="copy a graph checkpoint with its first forecast frames anchored to constant "
+             "velocity",
+        description="Write a copy of a SeS-GCN / STS-GCN checkpoint whose forecast blends "
+                    "towards constant-velocity extrapolation with weight exp(-t / SECONDS) at "
+                    "look-ahead t (weights unchanged; 0 removes the anchor). Choose SECONDS on "
+                    "validation clips with `forecaster eval`.")
+    p.add_argument("--checkpoint", required=True, help="graph-network checkpoint to copy")
+    p.add_argument("--seconds", type=float, required=True,
+                   help="time constant of the anchor, s (the shipped student: 0.1)")
+    p.add_argument("--out", required=True, help="new checkpoint file")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    p.set_defaults(func=_guard(_anchor))
 
     p = groups["forecaster"].add_parser(
         "eval",

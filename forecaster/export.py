@@ -23,7 +23,13 @@ import torch
 from torch import nn
 
 from forecaster.errors import ForecasterError, choices
-from forecaster.layout import BodyFrameForecaster, PoseLayout, check_past, left_weights
+from forecaster.layout import (
+    BodyFrameForecaster,
+    PoseLayout,
+    check_past,
+    left_weights,
+    velocity_anchor,
+)
 from forecaster.models import GCNForecasterNet, count_nonzero, count_parameters
 
 BACKENDS = ("onnx", "numpy")
@@ -82,6 +88,8 @@ class FoldedGCN:
     """Earlier frames enter as displacements from the last one (see ``GCNConfig``)."""
     parameters: int
     nonzero: int
+    velocity_anchor_s: float = 0.0
+    """Blend towards constant velocity over the first frames (see ``GCNConfig``; 0: off)."""
 
     def run_numpy(self, past_body: np.ndarray) -> np.ndarray:
         """See :func:`run_numpy`."""
@@ -162,8 +170,10 @@ def fold_gcn(net: GCNForecasterNet) -> FoldedGCN:
         w = conv.weight.numpy() * k[:, None, None, None]
         decoder.append((w.astype(np.float32), (conv.bias.numpy() * k + c).astype(np.float32),
                         float(act.weight.numpy()[0])))
-    return FoldedGCN(net.config.layout, tuple(blocks), tuple(decoder), net.config.predict_offsets,
-                     float(net.config.unit_scale), net.config.displacement_input, count_parameters(net), count_nonzero(net))
+    cfg = net.config
+    return FoldedGCN(cfg.layout, tuple(blocks), tuple(decoder), cfg.predict_offsets,
+                     float(cfg.unit_scale), cfg.displacement_input, count_parameters(net),
+                     count_nonzero(net), float(cfg.velocity_anchor_s))
 
 
 # -- numpy backend -------------------------------------------------------------------------
@@ -212,6 +222,10 @@ def run_numpy(folded: FoldedGCN, past_body: np.ndarray) -> np.ndarray:
     out = x.transpose(0, 1, 3, 2) * np.float32(1.0 / folded.unit_scale)
     if folded.predict_offsets:
         out = out + past_body[:, -1:]
+    if folded.velocity_anchor_s > 0:
+        keep, slope = (c[:, None, None] for c in velocity_anchor(lay, folded.velocity_anchor_s))
+        last, prev = past_body[:, -1:], past_body[:, -2:-1]
+        out = keep * out + (1 - keep) * last + slope * (last - prev)
     return np.ascontiguousarray(out, dtype=np.float32)
 
 
@@ -347,9 +361,20 @@ def to_onnx(folded: FoldedGCN, world: bool = False):
         y = node("Conv", [x, const(w), const(b)], pads=[pad] * 4)
         y = node("LeakyRelu", [y], alpha=slope)  # PReLU with one learnt slope
         x = y if i == 0 else node("Add", [y, x])
+    keep, slope = (c[:, None, None] for c in velocity_anchor(lay, folded.velocity_anchor_s))
+    anchored = folded.velocity_anchor_s > 0
+    # The anchor's (1 - w) rides on the unit-scale multiplier: no node of its own.
     out = node("Mul", [node("Transpose", [x], perm=[0, 1, 3, 2]),
-                       const(np.float32(1.0 / folded.unit_scale))])
-    if folded.predict_offsets:
+                       const(keep / np.float32(folded.unit_scale) if anchored
+                             else np.float32(1.0 / folded.unit_scale))])
+    if anchored:  # keep (net [+ last]) + (1 - keep) last + slope (last - prev)
+        prev = node("Slice", [body_in, const(np.array([t - 2], np.int64)),
+                              const(np.array([t - 1], np.int64)),
+                              const(np.array([1], np.int64))])
+        on_last = (keep if folded.predict_offsets else 0.0) + (1.0 - keep) + slope
+        out = node("Sub", [node("Add", [out, node("Mul", [last, const(on_last)])]),
+                           node("Mul", [prev, const(slope)])])
+    elif folded.predict_offsets:
         out = node("Add", [out, last])
     if world:
         out = g.to_world(out, frame)

@@ -48,6 +48,23 @@ class PoseLayout:
 CHICO_LAYOUT = PoseLayout()
 
 
+def velocity_anchor(layout: PoseLayout, seconds: float) -> tuple[np.ndarray, np.ndarray]:
+    """Coefficients of the velocity anchor: a forecast ``y`` becomes
+    ``(1 - w) y + w c``, with ``c`` the constant-velocity extrapolation
+    ``last + k (last - prev)`` of forecast frame ``k = 1..T_out`` and ``w = exp(-k dt / seconds)``.
+
+    Over the first few frames the last observed velocity predicts better than any learnt model
+    (docs/results/anchor.md); the weight hands over to the model within a few ``seconds``.
+    Returns ``(1 - w, k w)``, each ``(T_out,)`` float32 (0 seconds: ``(1, 0)``, no anchor); the
+    anchored forecast is ``(1 - w) y + (w + k w) last - k w prev``.
+    """
+    if not (np.isfinite(seconds) and seconds >= 0):
+        raise ForecasterError(f"velocity anchor must be a time >= 0 s, got {seconds!r}")
+    k = np.arange(1, layout.output_frames + 1, dtype=np.float64)
+    w = np.exp(-k / (layout.fps * seconds)) if seconds > 0 else np.zeros_like(k)
+    return (1.0 - w).astype(np.float32), (k * w).astype(np.float32)
+
+
 def check_past(past, layout: PoseLayout) -> np.ndarray:
     """Validate a batch of observed poses and return it as float64 ``(B, T_in, V, 3)``."""
     try:

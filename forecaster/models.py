@@ -21,7 +21,7 @@ import torch
 from torch import nn
 
 from forecaster.errors import ForecasterError, choices
-from forecaster.layout import CHICO_LAYOUT, BodyFrameForecaster, PoseLayout
+from forecaster.layout import CHICO_LAYOUT, BodyFrameForecaster, PoseLayout, velocity_anchor
 
 #: Architectures this module builds: name -> (encoder channels, depthwise-separable blocks).
 ARCHITECTURES: dict[str, tuple[tuple[int, ...], bool]] = {
@@ -55,8 +55,16 @@ class GCNConfig:
     unit_scale: float = 1000.0
     """The network sees body-frame coordinates times this (1000: millimetres, the units the
     official code and its learning rates were made for)."""
+    velocity_anchor_s: float = 0.0
+    """Blend the forecast towards constant-velocity extrapolation with weight
+    ``exp(-t / velocity_anchor_s)`` at look-ahead ``t`` (:func:`forecaster.layout.velocity_anchor`;
+    0: off). The first frames follow the observed velocity, which the network alone gets wrong
+    by centimetres at 40 ms; the shipped student uses 0.1 s, chosen on validation clips."""
     layout: PoseLayout = field(default_factory=lambda: CHICO_LAYOUT)
     """Window sizes and joint roles."""
+
+    def __post_init__(self) -> None:
+        velocity_anchor(self.layout, self.velocity_anchor_s)  # raises on a bad time
 
     @classmethod
     def for_arch(cls, arch: str, **overrides) -> "GCNConfig":
@@ -184,6 +192,11 @@ class GCNForecasterNet(nn.Module):
         )
         self.decoder = TemporalDecoder(lay.input_frames, lay.output_frames,
                                        config.decoder_layers, config.decoder_kernel)
+        keep, slope = velocity_anchor(lay, config.velocity_anchor_s)
+        self.register_buffer("anchor_keep", torch.from_numpy(keep)[:, None, None],
+                             persistent=False)
+        self.register_buffer("anchor_slope", torch.from_numpy(slope)[:, None, None],
+                             persistent=False)
 
     def forward(self, past: torch.Tensor) -> torch.Tensor:
         x = past
@@ -196,6 +209,10 @@ class GCNForecasterNet(nn.Module):
         y = y.permute(0, 1, 3, 2) / self.config.unit_scale  # (N, T_out, V, 3)
         if self.config.predict_offsets:
             y = y + past[:, -1:]
+        if self.config.velocity_anchor_s > 0:
+            last, prev = past[:, -1:], past[:, -2:-1]
+            y = self.anchor_keep * y + (1 - self.anchor_keep) * last \
+                + self.anchor_slope * (last - prev)
         return y
 
     def graphs(self) -> list[SpaceTimeGraph]:
