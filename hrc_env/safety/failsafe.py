@@ -39,6 +39,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from hrc_env.contact import (
@@ -411,10 +412,10 @@ def check_batch(requests) -> list[Verdict]:
     caps = shield.robot.link_capsules(plans.reshape(n * h, 7))[:, shield._links]
     axes = limb_axes(np.stack([r[1] for r in requests]))  # (R, H, 34, 3)
     limbs = np.repeat(axes, counts, axis=0).reshape(n * h, -1, 3)
-    # A frame is "at rest" when the plan no longer moves from it to the horizon's end.
-    step = np.abs(np.diff(plans, axis=1)).max(axis=2) > _REST
-    moving = np.concatenate([np.flip(np.cumsum(np.flip(step, 1), 1), 1) > 0,
-                             step[:, -1:]], axis=1)
+    # A frame is "at rest" when the plan no longer moves from it to the horizon's end: the
+    # moving frames are a prefix of each plan, of length ``rest_start``.
+    rest_start = _moving_prefix(np.ascontiguousarray(plans, dtype=np.float64), _REST)
+    moving = np.arange(h)[None, :] < rest_start[:, None]
     own = [r[3] for r in requests]
     if all(r is None for r in own):
         radii = np.where(moving[..., None], shield._limb_radii[0], shield._limb_radii[1])
@@ -427,14 +428,9 @@ def check_batch(requests) -> list[Verdict]:
     dist = dist.reshape(n, h)
     pfl_frames = _pass_pfl_contacts(requests, counts, plans, caps, radii, dist) \
         if shield.pfl else None
-    hard = np.where(moving, dist, np.inf)
-    worst = hard.argmin(axis=1)
+    clearance, worst, parked, settled = _verdict_minima(dist, rest_start,
+                                                        shield._settle_frames)
     tight = pair.reshape(n, h)[np.arange(n), worst]
-    clearance = hard[np.arange(n), worst]
-    parked = np.where(moving, np.inf, dist).min(axis=1)
-    rest_start = h - (~moving[:, ::-1]).cumprod(axis=1).sum(axis=1)  # first frame at rest
-    settle = np.arange(h)[None, :] < rest_start[:, None] + shield._settle_frames
-    settled = np.where(moving | ~settle, np.inf, dist).min(axis=1)
     nk = len(shield.link_names)
     out, start = [], 0
     for count in counts:
@@ -445,6 +441,49 @@ def check_batch(requests) -> list[Verdict]:
                            None if pfl_frames is None else pfl_frames[part]))
         start += count
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _moving_prefix(plans, rest):  # pragma: no cover  (compiled; numba hides it from coverage)
+    # (N,) moving frames of each plan (N, H, 7), a prefix: if frame k is the last to differ
+    # from its predecessor by more than ``rest`` (largest joint), frames 0..k-1 move and k is
+    # the first at rest, except at the horizon's end (k = H - 1), which counts as moving.
+    n, h, j = plans.shape
+    out = np.zeros(n, dtype=np.intp)
+    for i in range(n):
+        for k in range(h - 1, 0, -1):
+            moved = False
+            for d in range(j):
+                if abs(plans[i, k, d] - plans[i, k - 1, d]) > rest:
+                    moved = True
+                    break
+            if moved:
+                out[i] = k + 1 if k == h - 1 else k
+                break
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _verdict_minima(dist, rest_start, settle_frames):  # pragma: no cover  (compiled)
+    # Per plan: the smallest distance over its moving frames (inf: none) and the first frame
+    # holding it (0: none), over its frames at rest, and over the first settle_frames of rest.
+    n, h = dist.shape
+    clearance = np.full(n, np.inf)
+    worst = np.zeros(n, dtype=np.intp)
+    parked = np.full(n, np.inf)
+    settled = np.full(n, np.inf)
+    for i in range(n):
+        m = rest_start[i]
+        for k in range(h):
+            d = dist[i, k]
+            if k < m:
+                if d < clearance[i]:
+                    clearance[i], worst[i] = d, k
+            else:
+                parked[i] = min(parked[i], d)
+                if k < m + settle_frames:
+                    settled[i] = min(settled[i], d)
+    return clearance, worst, parked, settled
 
 
 def _pass_pfl_contacts(requests, counts, plans, caps, radii, dist) -> np.ndarray:
