@@ -399,3 +399,32 @@ def test_the_verified_shield_lets_a_clear_back_off_run_and_blocks_one_into_the_o
     env, refs, shielded = agent_episode(actions, on_path, safety="forecast", forecaster="oracle")
     assert shielded[-1]["moving_collisions"] == 0
     assert_within_limits(env, refs)
+
+
+def test_compiled_verdict_minima_follow_their_definitions():
+    """The check's moving frames are those from which the plan still moves to the horizon's end
+    (the last frame: whether it moved into it); clearance, parked and settled are the minima
+    over the moving frames, the resting ones and the first ``settle`` resting ones."""
+    from hrc_env.safety.failsafe import _moving_prefix, _verdict_minima
+
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        n, h = int(rng.integers(1, 5)), int(rng.integers(2, 26))
+        plans = np.cumsum(rng.normal(size=(n, h, 7)) * (rng.random((n, h, 1)) < 0.5), axis=1)
+        for i, cut in enumerate(rng.integers(0, h + 1, size=n)):
+            plans[i, cut:] = plans[i, max(cut - 1, 0)]  # comes to rest at frame cut - 1
+        step = np.abs(np.diff(plans, axis=1)).max(axis=2) > 1e-6
+        moving = np.array([[step[i, k:].any() if k < h - 1 else step[i, -1] for k in range(h)]
+                           for i in range(n)])
+        m = _moving_prefix(plans, 1e-6)
+        assert np.array_equal(np.arange(h)[None] < m[:, None], moving)
+        dist = rng.normal(size=(n, h))
+        dist[rng.random((n, h)) < 0.2] = np.inf  # frames PFL passed
+        settle = int(rng.integers(0, 30))
+        clearance, worst, parked, settled = _verdict_minima(dist, m, settle)
+        for i in range(n):
+            hard = np.where(moving[i], dist[i], np.inf)
+            assert clearance[i] == hard.min() and worst[i] == hard.argmin()
+            assert parked[i] == np.where(moving[i], np.inf, dist[i]).min()
+            window = ~moving[i] & (np.arange(h) < m[i] + settle)
+            assert settled[i] == np.where(window, dist[i], np.inf).min()
