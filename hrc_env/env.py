@@ -19,7 +19,12 @@ from hrc_env import motion as motion_sources
 from hrc_env.config import EnvConfig
 from hrc_env.contact import ContactConfig, assess_contact
 from hrc_env.errors import ActionError, MotionError
-from hrc_env.geometry import PairwiseDistance, min_capsule_distance
+from hrc_env.geometry import (
+    PairwiseDistance,
+    capsule_axes,
+    closest_capsule_pairs,
+    stack_batch,
+)
 from hrc_env.profiling import StageClock
 from hrc_env.robot import JOINT_RANGE, MAX_VELOCITY, Iiwa14
 from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, NUM_JOINTS, limb_segments
@@ -619,10 +624,12 @@ def measure_separations(envs) -> list:
     """The exact separation (``PairwiseDistance`` with 0-d fields) of each env, in one distance
     call for all of them (the envs share one robot geometry)."""
     limbs, links = zip(*(env.separation_capsules() for env in envs))
-    sep = min_capsule_distance(np.stack(limbs), LIMB_RADII, np.stack(links),
-                               envs[0].robot.capsule_radii)
-    return [PairwiseDistance(np.asarray(sep.distance[i]), np.asarray(sep.index_a[i]),
-                             np.asarray(sep.index_b[i])) for i in range(len(envs))]
+    dist, pair = closest_capsule_pairs(capsule_axes(stack_batch(limbs)), LIMB_RADII,
+                                       capsule_axes(stack_batch(links)),
+                                       envs[0].robot.capsule_radii)
+    nk = len(envs[0].robot.capsule_radii)
+    return [PairwiseDistance(np.asarray(dist[i]), np.asarray(pair[i] // nk),
+                             np.asarray(pair[i] % nk)) for i in range(len(envs))]
 
 
 def _make_safety(cfg: EnvConfig, robot: Iiwa14, program, dynamics):

@@ -248,11 +248,21 @@ def closest_capsule_pairs(a_all: np.ndarray, radius_a: np.ndarray, b_all: np.nda
             radius_b.shape != (b_all.shape[1] // 2,):
         raise ValueError(f"expected {na} (or ({a_all.shape[0]}, {na})) and "
                          f"{b_all.shape[1] // 2} radii, got {radius_a.shape} and {radius_b.shape}")
-    radius_a = np.ascontiguousarray(np.broadcast_to(radius_a, (a_all.shape[0], na)))
+    if radius_a.ndim == 1:  # the same radii in every batch element
+        radius_a, shared = np.empty((a_all.shape[0], na)), radius_a
+        radius_a[:] = shared
+    else:
+        radius_a = np.ascontiguousarray(radius_a)
     dist = np.empty(a_all.shape[0])
     index = np.empty(a_all.shape[0], dtype=np.intp)
     _closest_pairs_kernel(a_all, radius_a, b_all, radius_b, dist, index)
     return dist, index
+
+
+def stack_batch(arrays) -> np.ndarray:
+    """``np.stack(arrays)``, with one array only a view with a new leading axis (the single
+    env's hot path: ``np.stack`` costs microseconds of Python per call)."""
+    return np.asarray(arrays[0])[None] if len(arrays) == 1 else np.stack(arrays)
 
 
 def capsule_axes(segments: np.ndarray) -> np.ndarray:

@@ -525,7 +525,10 @@ class Scene:
         centre = self.data.geom_xpos[ids]
         axis = self.data.geom_xmat[ids][:, 2::3]  # z column of each rotation: the capsule axis
         half = self.model.geom_size[ids, 1][:, None] * axis
-        return np.stack((centre - half, centre + half), axis=1)
+        out = np.empty((len(ids), 2, 3))
+        np.subtract(centre, half, out=out[:, 0])
+        np.add(centre, half, out=out[:, 1])
+        return out
 
     def set_operator(self, positions: np.ndarray) -> None:
         """Place the operator's limb capsules from ``(15, 3)`` world joint positions, m."""

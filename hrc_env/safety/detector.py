@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hrc_env.errors import ConfigError, ForecastError, choices
-from hrc_env.geometry import axis_distances, capsule_axes, closest_capsule_pairs
+from hrc_env.geometry import axis_distances, capsule_axes, closest_capsule_pairs, stack_batch
 from hrc_env.robot import CHICO_LINK_RADIUS  # the paper's 8 cm diameter robot links
 from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, NUM_JOINTS, limb_axes
 from hrc_env.workcell import DEFAULT_WORKCELL, Workcell
@@ -218,7 +218,7 @@ class ForecastCollisionDetector:
             qs.append(q)
         fcs = [validate_forecast(fc, horizon) for fc in forecasts]
         capsules = self.robot.link_capsules(np.concatenate(qs))
-        limbs = limb_axes(np.stack(fcs)).reshape(len(fcs) * horizon, -1, 3)
+        limbs = limb_axes(stack_batch(fcs)).reshape(len(fcs) * horizon, -1, 3)
         per_frame, best = closest_capsule_pairs(limbs, LIMB_RADII, capsule_axes(capsules),
                                                 self.link_radii)
         return [self._detection(per_frame[i * horizon:(i + 1) * horizon],

@@ -56,6 +56,7 @@ from hrc_env.geometry import (
     capsule_distances,
     closest_capsule_pairs,
     segment_closest_points,
+    stack_batch,
 )
 from hrc_env.safety.shield import SafetyCommand
 from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, limb_axes, limb_segments
@@ -410,7 +411,7 @@ def check_batch(requests) -> list[Verdict]:
     plans = np.concatenate([r[2] for r in requests]) if len(requests) > 1 else requests[0][2]
     n, h = plans.shape[:2]
     caps = shield.robot.link_capsules(plans.reshape(n * h, 7))[:, shield._links]
-    axes = limb_axes(np.stack([r[1] for r in requests]))  # (R, H, 34, 3)
+    axes = limb_axes(stack_batch([r[1] for r in requests]))  # (R, H, 34, 3)
     limbs = np.repeat(axes, counts, axis=0).reshape(n * h, -1, 3)
     # A frame is "at rest" when the plan no longer moves from it to the horizon's end: the
     # moving frames are a prefix of each plan, of length ``rest_start``.
