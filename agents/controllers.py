@@ -196,6 +196,11 @@ class ForecastYield(Controller):
     pfl_fraction: float = 1.0
     """Verified, ``contact=pfl``: share of the permissible energy
     (``ShieldConfig.pfl_fraction``)."""
+    shield_forecaster: str = ""
+    """The shield's own forecaster ("": ``forecaster``; ``ShieldConfig.forecaster``). This
+    controller ignores the observation, so its episodes are those of
+    ``forecaster=<shield_forecaster>``; the option matters for policies that observe one
+    forecaster and are shielded by another."""
     name: ClassVar[str] = "forecast_yield"
     SWEEP: ClassVar = tuple({"alpha": a} for a in (0.5, 0.3, 0.1)) + (
         {"alpha": 0.3, "settle_s": 0.0},) + tuple(
@@ -230,6 +235,8 @@ class ForecastYield(Controller):
             raise ConfigError("forecast_yield contact=pfl needs the verified shield "
                               f"(shield=verified), got shield={self.shield!r}")
         check_forecaster_name(self.forecaster)
+        if self.shield_forecaster:
+            check_forecaster_name(self.shield_forecaster)
 
     @property
     def curve(self) -> str:
@@ -250,7 +257,8 @@ class ForecastYield(Controller):
                                        parked_alpha=self.parked_alpha, clearance=self.clearance,
                                        settle_s=self.settle_s, slow_cap=self.slowdown,
                                        margins=self.margins, calibration=self.calibration or None,
-                                       contact=self.contact, pfl_fraction=self.pfl_fraction)}
+                                       contact=self.contact, pfl_fraction=self.pfl_fraction,
+                                       forecaster=self.shield_forecaster or None)}
 
 
 @dataclass(frozen=True)

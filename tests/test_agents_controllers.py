@@ -129,6 +129,11 @@ def test_forecast_yield_passes_margin_kind_and_parked_alpha_to_the_shield():
         from_spec("forecast_yield:alpha=0.1,parked_alpha=0.05")
     with pytest.raises(ConfigError, match="margins must be one of"):
         from_spec("forecast_yield:margins=clearances")
+    kwargs = from_spec("forecast_yield:shield_forecaster=const_velocity").env_kwargs()
+    assert kwargs["forecaster"] == "sesgcn" and kwargs["shield"].forecaster == "const_velocity"
+    assert from_spec("forecast_yield").env_kwargs()["shield"].forecaster is None
+    with pytest.raises(ConfigError, match="no_such"):
+        from_spec("forecast_yield:shield_forecaster=no_such")
 
 
 def test_cost_penalty_equals_reward_config_cost_weight():

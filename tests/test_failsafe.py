@@ -428,3 +428,40 @@ def test_compiled_verdict_minima_follow_their_definitions():
             assert parked[i] == np.where(moving[i], np.inf, dist[i]).min()
             window = ~moving[i] & (np.arange(h) < m[i] + settle)
             assert settled[i] == np.where(window, dist[i], np.inf).min()
+
+
+def test_shield_forecaster_of_its_own_decides_while_the_observation_keeps_the_envs():
+    """ShieldConfig(forecaster=...): the robot moves exactly as in an env that runs that
+    forecaster for everything, while the observation's forecast is the env forecaster's."""
+    shield = ShieldConfig(forecaster="const_velocity", margins="clearance", alpha=0.05)
+    own = ShieldConfig(margins="clearance", alpha=0.05)
+    kw = dict(motion="procedural:place-hp:3", safety="forecast")
+    split = ChicoHRCEnv(forecaster="zero_velocity", shield=shield, **kw)
+    whole = ChicoHRCEnv(forecaster="const_velocity", shield=own, **kw)
+    plain = ChicoHRCEnv(forecaster="zero_velocity", shield=own, **kw)
+    sl = split.observation_structure["forecast"]
+    for env in (split, whole, plain):
+        env.reset(seed=4)
+    modes, moved_apart = set(), False
+    for _ in range(300):
+        o_split, *_, i_split = split.step(FULL)
+        o_whole, *_, i_whole = whole.step(FULL)
+        o_plain, *_, i_plain = plain.step(FULL)
+        assert np.array_equal(split.scene.robot_q, whole.scene.robot_q)
+        assert i_split["safety_mode"] == i_whole["safety_mode"]
+        assert i_split["safety_margin_m"] == i_whole["safety_margin_m"]
+        assert np.array_equal(o_split[sl], o_plain[sl])  # the operator does not see the robot
+        moved_apart |= not np.array_equal(split.scene.robot_q, plain.scene.robot_q)
+        modes.add(i_split["safety_mode"])
+    assert modes - {"nominal"} and moved_apart  # the two shields decided differently
+    # the observation's forecast is zero velocity's: every forecast frame repeats the last
+    forecast = o_split[sl].reshape(25, 15, 3)
+    assert np.allclose(forecast, forecast[:1])
+
+
+def test_shield_forecaster_must_be_a_known_name():
+    for bad in ("", 3):
+        with pytest.raises(ConfigError, match="ShieldConfig.forecaster"):
+            ShieldConfig(forecaster=bad)
+    with pytest.raises(ConfigError, match="no_such_model"):
+        ChicoHRCEnv(safety="forecast", shield=ShieldConfig(forecaster="no_such_model"))

@@ -36,12 +36,18 @@ def _same(a, b) -> bool:
     return bool(a == b)
 
 
-@pytest.mark.parametrize("safety", ["forecast", "none"])
-def test_same_episodes_as_single_envs(safety):
+@pytest.mark.parametrize("safety, shield_forecaster", [("forecast", None), ("none", None),
+                                                      ("forecast", "const_velocity")])
+def test_same_episodes_as_single_envs(safety, shield_forecaster):
     """Observations, rewards, ends and every info value of each env equal those of a single
-    env reset with seed + i and given the same actions, across a next-step autoreset."""
-    venv = _make_vec(safety)
-    singles = _singles(safety)
+    env reset with seed + i and given the same actions, across a next-step autoreset (also
+    with a shield forecaster of its own: two batched forecasts per step)."""
+    from hrc_env.safety.shield import ShieldConfig
+
+    kw = {} if shield_forecaster is None else {"shield": ShieldConfig(
+        forecaster=shield_forecaster, margins="clearance", alpha=0.05)}
+    venv = _make_vec(safety, **kw)
+    singles = _singles(safety, **kw)
     obs, info = venv.reset(seed=11)
     assert np.array_equal(obs, np.stack([e.reset(seed=11 + i)[0] for i, e in enumerate(singles)]))
     rng = np.random.default_rng(0)

@@ -225,13 +225,17 @@ class ForecastSafety(NoSafety):
         margin_model: per-step limb margins ``(past, forecast) -> (2, H, 17)`` at alpha and
             parked alpha (:class:`forecaster.calibration.AdaptiveMargins`, for
             ``ShieldConfig(margins="adaptive")``); None: the failsafe's fixed margins.
+        shield_forecaster: the shield's own forecaster (``ShieldConfig.forecaster``); None:
+            the shield decides on ``forecaster``'s forecast, the observation's.
     """
 
     def __init__(self, forecaster, detector: ForecastCollisionDetector, shield: Shield,
-                 program, failsafe=None, margin_model=None) -> None:
+                 program, failsafe=None, margin_model=None, shield_forecaster=None) -> None:
         self.pipeline = ForecastShield(forecaster, detector, shield)
         self.forecaster = forecaster
-        self.needs_future = bool(getattr(forecaster, "needs_future", False))
+        self.shield_forecaster = shield_forecaster
+        self.needs_future = any(bool(getattr(f, "needs_future", False))
+                                for f in (forecaster, shield_forecaster))
         self.program = program
         self.failsafe = failsafe
         self.margin_model = margin_model
@@ -258,13 +262,15 @@ class ForecastSafety(NoSafety):
         (the observation's forecast entries); the next :meth:`decide` uses the same forecast."""
         observe_batch([self], [inp])
 
-    def _predict(self, inp: SafetyInput) -> CheckedForecast:
-        """This layer's own forecast of ``inp``, checked (a failing model gives a fault)."""
+    def _predict(self, inp: SafetyInput, model=None) -> CheckedForecast:
+        """This layer's forecast of ``inp`` by ``model`` (default: the observation's
+        forecaster), checked (a failing model gives a fault)."""
+        model = self.forecaster if model is None else model
         try:
-            if self.needs_future:
-                raw = self.forecaster.predict(inp.operator_past[None], inp.operator_future)
+            if getattr(model, "needs_future", False):
+                raw = model.predict(inp.operator_past[None], inp.operator_future)
             else:
-                raw = self.forecaster.predict(inp.operator_past[None])
+                raw = model.predict(inp.operator_past[None])
             return checked_forecast(raw, self.pipeline.detector.config.horizon)
         except Exception as err:  # noqa: BLE001 - a failing model must stop the robot
             return CheckedForecast(None, f"forecaster raised {type(err).__name__}: {err}")
@@ -326,34 +332,44 @@ def observe_batch(layers, inputs) -> None:
     The first layer's forecaster and detector serve all (they are the same model and geometry
     in every env). If the batched call fails, each layer forecasts alone, so a failure stops
     only the envs whose forecast fails, as in single envs. The oracle, which needs each env's
-    true future, forecasts per layer.
+    true future, forecasts per layer. Layers with a shield forecaster of their own
+    (``ShieldConfig.forecaster``) forecast twice, the same way: the observation's forecast and
+    detection come from the env's forecaster, the next decision uses the shield's.
     """
     first = layers[0]
-    horizon = first.pipeline.detector.config.horizon
-    checked = None
-    if not first.needs_future and len(layers) > 1:
-        try:
-            past = np.stack([inp.operator_past for inp in inputs])
-            past.setflags(write=False)  # as in a single env: no forecaster edits its input
-            raw = np.asarray(first.forecaster.predict(past))
-            if raw.shape[:1] == (len(layers),):
-                checked = [checked_forecast(raw[i:i + 1], horizon) for i in range(len(layers))]
-        except Exception:  # noqa: BLE001 - retried per layer below, where it is reported
-            checked = None
-    if checked is None:
-        checked = [layer._predict(inp) for layer, inp in zip(layers, inputs)]
+    checked = _forecast_batch(layers, inputs, first.forecaster)
+    if first.shield_forecaster is None:
+        decided = checked
+    else:
+        decided = _forecast_batch(layers, inputs, first.shield_forecaster)
     ok = [i for i, c in enumerate(checked) if c.ok]
     detections = first.pipeline.detector.detect_many(
         [checked[i].forecast for i in ok],
         [layers[i].program.preview(layers[i].times) for i in ok]) if ok else []
     found = dict(zip(ok, detections))
     for i, (layer, check) in enumerate(zip(layers, checked)):
-        layer._checked = check
+        layer._checked = decided[i]
         pipeline = layer.pipeline
         if not check.ok:
             pipeline.last_forecast, pipeline.last_detection = None, None
             continue
         pipeline.last_forecast, pipeline.last_detection = check.forecast, found[i]
+
+
+def _forecast_batch(layers, inputs, model) -> list[CheckedForecast]:
+    """Each layer's checked forecast by ``model``: one call for all histories (when there are
+    several and the model needs no true future), else, or if that call fails, one per layer."""
+    horizon = layers[0].pipeline.detector.config.horizon
+    if not getattr(model, "needs_future", False) and len(layers) > 1:
+        try:
+            past = np.stack([inp.operator_past for inp in inputs])
+            past.setflags(write=False)  # as in a single env: no forecaster edits its input
+            raw = np.asarray(model.predict(past))
+            if raw.shape[:1] == (len(layers),):
+                return [checked_forecast(raw[i:i + 1], horizon) for i in range(len(layers))]
+        except Exception:  # noqa: BLE001 - retried per layer below, where it is reported
+            pass
+    return [layer._predict(inp, model) for layer, inp in zip(layers, inputs)]
 
 
 def make_forecaster(name_or_model, horizon: int = 25):
@@ -458,21 +474,30 @@ def make_safety_layer(cfg, robot, program, dynamics=None):
     # The "chico" geometry preset (8 cm capsules, the paper's model) builds its own robot.
     detector = ForecastCollisionDetector(
         det_cfg, robot=robot if det_cfg.geometry == "robot" else None, workcell=cfg.workcell)
-    forecaster = make_forecaster(cfg.forecaster, cfg.horizon)
+    forecaster = _layer_forecaster(cfg.forecaster, cfg)
+    # The forecaster the shield decides on, and whose calibration gives its margins.
+    shield_spec = cfg.forecaster if shield_cfg.forecaster is None else shield_cfg.forecaster
+    own = None if shield_cfg.forecaster is None else _layer_forecaster(shield_spec, cfg)
+    failsafe = model = None
+    if shield_cfg.kind == "verified":
+        from hrc_env.safety.failsafe import FailsafeShield
+
+        margins, parked = shield_margins(shield_cfg, shield_spec, cfg.horizon, cfg.frame_dt)
+        failsafe = FailsafeShield(shield_cfg, robot, det_cfg.times, margins, parked,
+                                  workcell=cfg.workcell)
+        model = shield_margin_model(shield_cfg, shield_spec, cfg.horizon, cfg.frame_dt)
+    return ForecastSafety(forecaster, detector, shield, program, failsafe, model, own)
+
+
+def _layer_forecaster(spec, cfg):
+    """:func:`make_forecaster` of ``spec``, refused when a trained model's frames do not match
+    the env's history and horizon."""
+    forecaster = make_forecaster(spec, cfg.horizon)
     layout = getattr(forecaster, "layout", None)  # the frames a trained forecaster was made for
     if layout is not None and (layout.input_frames, layout.output_frames) != (cfg.history,
                                                                                cfg.horizon):
         raise ConfigError(
-            f"the forecaster observes {layout.input_frames} frames and forecasts "
+            f"the forecaster {spec!r} observes {layout.input_frames} frames and forecasts "
             f"{layout.output_frames}, but the env has history={cfg.history} and "
             f"horizon={cfg.horizon}; pass matching history/horizon")
-    failsafe = None
-    if shield_cfg.kind == "verified":
-        from hrc_env.safety.failsafe import FailsafeShield
-
-        margins, parked = shield_margins(shield_cfg, cfg.forecaster, cfg.horizon, cfg.frame_dt)
-        failsafe = FailsafeShield(shield_cfg, robot, det_cfg.times, margins, parked,
-                                  workcell=cfg.workcell)
-        model = shield_margin_model(shield_cfg, cfg.forecaster, cfg.horizon, cfg.frame_dt)
-        return ForecastSafety(forecaster, detector, shield, program, failsafe, model)
-    return ForecastSafety(forecaster, detector, shield, program, failsafe)
+    return forecaster

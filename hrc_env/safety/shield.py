@@ -97,6 +97,11 @@ class ShieldConfig:
     calibration: str | None = None
     """Verified: calibration JSON of the forecast margins; None: the forecaster's shipped file
     (a documented default margin, with a warning, when it has none)."""
+    forecaster: str | None = None
+    """The shield's own forecaster (a ``forecaster.registry`` name or a checkpoint path); None:
+    the env's ``forecaster``. With one, the observation keeps the env's forecast (e.g. SeS-GCN
+    for a policy) while the shield decides on this one, with this one's calibration; e.g.
+    ``"const_velocity"`` with ``margins="clearance"`` (docs/results/clearance.md)."""
     margins: str = "fixed"
     """Verified: ``"fixed"`` (the calibration's unconditional whole-pose radii, the same every
     step), ``"adaptive"`` (locally weighted: quantile x the observed scale of this step, small
@@ -121,6 +126,10 @@ class ShieldConfig:
         if self.kind not in SHIELD_KINDS:
             raise ConfigError(f"unknown shield kind {self.kind!r}; valid: {choices(SHIELD_KINDS)}")
         self._check_verified()
+        if self.forecaster is not None and not (isinstance(self.forecaster, str)
+                                                and self.forecaster):
+            raise ConfigError(f"ShieldConfig.forecaster must be a forecaster name or checkpoint "
+                              f"path (or None: the env's), got {self.forecaster!r}")
         if self.margins not in MARGIN_KINDS:
             raise ConfigError(f"ShieldConfig.margins must be one of {choices(MARGIN_KINDS)}, got "
                               f"{self.margins!r}")
