@@ -53,8 +53,8 @@ class ShieldConfig:
     """When and how hard the shield intervenes (SI units).
 
     ``kind="verified"`` (default) is the minimal-intervention failsafe shield of
-    :mod:`hrc_env.safety.failsafe` (fields ``alpha`` .. ``retreat_speed``; the path it backs off along is the robot
-    program's, ``TaskConfig.path_memory``);
+    :mod:`hrc_env.safety.failsafe` (fields ``alpha`` .. ``retreat_speed``; the path it backs
+    off along is the robot program's, ``TaskConfig.path_memory``);
     ``kind="threshold"`` is the paper's detector-threshold shield (fields ``slow_cap`` ..
     ``hold_time``, with the detector's ``threshold``)."""
 
