@@ -53,8 +53,9 @@ def velocity_anchor(layout: PoseLayout, seconds: float) -> tuple[np.ndarray, np.
     ``(1 - w) y + w c``, with ``c`` the constant-velocity extrapolation
     ``last + k (last - prev)`` of forecast frame ``k = 1..T_out`` and ``w = exp(-k dt / seconds)``.
 
-    Over the first few frames the last observed velocity predicts better than any learnt model
-    (docs/results/anchor.md); the weight hands over to the model within a few ``seconds``.
+    Over the first few frames the last observed velocity predicts better than the shipped
+    SeS-GCN (docs/results/anchor.md); the weight hands the forecast over to the model within a
+    few ``seconds``.
     Returns ``(1 - w, k w)``, each ``(T_out,)`` float32 (0 seconds: ``(1, 0)``, no anchor); the
     anchored forecast is ``(1 - w) y + (w + k w) last - k w prev``.
     """

@@ -58,8 +58,9 @@ class GCNConfig:
     velocity_anchor_s: float = 0.0
     """Blend the forecast towards constant-velocity extrapolation with weight
     ``exp(-t / velocity_anchor_s)`` at look-ahead ``t`` (:func:`forecaster.layout.velocity_anchor`;
-    0: off). The first frames follow the observed velocity, which the network alone gets wrong
-    by centimetres at 40 ms; the shipped student uses 0.1 s, chosen on validation clips."""
+    0: off). The first frames then follow the observed velocity, which the shipped student
+    alone misses by centimetres at 40 ms. 0.1 s is the value validation clips chose; the shipped
+    student runs without it (docs/results/anchor.md: the closed-loop check did not pass it)."""
     layout: PoseLayout = field(default_factory=lambda: CHICO_LAYOUT)
     """Window sizes and joint roles."""
 
