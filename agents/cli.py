@@ -228,9 +228,10 @@ def register(groups) -> None:
                         "default: SB3's 0, a stop)")
     p.add_argument("--vec-env", default="auto", choices=list(VEC_ENVS),
                    help="vectorised env: batched (all envs in one process, stepped as one "
-                        "batch: agents.vec_env), subproc (one process per env), dummy (in "
-                        "process, one after another) or auto (batched with more than one env; "
-                        "default auto)")
+                        "batch: agents.vec_env), sharded (one batched shard per CPU core, in "
+                        "worker processes), subproc (one process per env), dummy (in process, "
+                        "one after another) or auto (batched with more than one env; default "
+                        "auto)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--verbose", type=int, default=0,
                    help="SB3 verbosity: 0 quiet, 1 training logs, 2 debug (default 0)")

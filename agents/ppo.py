@@ -24,6 +24,7 @@ import importlib
 import inspect
 import json
 import math
+import os
 import re
 import time
 from dataclasses import asdict, dataclass, field
@@ -50,7 +51,7 @@ from agents.wrappers import MONITOR_KEYWORDS, CostPenalty, ProceduralSplit
 from hrc_env import ENV_ID
 from hrc_env.errors import ConfigError, choices
 
-VEC_ENVS = ("auto", "batched", "subproc", "dummy")
+VEC_ENVS = ("auto", "batched", "sharded", "subproc", "dummy")
 #: Keys of a zoo hyperparameter entry that are not PPO constructor arguments.
 ZOO_KEYS = ("policy", "n_timesteps", "n_envs", "normalize", "env_kwargs", "env_wrapper",
             "monitor_kwargs")
@@ -110,8 +111,9 @@ class TrainConfig:
     the yielding), so PPO explores around a working policy. None: SB3's 0."""
     vec_env: str = "auto"
     """"batched" (:class:`agents.vec_env.BatchedVecEnv`: all envs in one process, their shield
-    checks and forecasts batched), "subproc", "dummy", or "auto" (batched for more than one
-    env, dummy for one)."""
+    checks and forecasts batched), "sharded" (:class:`agents.vec_env.ShardedVecEnv`: one
+    batched shard per CPU core, in worker processes), "subproc", "dummy", or "auto" (batched
+    for more than one env, dummy for one)."""
     progress_bar: bool = True
     """Show SB3's tqdm/rich progress bar."""
     torch_threads: int = 1
@@ -294,11 +296,12 @@ def _validation_wrappers(wrappers: list) -> tuple:
 def _vec_env(cfg: TrainConfig, n_envs: int, factory):
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    from agents.vec_env import BatchedVecEnv
+    from agents.vec_env import BatchedVecEnv, ShardedVecEnv
 
     kind = cfg.vec_env if cfg.vec_env != "auto" else ("batched" if n_envs > 1 else "dummy")
     thunks = [functools.partial(factory, i) for i in range(n_envs)]
-    classes = {"batched": BatchedVecEnv, "subproc": SubprocVecEnv, "dummy": DummyVecEnv}
+    classes = {"batched": BatchedVecEnv, "subproc": SubprocVecEnv, "dummy": DummyVecEnv,
+               "sharded": functools.partial(ShardedVecEnv, workers=os.cpu_count() or 1)}
     return classes[kind](thunks)
 
 
