@@ -6,7 +6,7 @@ builds :class:`ChicoHRCVectorEnv`. Each step runs the phases of
 batched across them (:func:`step_batch`):
 
 1. decide: the verified shield's candidate checks of all envs in one forward-kinematics and one
-   distance call per round (:func:`hrc_env.safety.failsafe.check_batch`; at most two rounds);
+   distance call per round (:func:`hrc_env.safety.failsafe.check_batch`; at most three rounds);
 2. act: planner and MuJoCo physics, per env;
 3. separation: one distance call for all envs;
 4. observe: one forecaster call for all N histories and one detector call;

@@ -465,3 +465,27 @@ def test_shield_forecaster_must_be_a_known_name():
             ShieldConfig(forecaster=bad)
     with pytest.raises(ConfigError, match="no_such_model"):
         ChicoHRCEnv(safety="forecast", shield=ShieldConfig(forecaster="no_such_model"))
+
+
+def test_back_offs_are_planned_only_when_slowing_and_braking_will_not_do(monkeypatch):
+    """A decision that slows or stops checks at most the 3 slowed requests and braking in its
+    second round; back-off candidates come in a third round, only when those fail."""
+    import hrc_env.safety.failsafe as fs
+
+    rounds: list[int] = []
+    real = fs.check_batch
+    monkeypatch.setattr(fs, "check_batch", lambda requests: (
+        rounds.append(sum(len(r[2]) for r in requests)) or real(requests)))
+    env = ChicoHRCEnv(motion="procedural:place-hp:3", safety="forecast",
+                      forecaster="const_velocity")
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    seen = {}
+    for _ in range(400):
+        rounds.clear()
+        *_, info = env.step(rng.uniform(-0.2, 1.0, 1).astype(np.float32))
+        seen.setdefault((info["safety_mode"], len(rounds)), []).append(list(rounds))
+    checked = [r for (mode, n), rs in seen.items() if mode in ("slow", "stop") and n == 2
+               for r in rs]
+    assert checked and all(r[1] <= 4 for r in checked)
+    assert all(mode in ("retreat", "stop", "nominal") for mode, n in seen if n == 3)

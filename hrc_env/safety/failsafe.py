@@ -7,13 +7,16 @@ calibrated forecast margin for that look-ahead (:mod:`forecaster.calibration`) p
 clearance. This is the structure of verified safety shields for manipulators (a failsafe
 trajectory checked every control cycle), with the forecast in place of worst-case reachable sets.
 
-Candidates, tried in two batched checks (one forward-kinematics call and one distance call
-each, never a Python loop over candidates for the geometry):
+Candidates, tried in up to three batched checks (one forward-kinematics call and one distance
+call each, never a Python loop over candidates for the geometry):
 
 1. the request: ``speed`` for one step, then brake;
 2. if that is not clear: the request slowed to each of ``ShieldConfig.speed_fractions`` (then
-   brake), braking now, and backing off along the robot's own executed path to configurations
-   ``ShieldConfig.retreat_distances`` back (jerk-limited, then wait there).
+   brake), and braking now;
+3. if none of those will do: backing off along the robot's own executed path to configurations
+   ``ShieldConfig.retreat_distances`` back (jerk-limited, then wait there). Every candidate's
+   verdict is its own, so this decides as one check of all candidates would, and most
+   interventions never plan a back-off.
 
 "Clear" is judged on the frames in which a candidate still moves, with the margins at
 ``alpha`` (the hard test: no contact with a moving robot). The frames after it has come to rest
@@ -327,42 +330,46 @@ class FailsafeShield:
                                      pfl=first.pfl_frames is not None and first.pfl_frames[0] > 0)
         speeds = [requested * f for f in cfg.speed_fractions
                   if requested * f >= program.planner.config.min_speed_scale]
+        plans = [self._go_then_brake(program, s) for s in speeds]
+        plans.append(self._go_then_brake(program, 0.0))
+        verdict = yield self, forecast, np.asarray(plans), radii, q0, operator_now
+        ns = len(speeds)
+        braking_clear = bool(verdict.clearance[ns] > 0.0)
+        for i in range(ns):  # fastest slowed request first
+            if verdict.clearance[i] > 0.0 and verdict.settle[i] > 0.0:
+                return self._command("slow", speeds[i], float(verdict.clearance[i]), margin,
+                                     verdict, i)
+        if braking_clear and verdict.parked[ns] > 0.0:  # braking now is clear, and so is resting
+            mode = "stop" if requested > 0.0 else "nominal"
+            return self._command(mode, 0.0, float(verdict.clearance[ns]), margin, verdict, ns)
+        # Braking now would be touched (moving, or once at rest): a third check, of backing
+        # off. The nearest back-off that is clear while moving and at rest; else braking if it
+        # is clear while moving; else the plan of most clearance among braking and the
+        # back-offs (best effort). Each candidate's verdict is its own, so checking the
+        # back-offs only now decides as one check of all candidates would.
         targets, index = program.path.targets(cfg.retreat_distances)
         if program.retreating and program.planner.detour_q is not None:
             targets = np.concatenate([program.planner.detour_q[None], targets])
             index = np.concatenate([[-1], index])
-        plans = [self._go_then_brake(program, s) for s in speeds]
-        plans.append(self._go_then_brake(program, 0.0))
-        plans += [self._retreat(program, q) for q in targets]
-        verdict = yield self, forecast, np.asarray(plans), radii, q0, operator_now
-        clear = verdict.clearance > 0.0
-        ns = len(speeds)
-        for i in range(ns):  # fastest slowed request first
-            if clear[i] and verdict.settle[i] > 0.0:
-                return self._command("slow", speeds[i], float(verdict.clearance[i]), margin,
-                                     verdict, i)
-        backoffs = np.arange(ns + 1, len(plans))
-        if clear[ns] and verdict.parked[ns] > 0.0:  # braking now is clear, and so is resting
-            mode = "stop" if requested > 0.0 else "nominal"
-            return self._command(mode, 0.0, float(verdict.clearance[ns]), margin, verdict, ns)
-        # Braking now would be touched (moving, or once at rest): the nearest back-off that
-        # is clear while moving and at rest; else braking if it is clear while moving; else
-        # the plan of most clearance among braking and the back-offs (best effort).
-        good = backoffs[clear[backoffs] & (verdict.parked[backoffs] > 0.0)]
-        if good.size:
-            i = int(good[0])
-        elif clear[ns]:
-            i = ns
+        back = None
+        if len(targets):
+            back = yield (self, forecast, np.asarray([self._retreat(program, q) for q in targets]),
+                          radii, q0, operator_now)
+            good = np.flatnonzero((back.clearance > 0.0) & (back.parked > 0.0))
+        if back is not None and good.size:
+            k = int(good[0])
+        elif braking_clear:
+            k = -1
         else:
-            i = ns + int(np.argmax(verdict.clearance[ns:]))
-        if i == ns:
-            mode = "stop" if requested > 0.0 or not clear[ns] else "nominal"
+            k = -1 if back is None else \
+                int(np.argmax(np.concatenate([verdict.clearance[ns:ns + 1], back.clearance]))) - 1
+        if k < 0:
+            mode = "stop" if requested > 0.0 or not braking_clear else "nominal"
             return self._command(mode, 0.0, float(verdict.clearance[ns]), margin, verdict, ns)
-        k = i - ns - 1
         if index[k] >= 0:
             program.path.truncate(int(index[k]))
-        return self._command("retreat", cfg.retreat_speed, float(verdict.clearance[i]), margin,
-                             verdict, i, retreat_q=targets[k])
+        return self._command("retreat", cfg.retreat_speed, float(back.clearance[k]), margin,
+                             back, k, retreat_q=targets[k])
 
     def _radii_and_margin(self, margins) -> tuple[np.ndarray, float]:
         """This step's inflated limb radii ``(2, H, 17)`` and the reported margin (the largest
