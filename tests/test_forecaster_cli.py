@@ -126,3 +126,16 @@ def test_dctmlp_trains_from_the_cli_and_evaluates_beside_the_student(trained, tm
     assert rc == 0
     models = {r["model"] for r in json.loads(out_json.read_text())["results"]}
     assert models == {"sesgcn", "dctmlp", "zero_velocity", "const_velocity"}
+
+
+def test_anchor_command_writes_an_anchored_copy(trained, tmp_path, capsys):
+    out = tmp_path / "anchored.pt"
+    assert main(["forecaster", "anchor", "--checkpoint", str(trained / "student.pt"),
+                 "--seconds", "0.1", "--out", str(out)]) == 0
+    assert json.loads(capsys.readouterr().out)["velocity_anchor_s"] == 0.1
+    from forecaster.checkpoint import read
+
+    assert read(out)["config"]["velocity_anchor_s"] == 0.1
+    rc = main(["forecaster", "anchor", "--checkpoint", str(trained / "student.pt"),
+               "--seconds", "0.1", "--out", str(out)])
+    assert rc == 2 and "exists; pass --overwrite" in capsys.readouterr().err
