@@ -31,6 +31,24 @@ def _controller_list(text: str) -> tuple[str, ...]:
     return tuple(specs)
 
 
+def _shield_fields(items) -> dict | None:
+    """``FIELD=VALUE`` words -> a dict (values that parse as numbers become floats)."""
+    from hrc_env.errors import ConfigError
+
+    if not items:
+        return None
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--shield-config wants FIELD=VALUE, got {item!r}")
+        try:
+            out[key] = float(value)
+        except ValueError:
+            out[key] = value
+    return out
+
+
 def _train_ppo(args: argparse.Namespace) -> int:
     from agents.lagrange import LagrangeConfig
     from agents.ppo import TrainConfig, train
@@ -46,6 +64,7 @@ def _train_ppo(args: argparse.Namespace) -> int:
         eval_episodes=args.eval_episodes, episode_steps=args.episode_steps,
         motion=tuple(args.motion) if args.motion else None, forecaster=args.forecaster,
         shield=not args.no_shield, cost_moving_only=args.cost_moving_only,
+        shield_config=_shield_fields(args.shield_config),
         vec_env=args.vec_env, progress_bar=not args.no_progress, verbose=args.verbose,
         initial_action=args.initial_action,
     )
@@ -220,6 +239,10 @@ def register(groups) -> None:
     p.add_argument("--cost-moving-only", action="store_true",
                    help="charge contacts only while the robot moves (contact with a stopped "
                         "robot is what ISO/TS 15066 permits)")
+    p.add_argument("--shield-config", nargs="+", metavar="FIELD=VALUE", default=None,
+                   help="ShieldConfig fields of the shield while training, e.g. "
+                        "forecaster=const_velocity margins=clearance alpha=0.05 (numbers are "
+                        "read as numbers; default: the env's shield)")
     p.add_argument("--no-shield", action="store_true",
                    help="observe the forecast but let the policy alone set the speed "
                         "(default: the forecast shield stays on, shielded RL)")

@@ -102,6 +102,10 @@ class TrainConfig:
     """Keep the forecast shield on while training and acting (shielded RL). False: the
     forecast is only observed (a shield that never intervenes) and the policy alone sets the
     speed."""
+    shield_config: dict[str, Any] | None = None
+    """Fields of the shield's ``ShieldConfig`` while training and acting, e.g.
+    ``{"forecaster": "const_velocity", "margins": "clearance", "alpha": 0.05}`` (the shield
+    validation chose, under the env's SeS-GCN observation); None: the env's default shield."""
     cost_moving_only: bool = False
     """Charge contacts only while the robot moves (``RewardConfig.cost_moving_only``)."""
     initial_action: float | None = None
@@ -137,6 +141,11 @@ class TrainConfig:
                               f"{self.initial_action!r}")
         if self.checkpoint_freq < 1 or self.eval_freq < 0 or self.eval_episodes < 1:
             raise ConfigError("checkpoint_freq and eval_episodes must be >= 1, eval_freq >= 0")
+        if self.shield_config is not None:
+            if not self.shield:
+                raise ConfigError("shield_config sets the shield, but shield=False switches it "
+                                  "off; give one of them")
+            shield_config_from(self.shield_config)  # unknown fields and bad values fail here
 
 
 @dataclass(frozen=True)
@@ -269,6 +278,8 @@ def _env_setup(cfg: TrainConfig, hp: Hyperparams) -> tuple[dict[str, Any], list]
 
         env_kwargs["shield"] = ShieldConfig(kind="threshold", stop_ttc=0.0,
                                              slow_ttc=0.0)  # alarms never act
+    elif cfg.shield_config is not None:
+        env_kwargs["shield"] = shield_config_from(cfg.shield_config)
     if cfg.cost_moving_only:
         from hrc_env.config import RewardConfig
 
@@ -291,6 +302,19 @@ def _env_setup(cfg: TrainConfig, hp: Hyperparams) -> tuple[dict[str, Any], list]
 def _validation_wrappers(wrappers: list) -> tuple:
     return tuple((n, {**k, "split": "validation"}) if _import_wrapper(n) is ProceduralSplit
                  else (n, k) for n, k in wrappers)
+
+
+def shield_config_from(fields: dict[str, Any]):
+    """``ShieldConfig(**fields)``, with unknown field names refused by name (ConfigError)."""
+    import dataclasses
+
+    from hrc_env.safety.shield import ShieldConfig
+
+    known = {f.name for f in dataclasses.fields(ShieldConfig)}
+    unknown = sorted(set(fields) - known)
+    if unknown:
+        raise ConfigError(f"unknown ShieldConfig field(s) {unknown}; valid: {sorted(known)}")
+    return ShieldConfig(**fields)
 
 
 def _vec_env(cfg: TrainConfig, n_envs: int, factory):

@@ -217,6 +217,27 @@ def test_cost_weight_override_reaches_the_env(tmp_path, tiny_yaml):
     assert "agents.wrappers.ProceduralSplit" not in dict(wrappers)
 
 
+def test_shield_config_reaches_the_env_and_bad_fields_are_refused(tmp_path, tiny_yaml):
+    from agents.cli import _shield_fields
+    from agents.ppo import _env_setup
+
+    fields = _shield_fields(["forecaster=const_velocity", "margins=clearance", "alpha=0.05"])
+    assert fields == {"forecaster": "const_velocity", "margins": "clearance", "alpha": 0.05}
+    kwargs, _ = _env_setup(_cfg(tmp_path, tiny_yaml, shield_config=fields),
+                           load_hyperparams(tiny_yaml))
+    shield = kwargs["shield"]
+    assert (shield.forecaster, shield.margins, shield.alpha) == ("const_velocity", "clearance",
+                                                                 0.05)
+    with pytest.raises(ConfigError, match="unknown ShieldConfig field.*alfa"):
+        _cfg(tmp_path, tiny_yaml, shield_config={"alfa": 0.05})
+    with pytest.raises(ConfigError, match="alpha must be in"):
+        _cfg(tmp_path, tiny_yaml, shield_config={"alpha": 2.0})
+    with pytest.raises(ConfigError, match="shield=False"):
+        _cfg(tmp_path, tiny_yaml, shield=False, shield_config={"alpha": 0.05})
+    with pytest.raises(ConfigError, match="FIELD=VALUE"):
+        _shield_fields(["alpha"])
+
+
 def test_rl_zoo_trains_from_the_shipped_yaml(tmp_path):
     """The documented zoo command runs (a few steps, fast forecaster)."""
     import subprocess
