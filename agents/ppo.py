@@ -305,16 +305,12 @@ def _validation_wrappers(wrappers: list) -> tuple:
 
 
 def shield_config_from(fields: dict[str, Any]):
-    """``ShieldConfig(**fields)``, with unknown field names refused by name (ConfigError)."""
-    import dataclasses
-
+    """``ShieldConfig`` of ``fields`` (:func:`hrc_env.config.as_config`: unknown names and
+    values of the wrong type are refused by name)."""
+    from hrc_env.config import as_config
     from hrc_env.safety.shield import ShieldConfig
 
-    known = {f.name for f in dataclasses.fields(ShieldConfig)}
-    unknown = sorted(set(fields) - known)
-    if unknown:
-        raise ConfigError(f"unknown ShieldConfig field(s) {unknown}; valid: {sorted(known)}")
-    return ShieldConfig(**fields)
+    return as_config(ShieldConfig, fields, "shield_config")
 
 
 def _vec_env(cfg: TrainConfig, n_envs: int, factory):

@@ -192,7 +192,7 @@ class ShardedVecEnv(VecEnv):
     def close(self) -> None:
         if self.closed:
             return
-        for w, remote in enumerate(self._remotes):
+        for w in range(len(self._remotes)):
             try:
                 self._ask(w, "close", None)
             except (EOFError, BrokenPipeError, RuntimeError):

@@ -351,18 +351,16 @@ class FailsafeShield:
         if program.retreating and program.planner.detour_q is not None:
             targets = np.concatenate([program.planner.detour_q[None], targets])
             index = np.concatenate([[-1], index])
-        back = None
+        k = -1  # index of the chosen back-off; -1: braking
         if len(targets):
             back = yield (self, forecast, np.asarray([self._retreat(program, q) for q in targets]),
                           radii, q0, operator_now)
             good = np.flatnonzero((back.clearance > 0.0) & (back.parked > 0.0))
-        if back is not None and good.size:
-            k = int(good[0])
-        elif braking_clear:
-            k = -1
-        else:
-            k = -1 if back is None else \
-                int(np.argmax(np.concatenate([verdict.clearance[ns:ns + 1], back.clearance]))) - 1
+            if good.size:
+                k = int(good[0])
+            elif not braking_clear:
+                k = int(np.argmax(np.concatenate([verdict.clearance[ns:ns + 1],
+                                                  back.clearance]))) - 1
         if k < 0:
             mode = "stop" if requested > 0.0 or not braking_clear else "nominal"
             return self._command(mode, 0.0, float(verdict.clearance[ns]), margin, verdict, ns)
