@@ -24,14 +24,15 @@ def _median_us(fn, repeats: int, warmup: int = 10) -> float:
 
 def benchmark(checkpoint: str | None = None, repeats: int = 200, seed: int = 0) -> dict:
     """Median ``predict`` latency (microseconds, world-frame input, normalisation included) for
-    batch 1 and 64: eager torch, ONNX Runtime and numpy on the folded model; each path's speed-up
+    batch 1 and 64: eager torch, and on the folded model the compiled function (the default
+    path of graph forecasters), ONNX Runtime and numpy; each path's speed-up
     over eager in the same run; ONNX Runtime on body-frame input (the network alone, no
     normalisation); plus the largest output difference from eager (metres)."""
     import torch
 
     from forecaster import checkpoint as ckpt_io
     from forecaster.export import FastForecaster, fold
-    from forecaster.models import GraphForecaster
+    from forecaster.models import GCNForecasterNet, GraphForecaster
     from forecaster.pretrained import shipped_path
 
     torch.set_num_threads(1)
@@ -39,6 +40,8 @@ def benchmark(checkpoint: str | None = None, repeats: int = 200, seed: int = 0) 
     net = ckpt_io.load_net(path)
     paths = {"eager_torch": GraphForecaster(net)}
     folded = fold(net)
+    if isinstance(net, GCNForecasterNet):
+        paths["compiled"] = FastForecaster(folded, backend="compiled")
     paths["onnxruntime"] = FastForecaster(folded, backend="onnx", threads=1)
     paths["numpy"] = FastForecaster(folded, backend="numpy")
     rng = np.random.default_rng(seed)

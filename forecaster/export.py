@@ -1,5 +1,5 @@
-"""The fast inference path: a trained graph forecaster folded into a few dense arrays, run by
-ONNX Runtime (or numpy).
+"""The fast inference path: a trained graph forecaster folded into a few dense arrays, run as
+one compiled function (``forecaster.compiled``, the default), by ONNX Runtime, or by numpy.
 
 Folding, done once at load time (eval mode, so Dropout is the identity):
 - masks are multiplied into each layer's ``T (V, T, T)`` and ``A (T, V, V)``, stored transposed so
@@ -32,7 +32,8 @@ from forecaster.layout import (
 )
 from forecaster.models import GCNForecasterNet, count_nonzero, count_parameters
 
-BACKENDS = ("onnx", "numpy")
+#: ``auto``: ``compiled`` for graph forecasters, ``onnx`` for the others (DCT-MLP).
+BACKENDS = ("auto", "compiled", "onnx", "numpy")
 #: Layers with at most this many input channels use the single (T V, T V) graph matrix in ONNX.
 DENSE_GRAPH_MAX_CHANNELS = 8
 
@@ -425,14 +426,22 @@ def onnx_session(folded, threads: int = 1, world: bool = False):
 
 
 class FastForecaster(BodyFrameForecaster):
-    """World-frame ``predict`` on the folded model: by default one ONNX Runtime call on a graph
-    that also holds the body-frame normalisation; ``backend="numpy"`` runs ``run_numpy`` inside
-    the numpy glue of :class:`~forecaster.layout.BodyFrameForecaster`."""
+    """World-frame ``predict`` on the folded model, with the body-frame normalisation inside
+    one call: ``backend="compiled"`` (graph forecasters; the default through ``"auto"``) runs
+    :mod:`forecaster.compiled`, ``"onnx"`` an ONNX Runtime graph (the default for the DCT-MLP),
+    and ``"numpy"`` runs ``run_numpy`` inside the numpy glue of
+    :class:`~forecaster.layout.BodyFrameForecaster`. All agree to float32 rounding."""
 
-    def __init__(self, folded, backend: str = "onnx", name: str = "sesgcn",
+    def __init__(self, folded, backend: str = "auto", name: str = "sesgcn",
                  threads: int = 1) -> None:
         if backend not in BACKENDS:
             raise ForecasterError(f"unknown backend {backend!r}; valid: {choices(BACKENDS)}")
+        graph = isinstance(folded, FoldedGCN)
+        if backend == "auto":
+            backend = "compiled" if graph else "onnx"
+        if backend == "compiled" and not graph:
+            raise ForecasterError(f"the compiled backend runs graph forecasters only, not "
+                                  f"{type(folded).__name__}; use backend='onnx' or 'numpy'")
         self.folded = folded
         self.layout = folded.layout
         self.backend = backend
@@ -441,6 +450,11 @@ class FastForecaster(BodyFrameForecaster):
         self.nonzero = folded.nonzero
         self.threads = threads
         self._world = onnx_session(folded, threads, world=True) if backend == "onnx" else None
+        self._compiled = None
+        if backend == "compiled":
+            from forecaster.compiled import CompiledGCN
+
+            self._compiled = CompiledGCN(folded)
         self._body = None  # body-frame session, built on first predict_body
 
     def __getstate__(self) -> dict:
@@ -456,6 +470,8 @@ class FastForecaster(BodyFrameForecaster):
 
     def predict(self, past) -> np.ndarray:
         """``(B, T_in, V, 3)`` observed world poses (m) -> ``(B, T_out, V, 3)`` forecast (m)."""
+        if self._compiled is not None:
+            return self._compiled.predict(check_past(past, self.layout))
         if self._world is None:
             return super().predict(past)
         past = check_past(past, self.layout).astype(np.float32)

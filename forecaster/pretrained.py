@@ -20,7 +20,7 @@ def shipped_path() -> Path:
         return Path(__file__).resolve().parents[1] / "assets" / SHIPPED
 
 
-def load_checkpoint(path: str | Path, fast: bool = True, backend: str = "onnx"):
+def load_checkpoint(path: str | Path, fast: bool = True, backend: str = "auto"):
     """A forecaster from a checkpoint: the folded exported path (``fast``) or eager torch."""
     from forecaster.models import GraphForecaster
 
@@ -34,7 +34,7 @@ def load_checkpoint(path: str | Path, fast: bool = True, backend: str = "onnx"):
     return FastForecaster(fold(net), backend=backend, name=name)
 
 
-def load_shipped(fast: bool = True, backend: str = "onnx"):
+def load_shipped(fast: bool = True, backend: str = "auto"):
     """The shipped SeS-GCN student."""
     path = shipped_path()
     if not path.is_file():

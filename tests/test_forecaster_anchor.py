@@ -43,7 +43,8 @@ def test_weights_hand_over_from_constant_velocity_to_the_model():
 
 @pytest.mark.parametrize("offsets", [True, False])
 def test_every_path_blends_the_forecast_towards_constant_velocity(offsets):
-    """eager torch, folded numpy and the ONNX graph (world and body frame) all give
+    """eager torch, the compiled path, folded numpy and the ONNX graph (world and body frame) all
+    give
     ``(1 - w) model + w const_velocity``, per look-ahead frame."""
     net = _net("sesgcn", offsets)
     anchored = _anchored(net, 0.12)
@@ -53,6 +54,7 @@ def test_every_path_blends_the_forecast_towards_constant_velocity(offsets):
     expect = (1.0 - w) * plain + w * ConstantVelocity().predict(past)
     assert np.abs(expect - plain)[:, 0].max() > 1e-3  # the anchor changes the first frame
     paths = {"eager": GraphForecaster(anchored),
+             "compiled": FastForecaster(fold(anchored), backend="compiled"),
              "onnx": FastForecaster(fold(anchored), backend="onnx"),
              "numpy": FastForecaster(fold(anchored), backend="numpy")}
     for name, model in paths.items():

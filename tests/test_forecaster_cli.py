@@ -52,7 +52,7 @@ def test_bench_prints_latencies_of_every_path(trained, capsys):
     assert main(["bench", "forecaster", "--checkpoint", str(trained / "student.pt"),
                  "--repeats", "3"]) == 0
     result = json.loads(capsys.readouterr().out)
-    paths = ("eager_torch", "onnxruntime", "numpy", "onnxruntime_network_only")
+    paths = ("eager_torch", "compiled", "onnxruntime", "numpy", "onnxruntime_network_only")
     assert set(result["latency_us"]) == {f"{p}_batch{b}" for p in paths for b in (1, 64)}
     assert set(result["speedup_vs_eager"]) == {f"{p}_batch{b}" for p in paths[1:] for b in (1, 64)}
     assert all(v > 0 for v in result["speedup_vs_eager"].values())

@@ -1,4 +1,4 @@
-"""The folded fast path (ONNX Runtime and numpy) reproduces the eager model."""
+"""The folded fast paths (compiled, ONNX Runtime and numpy) reproduce the eager model."""
 
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ def _past(b: int) -> np.ndarray:
     return pose + np.cumsum(rng.normal(scale=0.01, size=(b, 10, 15, 3)), axis=1)
 
 
-@pytest.mark.parametrize("backend", ["onnx", "numpy"])
+@pytest.mark.parametrize("backend", ["compiled", "onnx", "numpy"])
 @pytest.mark.parametrize("arch, offsets", [("sesgcn", True), ("sesgcn", False), ("sts", True)])
 def test_fast_path_matches_eager_to_1e5(arch, offsets, backend):
     net = _net(arch, offsets)
@@ -58,7 +58,7 @@ def test_graph_matrix_is_the_two_einsums():
     torch.testing.assert_close(got, expect, atol=1e-4, rtol=1e-5)
 
 
-@pytest.mark.parametrize("backend", ["onnx", "numpy"])
+@pytest.mark.parametrize("backend", ["compiled", "onnx", "numpy"])
 @pytest.mark.parametrize("arch", ["sesgcn", "sts"])
 def test_fully_masked_layers_are_folded_to_constants(arch, backend):
     net = _net(arch)
@@ -74,11 +74,13 @@ def test_fully_masked_layers_are_folded_to_constants(arch, backend):
                                atol=1e-5, rtol=0)
 
 
-def test_world_graph_matches_numpy_glue_including_degenerate_poses():
-    """The ONNX graph's own body-frame normalisation equals the numpy one of layout.py, also
-    for a pose whose left and right joints coincide (the world axes are kept)."""
+@pytest.mark.parametrize("backend", ["compiled", "onnx"])
+def test_world_frame_paths_match_numpy_glue_including_degenerate_poses(backend):
+    """The ONNX graph's and the compiled function's own body-frame normalisation equal the
+    numpy one of layout.py, also for a pose whose left and right joints coincide (the world
+    axes are kept)."""
     net = _net("sesgcn")
-    onnx_path = FastForecaster(fold(net), backend="onnx")
+    onnx_path = FastForecaster(fold(net), backend=backend)
     eager = GraphForecaster(net)
     past = _past(3)
     past[1] = past[1, :, :1]  # every joint on the pelvis: no left/right direction
@@ -87,3 +89,31 @@ def test_world_graph_matches_numpy_glue_including_degenerate_poses():
     np.testing.assert_allclose(onnx_path.predict_body(body),
                                FastForecaster(fold(net), backend="numpy").predict_body(body),
                                atol=1e-5, rtol=0)
+
+
+def test_backends_are_chosen_by_model_and_named_in_errors():
+    from forecaster.errors import ForecasterError
+    from forecaster.mlp import DCTMLPNet
+
+    assert FastForecaster(fold(_net("sesgcn"))).backend == "compiled"
+    mlp = fold(DCTMLPNet().eval())
+    assert FastForecaster(mlp).backend == "onnx"
+    with pytest.raises(ForecasterError, match="compiled backend runs graph forecasters only"):
+        FastForecaster(mlp, backend="compiled")
+    with pytest.raises(ForecasterError, match="unknown backend 'tvm'"):
+        FastForecaster(fold(_net("sesgcn")), backend="tvm")
+
+
+def test_compiled_shipped_student_matches_onnx_and_pickles():
+    """The shipped student (two fully masked layers) on the compiled path, also after a round
+    trip through pickle (as vector-env workers receive it)."""
+    import pickle
+
+    import forecaster
+
+    shipped = forecaster.load_pretrained()
+    past = _past(5)
+    onnx_path = FastForecaster(shipped.folded, backend="onnx")
+    np.testing.assert_allclose(shipped.predict(past), onnx_path.predict(past), atol=1e-5, rtol=0)
+    again = pickle.loads(pickle.dumps(shipped))
+    np.testing.assert_array_equal(again.predict(past), shipped.predict(past))

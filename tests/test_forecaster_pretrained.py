@@ -31,7 +31,7 @@ def test_shipped_student_loads_safely_and_is_small_and_sparse():
 
 def test_load_pretrained_is_the_fast_path_and_matches_eager():
     model = forecaster.load_pretrained()
-    assert isinstance(model, FastForecaster) and model.backend == "onnx"
+    assert isinstance(model, FastForecaster) and model.backend == "compiled"
     past = _past()
     out = model.predict(past)
     assert out.shape == (3, 25, 15, 3) and np.all(np.isfinite(out))
