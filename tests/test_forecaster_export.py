@@ -117,3 +117,19 @@ def test_compiled_shipped_student_matches_onnx_and_pickles():
     np.testing.assert_allclose(shipped.predict(past), onnx_path.predict(past), atol=1e-5, rtol=0)
     again = pickle.loads(pickle.dumps(shipped))
     np.testing.assert_array_equal(again.predict(past), shipped.predict(past))
+
+
+def test_compiled_path_runs_scipy_blas_on_one_thread():
+    """Side-by-side processes (eval workers) slowed several-fold when OpenBLAS ran the compiled
+    path's products on every core; building the path limits the library numba calls."""
+    from threadpoolctl import ThreadpoolController
+
+    from forecaster.compiled import one_blas_thread
+
+    files = one_blas_thread()  # which libraries it limits
+    libs = [lib for lib in ThreadpoolController().lib_controllers if lib.filepath in files]
+    assert libs
+    for lib in libs:
+        lib.set_num_threads(2)
+    FastForecaster(fold(_net("sesgcn")), backend="compiled")
+    assert all(lib.get_num_threads() == 1 for lib in libs)
