@@ -27,6 +27,7 @@ import os
 import numba
 import numpy as np
 
+from forecaster.errors import ForecasterError
 from forecaster.layout import left_weights, velocity_anchor
 
 
@@ -103,7 +104,8 @@ class CompiledGCN:
         self.d_co = np.asarray([w.shape[0] for w, _, _ in dec], np.int64)
         self.d_k = int(dec[0][0].shape[-1])
         if any(w.shape[-1] != self.d_k or w.shape[-2] != self.d_k for w, _, _ in dec):
-            raise ValueError("the compiled decoder expects one square kernel size")
+            raise ForecasterError("the compiled decoder expects one square kernel size, got "
+                                  f"{[tuple(w.shape[-2:]) for w, _, _ in dec]}")
         # (ky, kx, in, out): row (ky k + kx) C_in + i of the im2col product
         self.d_w = np.concatenate([w.transpose(2, 3, 1, 0).reshape(-1) for w, _, _ in dec]).astype(
             np.float32)

@@ -478,7 +478,8 @@ class FastForecaster(BodyFrameForecaster):
         return self._world.run(None, {"past": past})[0].astype(np.float64)
 
     def predict_body(self, past_body: np.ndarray) -> np.ndarray:
-        """Body-frame float32 ``(B, T_in, V, 3)`` -> body-frame forecast."""
+        """Body-frame float32 ``(B, T_in, V, 3)`` -> body-frame forecast (the network alone:
+        numpy for ``backend="numpy"``, else an ONNX Runtime session built on first use)."""
         if self.backend == "numpy":
             return self.folded.run_numpy(past_body)
         if self._body is None:
