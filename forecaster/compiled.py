@@ -59,22 +59,22 @@ class CompiledGCN:
         lay = folded.layout
         t, v = lay.input_frames, lay.num_joints
         rows_t, rows_s = [], []
-        ptr = [0]
+        empty = (np.zeros(0, int),) * 2 + (np.zeros(0, np.float32),)
         flat = {k: [] for k in ("scale", "shift", "mix", "mix_bias", "res", "res_bias")}
         starts = {k: [0] for k in flat}
         cins, couts, has_scale, has_res, slopes = [], [], [], [], []
         for blk in folded.blocks:
             c_in, c_out = blk.mix.shape
-            # temporal: Y[(t, v)] += temporal[v, t, q] X[(q, v)]
-            vv, tt, qq = np.nonzero(blk.temporal)
-            rows_t.append(((tt * v + vv), (qq * v + vv), blk.temporal[vv, tt, qq]))
-            # spatial: Z[(q, w)] += spatial[q, w, u] Y[(q, u)]
-            qq, ww, uu = np.nonzero(blk.spatial)
-            rows_s.append(((qq * v + ww), (qq * v + uu), blk.spatial[qq, ww, uu]))
-            if blk.graph_is_zero:  # an empty stage: the branch is constant (see _forward)
-                rows_t[-1] = rows_s[-1] = (np.zeros(0, int),) * 2 + (np.zeros(0, np.float32),)
-            ptr += [ptr[-1] + len(rows_t[-1][0]), ptr[-1] + len(rows_t[-1][0])
-                    + len(rows_s[-1][0])]
+            if blk.graph_is_zero:  # empty stages: the branch is constant (see _forward)
+                rows_t.append(empty)
+                rows_s.append(empty)
+            else:
+                # temporal: Y[(t, v)] += temporal[v, t, q] X[(q, v)]
+                vv, tt, qq = np.nonzero(blk.temporal)
+                rows_t.append(((tt * v + vv), (qq * v + vv), blk.temporal[vv, tt, qq]))
+                # spatial: Z[(q, w)] += spatial[q, w, u] Y[(q, u)]
+                qq, ww, uu = np.nonzero(blk.spatial)
+                rows_s.append(((qq * v + ww), (qq * v + uu), blk.spatial[qq, ww, uu]))
             cins.append(c_in)
             couts.append(c_out)
             has_scale.append(blk.scale is not None)
@@ -88,8 +88,9 @@ class CompiledGCN:
             for k, a in parts.items():
                 flat[k].append(np.asarray(a, np.float32).ravel())
                 starts[k].append(starts[k][-1] + flat[k][-1].size)
-        entries = [e for pair in zip(rows_t, rows_s) for e in pair]
-        self.e_ptr = np.asarray(ptr, np.int64)
+        entries = [e for pair in zip(rows_t, rows_s) for e in pair]  # layer L: 2L, 2L + 1
+        self.e_ptr = np.concatenate([[0], np.cumsum([len(e[0]) for e in entries])]).astype(
+            np.int64)
         self.e_out = np.concatenate([e[0] for e in entries]).astype(np.int64)
         self.e_in = np.concatenate([e[1] for e in entries]).astype(np.int64)
         self.e_val = np.concatenate([e[2] for e in entries]).astype(np.float32)
