@@ -27,7 +27,7 @@ import math
 import os
 import re
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -280,10 +280,11 @@ def _env_setup(cfg: TrainConfig, hp: Hyperparams) -> tuple[dict[str, Any], list]
                                              slow_ttc=0.0)  # alarms never act
     elif cfg.shield_config is not None:
         env_kwargs["shield"] = shield_config_from(cfg.shield_config)
-    if cfg.cost_moving_only:
-        from hrc_env.config import RewardConfig
+    if cfg.cost_moving_only:  # on top of the YAML's reward terms (env_kwargs: reward: {...})
+        from hrc_env.config import RewardConfig, as_config
 
-        env_kwargs["reward"] = RewardConfig(cost_moving_only=True)
+        reward = as_config(RewardConfig, env_kwargs.get("reward") or {}, "env_kwargs.reward")
+        env_kwargs["reward"] = replace(reward, cost_moving_only=True)
     wrappers = [(n, dict(k)) for n, k in hp.env_wrapper]
     if cfg.motion is not None:
         env_kwargs["motion"] = list(cfg.motion)

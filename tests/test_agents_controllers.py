@@ -203,8 +203,13 @@ def test_cost_moving_only_charges_contacts_of_a_moving_robot_only():
     assert charged_moving > 0 and charged_still > 0, "the motion must exercise both cases"
     from agents.ppo import TrainConfig, _env_setup, load_hyperparams
 
-    kwargs, _ = _env_setup(TrainConfig(out="x", cost_moving_only=True), load_hyperparams())
+    hp = load_hyperparams()
+    kwargs, _ = _env_setup(TrainConfig(out="x", cost_moving_only=True), hp)
     assert kwargs["reward"].cost_moving_only
+    # The flag keeps the YAML's other reward terms (env_kwargs: reward: {...}).
+    hp.env_kwargs["reward"] = {"near_contact_cost": 0.01}
+    kwargs, _ = _env_setup(TrainConfig(out="x", cost_moving_only=True), hp)
+    assert kwargs["reward"].cost_moving_only and kwargs["reward"].near_contact_cost == 0.01
 
 
 def test_scripted_controllers_refuse_the_forward_action_mapping():
