@@ -148,68 +148,151 @@ _BOUND_SLACK = 1e-9
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _axis_distance(a_all, b_all, h, i, j, nl, nk):  # pragma: no cover
-    # The clamped closed form of axis_distances for one pair (i of A, j of B) of frame h.
-    px, py, pz = a_all[h, i, 0], a_all[h, i, 1], a_all[h, i, 2]
-    ux, uy, uz = a_all[h, nl + i, 0], a_all[h, nl + i, 1], a_all[h, nl + i, 2]
-    rx, ry, rz = px - b_all[h, j, 0], py - b_all[h, j, 1], pz - b_all[h, j, 2]
-    vx, vy, vz = b_all[h, nk + j, 0], b_all[h, nk + j, 1], b_all[h, nk + j, 2]
+def _axis_distance(a, b, i, j, nl, nk):  # pragma: no cover
+    # The clamped closed form of axis_distances for one pair (i of A, j of B) of one frame:
+    # a (2nl, 3) and b (2nk, 3) in the [starts; axis vectors] layout.
+    px, py, pz = a[i, 0], a[i, 1], a[i, 2]
+    ux, uy, uz = a[nl + i, 0], a[nl + i, 1], a[nl + i, 2]
+    rx, ry, rz = px - b[j, 0], py - b[j, 1], pz - b[j, 2]
+    vx, vy, vz = b[nk + j, 0], b[nk + j, 1], b[nk + j, 2]
     aa = max(ux * ux + uy * uy + uz * uz, _TINY)
     ee = max(vx * vx + vy * vy + vz * vz, _TINY)
-    b = ux * vx + uy * vy + uz * vz
+    b_ = ux * vx + uy * vy + uz * vz
     c = ux * rx + uy * ry + uz * rz
     f = vx * rx + vy * ry + vz * rz
-    s = min(max((b * f - c * ee) / max(aa * ee - b * b, _TINY), 0.0), 1.0)
-    t = min(max((b * s + f) / ee, 0.0), 1.0)
-    s = min(max((b * t - c) / aa, 0.0), 1.0)
+    s = min(max((b_ * f - c * ee) / max(aa * ee - b_ * b_, _TINY), 0.0), 1.0)
+    t = min(max((b_ * s + f) / ee, 0.0), 1.0)
+    s = min(max((b_ * t - c) / aa, 0.0), 1.0)
     dx, dy, dz = rx + s * ux - t * vx, ry + s * uy - t * vy, rz + s * uz - t * vz
     return math.sqrt(dx * dx + dy * dy + dz * dz)
 
 
 @numba.njit(cache=True, nogil=True)
+def _frame_closest(a, radius_a, b, radius_b, seed, mid_a, reach_a, mid_b,
+                   reach_b):  # pragma: no cover
+    # The closest pair of one frame, a (2nl, 3) against b (2nk, 3), starting from the pair
+    # ``seed``; a pair is skipped when its bounding spheres (axis midpoint, half length +
+    # radius) are farther apart than the best distance so far. mid_*/reach_* are scratch.
+    nl = a.shape[0] // 2
+    nk = b.shape[0] // 2
+    for i in range(nl):
+        for x in range(3):
+            mid_a[i, x] = a[i, x] + 0.5 * a[nl + i, x]
+        reach_a[i] = 0.5 * math.sqrt(a[nl + i, 0] ** 2 + a[nl + i, 1] ** 2
+                                     + a[nl + i, 2] ** 2) + radius_a[i]
+    for j in range(nk):
+        for x in range(3):
+            mid_b[j, x] = b[j, x] + 0.5 * b[nk + j, x]
+        reach_b[j] = 0.5 * math.sqrt(b[nk + j, 0] ** 2 + b[nk + j, 1] ** 2
+                                     + b[nk + j, 2] ** 2) + radius_b[j]
+    si, sj = seed // nk, seed % nk
+    best = _axis_distance(a, b, si, sj, nl, nk) - radius_a[si] - radius_b[sj]
+    best_index = seed
+    for i in range(nl):
+        for j in range(nk):
+            bound = best + reach_a[i] + reach_b[j] + _BOUND_SLACK
+            gx = mid_a[i, 0] - mid_b[j, 0]
+            gy = mid_a[i, 1] - mid_b[j, 1]
+            gz = mid_a[i, 2] - mid_b[j, 2]
+            if bound < 0.0 or gx * gx + gy * gy + gz * gz > bound * bound:
+                continue  # the spheres, hence the capsules, are farther apart than best
+            d = _axis_distance(a, b, i, j, nl, nk) - radius_a[i] - radius_b[j]
+            k = i * nk + j
+            if d < best or (d == best and k < best_index):  # ties: the first pair, as argmin
+                best, best_index = d, k
+    return best, best_index
+
+
+@numba.njit(cache=True, nogil=True)
 def _closest_pairs_kernel(a_all, radius_a, b_all, radius_b, out_dist,
                           out_index):  # pragma: no cover
-    # Compiled loop over (h, i, j) (numba; coverage cannot see inside). Each frame starts from
-    # the previous frame's closest pair (frames are close in time, so it is usually close again);
-    # a pair is then skipped when its bounding spheres (axis midpoint, half length + radius) are
-    # farther apart than the best distance so far.
-    h_n = a_all.shape[0]
+    # Compiled loop over frames (numba; coverage cannot see inside). Each frame starts from
+    # the previous frame's closest pair (frames are close in time, so it is usually close again).
     nl = a_all.shape[1] // 2
     nk = b_all.shape[1] // 2
-    mid_a = np.empty((nl, 3))
-    reach_a = np.empty(nl)
-    mid_b = np.empty((nk, 3))
-    reach_b = np.empty(nk)
+    mid_a, reach_a = np.empty((nl, 3)), np.empty(nl)
+    mid_b, reach_b = np.empty((nk, 3)), np.empty(nk)
     seed = 0
-    for h in range(h_n):
-        for i in range(nl):
-            for x in range(3):
-                mid_a[i, x] = a_all[h, i, x] + 0.5 * a_all[h, nl + i, x]
-            reach_a[i] = 0.5 * math.sqrt(a_all[h, nl + i, 0] ** 2 + a_all[h, nl + i, 1] ** 2
-                                         + a_all[h, nl + i, 2] ** 2) + radius_a[h, i]
-        for j in range(nk):
-            for x in range(3):
-                mid_b[j, x] = b_all[h, j, x] + 0.5 * b_all[h, nk + j, x]
-            reach_b[j] = 0.5 * math.sqrt(b_all[h, nk + j, 0] ** 2 + b_all[h, nk + j, 1] ** 2
-                                         + b_all[h, nk + j, 2] ** 2) + radius_b[j]
-        si, sj = seed // nk, seed % nk
-        best = _axis_distance(a_all, b_all, h, si, sj, nl, nk) - radius_a[h, si] - radius_b[sj]
-        best_index = seed
-        for i in range(nl):
-            for j in range(nk):
-                bound = best + reach_a[i] + reach_b[j] + _BOUND_SLACK
-                gx = mid_a[i, 0] - mid_b[j, 0]
-                gy = mid_a[i, 1] - mid_b[j, 1]
-                gz = mid_a[i, 2] - mid_b[j, 2]
-                if bound < 0.0 or gx * gx + gy * gy + gz * gz > bound * bound:
-                    continue  # the spheres, hence the capsules, are farther apart than best
-                d = _axis_distance(a_all, b_all, h, i, j, nl, nk) - radius_a[h, i] - radius_b[j]
-                k = i * nk + j
-                if d < best or (d == best and k < best_index):  # ties: the first pair, as argmin
-                    best, best_index = d, k
+    for h in range(a_all.shape[0]):
+        best, seed = _frame_closest(a_all[h], radius_a[h], b_all[h], radius_b, seed, mid_a,
+                                    reach_a, mid_b, reach_b)
         out_dist[h] = best
-        out_index[h] = best_index
-        seed = best_index
+        out_index[h] = seed
+
+
+@numba.njit(cache=True, nogil=True)
+def _swept_kernel(joints, joint_map, owner, radii, radius_of, rest_start, caps, links,
+                  link_radii, out_dist, out_index):  # pragma: no cover
+    # Candidate i, frame k: operator owner[i]'s capsules at frame k (joint_map @ joints, the
+    # limb axes) with radii[radius_of[i], 0 or 1 (from frame rest_start[i] on), k] against the
+    # robot capsules caps[i * H + k, links]. The limb axes are formed once per operator frame.
+    r_n, h_n, j_n = joints.shape[0], joints.shape[1], joints.shape[2]
+    a_n = joint_map.shape[0]
+    limbs = np.zeros((r_n, h_n, a_n, 3))
+    for a in range(a_n):
+        for j in range(j_n):
+            w = joint_map[a, j]
+            if w == 0.0:
+                continue
+            for r in range(r_n):
+                for k in range(h_n):
+                    for x in range(3):
+                        limbs[r, k, a, x] += w * joints[r, k, j, x]
+    nl, nk = a_n // 2, links.shape[0]
+    b = np.empty((2 * nk, 3))
+    mid_a, reach_a = np.empty((nl, 3)), np.empty(nl)
+    mid_b, reach_b = np.empty((nk, 3)), np.empty(nk)
+    seed = 0
+    for i in range(owner.shape[0]):
+        for k in range(h_n):
+            row = i * h_n + k
+            for j in range(nk):
+                for x in range(3):
+                    b[j, x] = caps[row, links[j], 0, x]
+                    b[nk + j, x] = caps[row, links[j], 1, x] - caps[row, links[j], 0, x]
+            rest = 0 if k < rest_start[i] else 1
+            best, seed = _frame_closest(limbs[owner[i], k], radii[radius_of[i], rest, k], b,
+                                        link_radii, seed, mid_a, reach_a, mid_b, reach_b)
+            out_dist[i, k] = best
+            out_index[i, k] = seed
+
+
+def swept_separations(joints: np.ndarray, joint_map: np.ndarray, owner: np.ndarray,
+                      radii: np.ndarray, radius_of: np.ndarray, rest_start: np.ndarray,
+                      caps: np.ndarray, links: np.ndarray,
+                      link_radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per candidate plan and frame, the closest operator-capsule x robot-capsule pair, exactly.
+
+    Args:
+        joints: ``(R, H, J, 3)`` forecast joints of R operators; their capsules are
+            ``joint_map`` ``(2L, J)`` @ joints (the [starts; axis vectors] layout, e.g.
+            :data:`hrc_env.skeleton.LIMB_AXIS_MAP`).
+        owner: ``(N,)`` operator of each candidate.
+        radii: ``(M, 2, H, L)`` operator capsule radii, while the candidate moves (``[:, 0]``)
+            and once it rests (``[:, 1]``); ``radius_of`` ``(N,)`` picks each candidate's set
+            and ``rest_start`` ``(N,)`` its first frame at rest (H: never).
+        caps: ``(N * H, K, 2, 3)`` robot capsule end points of every candidate's frames;
+            ``links`` ``(K',)`` the capsules to check, with ``link_radii`` ``(K',)``.
+
+    Returns:
+        ``(N, H)`` distances, m (negative = overlap), and ``(N, H)`` flat indices
+        ``limb * K' + link`` of the closest pairs, equal to :func:`closest_capsule_pairs` of the
+        same capsules. One compiled call for the shield's and the detector's checks: it skips
+        the per-call array building (repeated limbs, chosen radii, capsule axes) that cost more
+        than the distances themselves at these sizes.
+    """
+    n, h = len(owner), joints.shape[1]
+    dist = np.empty((n, h))
+    index = np.empty((n, h), dtype=np.intp)
+    _swept_kernel(np.ascontiguousarray(joints, dtype=np.float64), joint_map,
+                  np.ascontiguousarray(owner, dtype=np.intp),
+                  np.ascontiguousarray(radii, dtype=np.float64),
+                  np.ascontiguousarray(radius_of, dtype=np.intp),
+                  np.ascontiguousarray(rest_start, dtype=np.intp),
+                  np.ascontiguousarray(caps, dtype=np.float64),
+                  np.ascontiguousarray(links, dtype=np.intp),
+                  np.ascontiguousarray(link_radii, dtype=np.float64), dist, index)
+    return dist, index
 
 
 def closest_capsule_pairs(a_all: np.ndarray, radius_a: np.ndarray, b_all: np.ndarray,

@@ -7,8 +7,18 @@ from hrc_env.geometry import (
     closest_capsule_pairs,
     min_capsule_distance,
     segment_distance,
+    swept_separations,
 )
-from hrc_env.skeleton import EDGES, LIMB_RADII, NUM_LIMBS, bone_lengths, limb_segments
+from hrc_env.skeleton import (
+    EDGES,
+    LIMB_AXIS_MAP,
+    LIMB_RADII,
+    NUM_JOINTS,
+    NUM_LIMBS,
+    bone_lengths,
+    limb_axes,
+    limb_segments,
+)
 
 
 def brute_segment_distance(p0, p1, q0, q1, n=401):
@@ -98,6 +108,33 @@ def test_closest_capsule_pairs_is_the_exact_minimum_and_its_pair():
         dist, index = closest_capsule_pairs(capsule_axes(a), ra, capsule_axes(b), rb)
         np.testing.assert_allclose(dist, exact.min(axis=1), atol=1e-9)
         np.testing.assert_array_equal(index, exact.argmin(axis=1))
+
+
+def test_swept_separations_equal_closest_pairs_of_the_capsules_they_describe():
+    """The fused check of candidate plans (the shield's and the detector's) equals
+    :func:`closest_capsule_pairs` of the capsules built explicitly: each candidate against its
+    own operator, with its own radius set, the parked radii from its rest frame on, and only
+    the chosen robot capsules."""
+    rng = np.random.default_rng(11)
+    r_n, h, n, k = 3, 25, 7, 9
+    joints = rng.normal(scale=0.4, size=(r_n, h, NUM_JOINTS, 3)) + 0.2
+    caps = rng.normal(scale=0.4, size=(n * h, k, 2, 3))
+    radii = rng.uniform(0.0, 0.2, size=(2, 2, h, NUM_LIMBS))
+    owner = rng.integers(0, r_n, n)
+    radius_of = rng.integers(0, 2, n)
+    rest_start = rng.integers(0, h + 1, n)
+    links = np.array([1, 2, 4, 5, 8])
+    link_radii = rng.uniform(0.0, 0.1, len(links))
+    dist, index = swept_separations(joints, LIMB_AXIS_MAP, owner, radii, radius_of, rest_start,
+                                    caps, links, link_radii)
+    assert dist.shape == index.shape == (n, h)
+    for i in range(n):
+        frames = np.arange(h)
+        ra = radii[radius_of[i], (frames >= rest_start[i]).astype(int), frames]   # (H, L)
+        b = capsule_axes(caps[i * h:(i + 1) * h][:, links])
+        want, pair = closest_capsule_pairs(limb_axes(joints[owner[i]]), ra, b, link_radii)
+        np.testing.assert_allclose(dist[i], want, atol=1e-12)
+        np.testing.assert_array_equal(index[i], pair)
 
 
 def test_closest_capsule_pairs_rejects_wrong_shapes():

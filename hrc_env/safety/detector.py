@@ -18,9 +18,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hrc_env.errors import ConfigError, ForecastError, choices
-from hrc_env.geometry import axis_distances, capsule_axes, closest_capsule_pairs, stack_batch
+from hrc_env.geometry import (
+    axis_distances,
+    capsule_axes,
+    closest_capsule_pairs,
+    stack_batch,
+    swept_separations,
+)
 from hrc_env.robot import CHICO_LINK_RADIUS  # the paper's 8 cm diameter robot links
-from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, NUM_JOINTS, limb_axes
+from hrc_env.skeleton import LIMB_AXIS_MAP, LIMB_NAMES, LIMB_RADII, NUM_JOINTS, limb_axes
 from hrc_env.workcell import DEFAULT_WORKCELL, Workcell
 
 #: Robot geometry presets: ``"robot"`` = the iiwa's own link capsules, ``"chico"`` = the paper's
@@ -197,6 +203,9 @@ class ForecastCollisionDetector:
         self.robot = robot
         self.link_radii = np.asarray(robot.capsule_radii, dtype=np.float64)
         self.link_names = tuple(robot.capsule_names)
+        self._links = np.arange(len(self.link_names))
+        self._limb_radii = np.broadcast_to(LIMB_RADII, (1, 2, self.config.horizon,
+                                                        len(LIMB_RADII))).copy()
 
     def detect(self, forecast: np.ndarray, plan_q: np.ndarray) -> Detection:
         """Check ``forecast`` ``(H, 15, 3)`` against the plan ``plan_q`` ``(H, 7)`` (rad), both
@@ -217,13 +226,14 @@ class ForecastCollisionDetector:
                                   f"{q.shape}")
             qs.append(q)
         fcs = [validate_forecast(fc, horizon) for fc in forecasts]
-        capsules = self.robot.link_capsules(np.concatenate(qs))
-        limbs = limb_axes(stack_batch(fcs)).reshape(len(fcs) * horizon, -1, 3)
-        per_frame, best = closest_capsule_pairs(limbs, LIMB_RADII, capsule_axes(capsules),
-                                                self.link_radii)
-        return [self._detection(per_frame[i * horizon:(i + 1) * horizon],
-                                best[i * horizon:(i + 1) * horizon], self.link_names)
-                for i in range(len(fcs))]
+        capsules = self.robot.link_capsules(np.concatenate(qs) if len(qs) > 1 else qs[0])
+        n = len(fcs)
+        owner = np.arange(n)
+        per_frame, best = swept_separations(stack_batch(fcs), LIMB_AXIS_MAP, owner,
+                                            self._limb_radii, np.zeros(n, dtype=np.intp),
+                                            np.full(n, horizon), capsules, self._links,
+                                            self.link_radii)
+        return [self._detection(per_frame[i], best[i], self.link_names) for i in range(n)]
 
     def detect_batch(self, forecast: np.ndarray, plans_q: np.ndarray) -> tuple[np.ndarray,
                                                                                 np.ndarray]:
@@ -238,10 +248,10 @@ class ForecastCollisionDetector:
         fc = validate_forecast(forecast, horizon)
         n = q.shape[0]
         caps = self.robot.link_capsules(q.reshape(n * horizon, 7))
-        limbs = np.broadcast_to(limb_axes(fc), (n,) + limb_axes(fc).shape)
-        per_frame, _ = closest_capsule_pairs(limbs.reshape(n * horizon, -1, 3), LIMB_RADII,
-                                             capsule_axes(caps), self.link_radii)
-        per_frame = per_frame.reshape(n, horizon)
+        zeros = np.zeros(n, dtype=np.intp)
+        per_frame, _ = swept_separations(fc[None], LIMB_AXIS_MAP, zeros, self._limb_radii, zeros,
+                                         np.full(n, horizon), caps, self._links,
+                                         self.link_radii)
         return per_frame, self.config.alarms(per_frame)
 
     def detect_chain(self, forecast: np.ndarray, robot_points: np.ndarray) -> Detection:

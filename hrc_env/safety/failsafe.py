@@ -55,14 +55,13 @@ from hrc_env.contact import (
     transferred_energy,
 )
 from hrc_env.geometry import (
-    capsule_axes,
     capsule_distances,
-    closest_capsule_pairs,
     segment_closest_points,
     stack_batch,
+    swept_separations,
 )
 from hrc_env.safety.shield import SafetyCommand
-from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, limb_axes, limb_segments
+from hrc_env.skeleton import LIMB_AXIS_MAP, LIMB_NAMES, LIMB_RADII, limb_segments
 from hrc_env.task import PathMemory
 from hrc_env.workcell import DEFAULT_WORKCELL, Workcell
 
@@ -414,37 +413,41 @@ def check_batch(requests) -> list[Verdict]:
     shield = requests[0][0]
     counts = [len(r[2]) for r in requests]
     plans = np.concatenate([r[2] for r in requests]) if len(requests) > 1 else requests[0][2]
+    plans = np.ascontiguousarray(plans, dtype=np.float64)
     n, h = plans.shape[:2]
-    caps = shield.robot.link_capsules(plans.reshape(n * h, 7))[:, shield._links]
-    axes = limb_axes(stack_batch([r[1] for r in requests]))  # (R, H, 34, 3)
-    limbs = np.repeat(axes, counts, axis=0).reshape(n * h, -1, 3)
+    caps = shield.robot.link_capsules(plans.reshape(n * h, 7))
+    owner = np.repeat(np.arange(len(requests)), counts) if len(requests) > 1 else \
+        np.zeros(n, dtype=np.intp)
     # A frame is "at rest" when the plan no longer moves from it to the horizon's end: the
     # moving frames are a prefix of each plan, of length ``rest_start``.
-    rest_start = _moving_prefix(np.ascontiguousarray(plans, dtype=np.float64), _REST)
-    moving = np.arange(h)[None, :] < rest_start[:, None]
+    rest_start = _moving_prefix(plans, _REST)
     own = [r[3] for r in requests]
     if all(r is None for r in own):
-        radii = np.where(moving[..., None], shield._limb_radii[0], shield._limb_radii[1])
-    else:  # per-request radii, repeated for each candidate: (N, 2, H, 17)
-        per = np.repeat(np.stack([shield._limb_radii if r is None else np.asarray(r, float)
-                                  for r in own]), counts, axis=0)
-        radii = np.where(moving[..., None], per[:, 0], per[:, 1])
-    dist, pair = closest_capsule_pairs(limbs, radii.reshape(n * h, -1), capsule_axes(caps),
-                                       shield.link_radii)
-    dist = dist.reshape(n, h)
-    pfl_frames = _pass_pfl_contacts(requests, counts, plans, caps, radii, dist) \
-        if shield.pfl else None
+        radii, radius_of = shield._limb_radii[None], np.zeros(n, dtype=np.intp)
+    else:  # per-request (moving, parked) radii: (R, 2, H, 17)
+        radii = np.stack([shield._limb_radii if r is None else np.asarray(r, float) for r in own])
+        radius_of = owner
+    dist, pair = swept_separations(stack_batch([r[1] for r in requests]), LIMB_AXIS_MAP, owner,
+                                   radii, radius_of, rest_start, caps, shield._links,
+                                   shield.link_radii)
+    pfl_frames = None
+    if shield.pfl:
+        moving = np.arange(h)[None, :] < rest_start[:, None]
+        chosen = radii[radius_of]                                         # (N, 2, H, 17)
+        flat_radii = np.where(moving[..., None], chosen[:, 0], chosen[:, 1])
+        pfl_frames = _pass_pfl_contacts(requests, counts, plans, caps[:, shield._links],
+                                        flat_radii, dist)
     clearance, worst, parked, settled = _verdict_minima(dist, rest_start,
                                                         shield._settle_frames)
-    tight = pair.reshape(n, h)[np.arange(n), worst]
+    tight = pair[np.arange(n), worst].tolist()
     nk = len(shield.link_names)
+    limbs = [LIMB_NAMES[i // nk] for i in tight]
+    links = [shield.link_names[i % nk] for i in tight]
     out, start = [], 0
     for count in counts:
         part = slice(start, start + count)
-        out.append(Verdict(clearance[part], parked[part], settled[part],
-                           tuple(LIMB_NAMES[i // nk] for i in tight[part]),
-                           tuple(shield.link_names[i % nk] for i in tight[part]),
-                           None if pfl_frames is None else pfl_frames[part]))
+        out.append(Verdict(clearance[part], parked[part], settled[part], tuple(limbs[part]),
+                           tuple(links[part]), None if pfl_frames is None else pfl_frames[part]))
         start += count
     return out
 
