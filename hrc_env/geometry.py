@@ -228,6 +228,16 @@ def _swept_kernel(joints, joint_map, owner, radii, radius_of, rest_start, caps, 
     # robot capsules caps[i * H + k, links]. The limb axes are formed once per operator frame.
     r_n, h_n, j_n = joints.shape[0], joints.shape[1], joints.shape[2]
     a_n = joint_map.shape[0]
+    for i in range(owner.shape[0]):  # indices out of range: an error code for the caller
+        if owner[i] < 0 or owner[i] >= r_n:
+            return 1
+        if radius_of[i] < 0 or radius_of[i] >= radii.shape[0]:
+            return 2
+        if rest_start[i] < 0 or rest_start[i] > h_n:
+            return 3
+    for j in range(links.shape[0]):
+        if links[j] < 0 or links[j] >= caps.shape[1]:
+            return 4
     limbs = np.zeros((r_n, h_n, a_n, 3))
     for a in range(a_n):
         for j in range(j_n):
@@ -255,6 +265,7 @@ def _swept_kernel(joints, joint_map, owner, radii, radius_of, rest_start, caps, 
                                         link_radii, seed, mid_a, reach_a, mid_b, reach_b)
             out_dist[i, k] = best
             out_index[i, k] = seed
+    return 0
 
 
 def swept_separations(joints: np.ndarray, joint_map: np.ndarray, owner: np.ndarray,
@@ -280,18 +291,43 @@ def swept_separations(joints: np.ndarray, joint_map: np.ndarray, owner: np.ndarr
         same capsules. One compiled call for the shield's and the detector's checks: it skips
         the per-call array building (repeated limbs, chosen radii, capsule axes) that cost more
         than the distances themselves at these sizes.
+
+    Raises:
+        ValueError: a shape does not fit the others, or an index (owner, radius set, link,
+            rest frame) is out of range; the compiled loop itself does not check bounds.
     """
-    n, h = len(owner), joints.shape[1]
+    joints = np.ascontiguousarray(joints, dtype=np.float64)
+    joint_map = np.ascontiguousarray(joint_map, dtype=np.float64)
+    radii = np.ascontiguousarray(radii, dtype=np.float64)
+    caps = np.ascontiguousarray(caps, dtype=np.float64)
+    link_radii = np.ascontiguousarray(link_radii, dtype=np.float64)
+    owner, radius_of, rest_start, links = (np.ascontiguousarray(x, dtype=np.intp) for x in
+                                           (owner, radius_of, rest_start, links))
+    n = len(owner)
+    if joints.ndim != 4 or joints.shape[3] != 3 or joint_map.ndim != 2 or \
+            joint_map.shape[0] % 2 or joint_map.shape[1] != joints.shape[2]:
+        raise ValueError(f"expected (R, H, J, 3) joints and a (2L, J) joint map, got "
+                         f"{joints.shape} and {joint_map.shape}")
+    r_n, h, l_n = joints.shape[0], joints.shape[1], joint_map.shape[0] // 2
+    if radii.ndim != 4 or radii.shape[1:] != (2, h, l_n):
+        raise ValueError(f"expected (M, 2, {h}, {l_n}) radii, got {radii.shape}")
+    if caps.ndim != 4 or caps.shape[0] != n * h or caps.shape[2:] != (2, 3) or \
+            link_radii.shape != links.shape:
+        raise ValueError(f"expected ({n * h}, K, 2, 3) robot capsules and one radius per link "
+                         f"index, got {caps.shape}, {link_radii.shape} and {links.shape}")
+    if links.ndim != 1 or any(x.shape != (n,) for x in (owner, radius_of, rest_start)):
+        raise ValueError(f"expected 1-D owner, radius_of and rest_start of one length and 1-D "
+                         f"links, got {owner.shape}, {radius_of.shape}, {rest_start.shape} and "
+                         f"{links.shape}")
     dist = np.empty((n, h))
     index = np.empty((n, h), dtype=np.intp)
-    _swept_kernel(np.ascontiguousarray(joints, dtype=np.float64), joint_map,
-                  np.ascontiguousarray(owner, dtype=np.intp),
-                  np.ascontiguousarray(radii, dtype=np.float64),
-                  np.ascontiguousarray(radius_of, dtype=np.intp),
-                  np.ascontiguousarray(rest_start, dtype=np.intp),
-                  np.ascontiguousarray(caps, dtype=np.float64),
-                  np.ascontiguousarray(links, dtype=np.intp),
-                  np.ascontiguousarray(link_radii, dtype=np.float64), dist, index)
+    code = _swept_kernel(joints, joint_map, owner, radii, radius_of, rest_start, caps, links,
+                         link_radii, dist, index)
+    if code:
+        name, idx, size = ((("owner", owner, r_n), ("radius_of", radius_of, len(radii)),
+                            ("rest_start", rest_start, h + 1),
+                            ("links", links, caps.shape[1]))[code - 1])
+        raise ValueError(f"{name} indices must lie in [0, {size}), got {idx.min()}..{idx.max()}")
     return dist, index
 
 

@@ -137,6 +137,30 @@ def test_swept_separations_equal_closest_pairs_of_the_capsules_they_describe():
         np.testing.assert_array_equal(index[i], pair)
 
 
+def test_swept_separations_rejects_wrong_shapes_and_indices():
+    """The compiled loop does not check bounds, so the wrapper refuses what would read outside
+    its arrays, naming the argument."""
+    h, n, k = 25, 2, 9
+    joints, caps = np.zeros((1, h, NUM_JOINTS, 3)), np.zeros((n * h, k, 2, 3))
+    radii = np.zeros((1, 2, h, NUM_LIMBS))
+    ok = dict(joints=joints, joint_map=LIMB_AXIS_MAP, owner=np.zeros(n, int), radii=radii,
+              radius_of=np.zeros(n, int), rest_start=np.full(n, h), caps=caps,
+              links=np.arange(k), link_radii=np.zeros(k))
+    assert swept_separations(**ok)[0].shape == (n, h)
+    bad = [(dict(owner=np.array([0, 1])), "owner indices"),
+           (dict(radius_of=np.array([0, -1])), "radius_of indices"),
+           (dict(links=np.array([0, k]), link_radii=np.zeros(2)), "links indices"),
+           (dict(rest_start=np.array([0, h + 1])), "rest_start indices"),
+           (dict(rest_start=np.zeros(n + 1, int)), "rest_start"),
+           (dict(radii=np.zeros((1, 2, h - 1, NUM_LIMBS))), "radii"),
+           (dict(caps=caps[1:]), "robot capsules"),
+           (dict(link_radii=np.zeros(k - 1)), "one radius per link"),
+           (dict(joints=joints[..., :2]), "joints")]
+    for change, match in bad:
+        with pytest.raises(ValueError, match=match):
+            swept_separations(**{**ok, **change})
+
+
 def test_closest_capsule_pairs_rejects_wrong_shapes():
     a, b = np.zeros((2, 4, 3)), np.zeros((2, 6, 3))
     with pytest.raises(ValueError, match="radii"):
