@@ -13,9 +13,10 @@ which is Pro only). Online commands change the plan from the current state:
   commands until a hold time has passed after standstill (the iiwa after a contact; CHICO: 1 s).
 
 Trajectories are computed once per command change (``Ruckig.calculate``, microseconds) and
-sampled with ``Trajectory.at_time``, so :meth:`Planner.advance` (the substeps the position servos
-track) and :meth:`Planner.preview` (the plan at future times, for the collision detector) walk the
-same timeline: the preview is exactly what is executed while the command does not change.
+sampled with ruckig's formulas (``Trajectory.at_time``, or a compiled copy of it that gives the
+same numbers), so :meth:`Planner.advance` (the substeps the position servos track) and
+:meth:`Planner.preview` (the plan at future times, for the collision detector) walk the same
+timeline: the preview is exactly what is executed while the command does not change.
 
 Every ruckig call is checked. A failure (``RuckigError``, or a result other than ``Working``)
 falls back to a stop with the protective limits, or, if even that fails, to holding the current
@@ -31,11 +32,13 @@ from __future__ import annotations
 
 import enum
 import functools
+import itertools
 import math
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 import ruckig
 
@@ -209,12 +212,96 @@ class PlannerStatus:
 
 class _Trajectory(ruckig.Trajectory):
     """A ruckig trajectory that remembers its inputs (``recipe``: planner config, kind, state,
-    target, speed scale), so that pickling and deep copies recompute it instead of failing."""
+    target, speed scale), so that pickling and deep copies recompute it instead of failing.
+
+    From its second sampling on it also keeps its pieces as one array (:meth:`pieces`), which
+    the compiled samplers below evaluate with ruckig's own formulas: the same numbers as
+    ``at_time``, without a Python call per sample. (Reading the pieces costs about as much as
+    25 ``at_time`` calls, so a trajectory sampled once, like most of the shield's trial brakes,
+    is never converted.)"""
 
     recipe: tuple
+    _table: np.ndarray | None = None
+    _uses: int = 0
 
     def __reduce__(self):
         return _rebuild_trajectory, self.recipe
+
+    def pieces(self) -> np.ndarray | None:
+        """``(7, 48)`` piecewise-constant-jerk pieces per joint (layout in :func:`_state_at`),
+        or None on the first call."""
+        if self._table is None:
+            self._uses += 1
+            if self._uses < 2 or len(self.profiles) != 1:
+                return None  # (one section always: no intermediate waypoints are used)
+            rows = []
+            for p in self.profiles[0]:
+                b = p.brake
+                rows.append([b.duration, b.t[0], *itertools.accumulate(p.t), *b.p, *b.v, *b.a,
+                             *b.j, *p.p, *p.v, *p.a, *p.j])
+            self._table = np.array(rows)
+        return self._table
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _state_at(r, t):
+    """(p, v, a) of one joint at time ``t`` from its row ``r`` of :meth:`_Trajectory.pieces`:
+    [brake duration, brake t0, 7 cumulative phase ends, brake p(2) v(2) a(2) j(2), p(8), v(8),
+    a(8), j(7)]. Mirrors ruckig's ``Trajectory::at_time`` (brake pre-trajectory, then the phase
+    whose end is the first one past ``t``, then constant acceleration) operation for operation,
+    so the results are bit-identical to it for ``t`` before the trajectory's end (the samplers
+    never ask past it)."""
+    k = -1  # piece: 0-1 brake, 2-8 profile phases
+    if r[0] > 0.0:
+        if t < r[0]:
+            if t < r[1]:
+                k = 0
+            else:
+                k = 1
+                t -= r[1]
+        else:
+            t -= r[0]
+    if k < 0:
+        if t >= r[8]:  # past this joint's own profile (no time synchronisation)
+            t -= r[8]
+            return (r[24] + t * (r[32] + t * (r[40] / 2 + t * 0.0 / 6)),
+                    r[32] + t * (r[40] + t * 0.0 / 2), r[40] + t * 0.0)
+        k = 0
+        while r[2 + k] <= t:
+            k += 1
+        if k > 0:
+            t -= r[1 + k]
+        p0, v0, a0, j = r[17 + k], r[25 + k], r[33 + k], r[41 + k]
+    else:
+        p0, v0, a0, j = r[9 + k], r[11 + k], r[13 + k], r[15 + k]
+    return (p0 + t * (v0 + t * (a0 / 2 + t * j / 6)), v0 + t * (a0 + t * j / 2), a0 + t * j)
+
+
+@numba.njit(cache=True, nogil=True)
+def _sample_pva(table, times, out):
+    """``out[i] = (q, qd, qdd)`` at each of ``times`` (s into the trajectory), ``(n, 3, 7)``."""
+    for i in range(times.shape[0]):
+        for d in range(table.shape[0]):
+            out[i, 0, d], out[i, 1, d], out[i, 2, d] = _state_at(table[d], times[i])
+
+
+@numba.njit(cache=True, nogil=True)
+def _walk(table, duration, t, times, i, prev, out):
+    """Walk a cursor at ``t`` s into a trajectory through ``times[i:]`` (branch-clock times,
+    the last one taken ``prev``) while they stay inside it, writing positions to ``out``.
+    Returns the index of the first time that leaves the trajectory, the cursor's time and
+    ``prev``;
+    the times are accumulated step by step exactly like the Python walk."""
+    while i < times.shape[0]:
+        dt = times[i] - prev
+        if not t + dt < duration:
+            break
+        t += dt
+        prev = times[i]
+        for d in range(table.shape[0]):
+            out[i, d] = _state_at(table[d], t)[0]
+        i += 1
+    return i, t, prev
 
 
 @functools.lru_cache(maxsize=8)
@@ -397,10 +484,15 @@ class Planner:
         flat: list[float] = []  # q, qd, qdd of each sample, one flat list: cheapest to convert
         if c.traj is not None and c.t + n * dt < c.traj.duration:
             # Fast path: all samples inside the current trajectory.
+            times = c.t + dt * np.arange(1, n + 1)
+            c.t = float(times[-1])
+            table = c.traj.pieces()
+            if table is not None:
+                pva = np.empty((n, 3, N_JOINTS))
+                _sample_pva(table, times, pva)
+                return Reference(t=t, q=pva[:, 0], qd=pva[:, 1], qdd=pva[:, 2])
             at = c.traj.at_time
-            times = (c.t + dt * np.arange(1, n + 1)).tolist()
-            c.t = times[-1]
-            for x in times:
+            for x in times.tolist():
                 for row in at(x):
                     flat.extend(row)
         else:
@@ -729,6 +821,23 @@ class Planner:
         c.traj, c.t, c.kind = None, 0.0, ""
 
 
+
+@numba.njit(cache=True, nogil=True)
+def _count_down(left, times, i, prev, q, out):
+    """At rest at ``q`` through ``times[i:]`` while ``left`` s of a hold or dwell remain
+    (``inf``: for good), subtracting each step like the Python walk. Returns the index of the
+    time that ends the countdown, what is left of it and ``prev``."""
+    while i < times.shape[0]:
+        dt = times[i] - prev
+        if not dt < left:
+            break
+        left -= dt
+        prev = times[i]
+        out[i] = q
+        i += 1
+    return i, left, prev
+
+
 class Branch:
     """A what-if copy of a planner's timeline: apply commands, let time pass, sample positions.
 
@@ -785,17 +894,52 @@ class Branch:
                 f"preview times must be a 1-D non-decreasing array >= 0, got {times!r}"
             )
         c, scale, elapse = self._c, self._scale, self._p._elapse
-        flat: list[float] = []
-        prev = 0.0
-        for ti in tl:
+        n = len(tl)
+        out = np.empty((n, N_JOINTS))
+        ts = np.ascontiguousarray(ts, dtype=np.float64)
+        prev, i, traj, table = 0.0, 0, None, None
+        while i < n:
+            if c.traj is not traj:  # (asked once per trajectory and call: see pieces())
+                traj = c.traj
+                table = traj.pieces() if traj is not None else None
+            if table is not None:  # compiled: every time inside the current trajectory
+                i, c.t, prev = _walk(table, c.traj.duration, c.t, ts, i, prev, out)
+                if i == n:
+                    break
+            elif traj is None:  # compiled: every time at rest, before a hold or dwell ends
+                i, prev = self._rest(c, scale, ts, i, prev, out)
+                if i == n:
+                    break
+            ti = tl[i]  # one step in Python: through a trajectory's end, a dwell or a hold
             dt, prev = ti - prev, ti
             if c.traj is not None and c.t + dt < c.traj.duration:
                 c.t += dt
             else:
                 elapse(c, dt, scale)
-            flat.extend(c.traj.at_time(c.t)[0] if c.traj is not None else c.q)
+            out[i] = c.traj.at_time(c.t)[0] if c.traj is not None else c.q
+            i += 1
         self.elapsed += prev
-        return np.fromiter(flat, float, N_JOINTS * len(tl)).reshape(len(tl), N_JOINTS)
+        return out
+
+    def _rest(self, c: _Cursor, scale: float, ts, i: int, prev: float, out) -> tuple[int, float]:
+        """Fill ``out[i:]`` with the rest position while the cursor stays there (what
+        :meth:`Planner._elapse` does at rest: paused, parked, faulted and idle never end, a
+        protective hold and a dwell count down); returns where that ends."""
+        if c.fault or c.parked or (scale == 0.0 and not c.protective):
+            counter = None
+        elif c.protective:
+            counter = "hold_left"
+        elif self._p._target(c) is None:
+            counter = None
+        elif c.arrived:
+            counter = "dwell_left"
+        else:
+            return i, prev  # about to start the next goal: Planner._elapse plans it
+        left = math.inf if counter is None else getattr(c, counter)
+        i, left, prev = _count_down(left, ts, i, prev, np.asarray(c.q), out)
+        if counter is not None:
+            setattr(c, counter, left)
+        return i, prev
 
     @property
     def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

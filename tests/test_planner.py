@@ -199,6 +199,36 @@ def test_preview_matches_the_executed_trajectory(scenario):
     assert np.ptp(executed, axis=0).max() > (0.0 if scenario == "stopping" else 0.1)
 
 
+
+@pytest.mark.parametrize("kind", ["goal", "stop", "pstop"])
+def test_compiled_sampling_gives_ruckigs_numbers(kind):
+    # The planner samples trajectories it has seen before with a compiled copy of
+    # Trajectory.at_time: it must give exactly ruckig's numbers, brake pre-trajectories,
+    # unsynchronised joints (pstop), times on phase boundaries and past a joint's own
+    # profile included.
+    from hrc_env.planner import _sample_pva
+
+    planner, rng = Planner(), np.random.default_rng(3)
+    braked = 0
+    for _ in range(30):
+        q = rng.uniform(-1.0, 1.0, 7)
+        qd = rng.uniform(-1.5, 1.5, 7) * np.asarray(planner.config.max_velocity)
+        qdd = rng.uniform(-0.5, 0.5, 7) * np.asarray(planner.config.max_acceleration)
+        target = tuple(rng.uniform(-1.0, 1.0, 7)) if kind == "goal" else None
+        traj = planner._solve(kind, (tuple(q), tuple(qd), tuple(qdd)), target, scale=0.5)
+        assert traj.pieces() is None  # first use: ruckig's own at_time
+        table = traj.pieces()
+        braked += table[:, 0].max() > 0
+        phase_ends = table[:, 2:9].ravel() + table[:, :1].repeat(7, axis=1).ravel()
+        times = np.r_[rng.uniform(0.0, traj.duration, 40), 0.0, table[:, 1], phase_ends]
+        times = np.sort(times[times < traj.duration])  # the samplers stop at the end
+        got = np.empty((len(times), 3, 7))
+        _sample_pva(table, times, got)
+        assert np.array_equal(got, np.array([traj.at_time(t) for t in times]))
+    if kind == "goal":  # over-limit start velocities: brake pre-trajectories exercised
+        assert braked > 0
+
+
 def test_preview_continues_into_following_goals_and_leaves_the_state_alone():
     planner = _multi_goal_planner()
     state = (planner.q.copy(), planner.status)
