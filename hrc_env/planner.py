@@ -290,8 +290,7 @@ def _walk(table, duration, t, times, i, prev, out):
     """Walk a cursor at ``t`` s into a trajectory through ``times[i:]`` (branch-clock times,
     the last one taken ``prev``) while they stay inside it, writing positions to ``out``.
     Returns the index of the first time that leaves the trajectory, the cursor's time and
-    ``prev``;
-    the times are accumulated step by step exactly like the Python walk."""
+    ``prev``; the times are accumulated step by step exactly like the Python walk."""
     while i < times.shape[0]:
         dt = times[i] - prev
         if not t + dt < duration:
