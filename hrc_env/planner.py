@@ -262,7 +262,8 @@ def _state_at(r, t):
         else:
             t -= r[0]
     if k < 0:
-        if t >= r[8]:  # past this joint's own profile (no time synchronisation)
+        if t >= r[8]:  # past this joint's own profile (no time synchronisation):
+            # ruckig integrates its end state with jerk 0; the zero terms keep its rounding
             t -= r[8]
             return (r[24] + t * (r[32] + t * (r[40] / 2 + t * 0.0 / 6)),
                     r[32] + t * (r[40] + t * 0.0 / 2), r[40] + t * 0.0)
@@ -818,7 +819,6 @@ class Planner:
         else:
             c.q = tuple(c.traj.at_time(c.traj.duration)[0])
         c.traj, c.t, c.kind = None, 0.0, ""
-
 
 
 @numba.njit(cache=True, nogil=True)
