@@ -27,6 +27,7 @@ import math
 import os
 import re
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
 from importlib import resources
 from pathlib import Path
@@ -49,6 +50,7 @@ from agents.policy import (
 )
 from agents.wrappers import MONITOR_KEYWORDS, CostPenalty, ProceduralSplit
 from hrc_env import ENV_ID
+from hrc_env.config import NESTED_CONFIGS, RewardConfig, as_config, nested_config_class
 from hrc_env.errors import ConfigError, choices
 
 VEC_ENVS = ("auto", "batched", "sharded", "subproc", "dummy")
@@ -271,6 +273,11 @@ def _env_setup(cfg: TrainConfig, hp: Hyperparams) -> tuple[dict[str, Any], list]
     """The env kwargs and wrapper list of a run: YAML, then the config's overrides."""
     env_kwargs = dict(hp.env_kwargs)
     env_kwargs.setdefault("action_mode", "reverse")  # recorded in the policy folder
+    # The YAML's nested configs as dataclasses, so the policy folder records every field.
+    for name in ("reward", *NESTED_CONFIGS):
+        if isinstance(env_kwargs.get(name), Mapping):
+            cls = RewardConfig if name == "reward" else nested_config_class(name)
+            env_kwargs[name] = as_config(cls, env_kwargs[name], f"env_kwargs.{name}")
     if cfg.forecaster is not None:
         env_kwargs["forecaster"] = cfg.forecaster
     if not cfg.shield:
@@ -281,10 +288,8 @@ def _env_setup(cfg: TrainConfig, hp: Hyperparams) -> tuple[dict[str, Any], list]
     elif cfg.shield_config is not None:
         env_kwargs["shield"] = shield_config_from(cfg.shield_config)
     if cfg.cost_moving_only:  # on top of the YAML's reward terms (env_kwargs: reward: {...})
-        from hrc_env.config import RewardConfig, as_config
-
-        reward = as_config(RewardConfig, env_kwargs.get("reward") or {}, "env_kwargs.reward")
-        env_kwargs["reward"] = replace(reward, cost_moving_only=True)
+        env_kwargs["reward"] = replace(env_kwargs.get("reward") or RewardConfig(),
+                                       cost_moving_only=True)
     wrappers = [(n, dict(k)) for n, k in hp.env_wrapper]
     if cfg.motion is not None:
         env_kwargs["motion"] = list(cfg.motion)
@@ -308,10 +313,7 @@ def _validation_wrappers(wrappers: list) -> tuple:
 def shield_config_from(fields: dict[str, Any]):
     """``ShieldConfig`` of ``fields`` (:func:`hrc_env.config.as_config`: unknown names and
     values of the wrong type are refused by name)."""
-    from hrc_env.config import as_config
-    from hrc_env.safety.shield import ShieldConfig
-
-    return as_config(ShieldConfig, fields, "shield_config")
+    return as_config(nested_config_class("shield"), fields, "shield_config")
 
 
 def _vec_env(cfg: TrainConfig, n_envs: int, factory):

@@ -164,6 +164,12 @@ NESTED_CONFIGS: dict[str, tuple[str, str]] = {
 }
 
 
+def nested_config_class(name: str) -> type:
+    """The dataclass of :class:`EnvConfig` field ``name`` (a key of :data:`NESTED_CONFIGS`)."""
+    module, cls_name = NESTED_CONFIGS[name]
+    return getattr(importlib.import_module(module), cls_name)
+
+
 @dataclass
 class RewardConfig:
     """Reward and cost terms. The reward is ``progress - time_penalty - cost_weight * cost``."""
@@ -260,11 +266,11 @@ class EnvConfig:
             setattr(self, name, float(getattr(self, name)))
         self.workcell = as_config(Workcell, self.workcell, "EnvConfig.workcell")
         self.reward = as_config(RewardConfig, self.reward, "EnvConfig.reward")
-        for name, (module, cls_name) in NESTED_CONFIGS.items():
+        for name in NESTED_CONFIGS:
             value = getattr(self, name)
             if value is not None:
-                cls = getattr(importlib.import_module(module), cls_name)
-                setattr(self, name, as_config(cls, value, f"EnvConfig.{name}"))
+                setattr(self, name, as_config(nested_config_class(name), value,
+                                              f"EnvConfig.{name}"))
         if self.safety not in SAFETY_MODES:
             raise ConfigError(
                 f"unknown safety mode {self.safety!r}; valid: {choices(SAFETY_MODES)}"

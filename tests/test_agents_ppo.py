@@ -238,6 +238,28 @@ def test_shield_config_reaches_the_env_and_bad_fields_are_refused(tmp_path, tiny
         _shield_fields(["alpha"])
 
 
+def test_yaml_nested_configs_reach_the_env_as_dataclasses(tmp_path, tiny_yaml):
+    """The YAML's ``env_kwargs: shield/reward`` dicts become configs (recorded whole in the
+    policy folder); ``--cost-moving-only`` keeps the YAML's other reward terms."""
+    from agents.ppo import _env_setup
+    from hrc_env.config import RewardConfig
+    from hrc_env.safety.shield import ShieldConfig
+
+    data = yaml.safe_load(tiny_yaml.read_text())
+    env_kwargs = data["CHICO-HRC-v0"]["env_kwargs"]
+    env_kwargs.update(shield={"alpha": 0.07, "margins": "clearance"},
+                      reward={"near_contact_cost": 0.02})
+    path = tmp_path / "nested.yml"
+    path.write_text(yaml.safe_dump(data))
+    kwargs, _ = _env_setup(_cfg(tmp_path, path, cost_moving_only=True), load_hyperparams(path))
+    assert kwargs["shield"] == ShieldConfig(alpha=0.07, margins="clearance")
+    assert kwargs["reward"] == RewardConfig(near_contact_cost=0.02, cost_moving_only=True)
+    env_kwargs["shield"] = {"alfa": 0.05}
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError, match="env_kwargs.shield.*alfa"):
+        _env_setup(_cfg(tmp_path, path), load_hyperparams(path))
+
+
 def test_rl_zoo_trains_from_the_shipped_yaml(tmp_path):
     """The documented zoo command runs (a few steps, fast forecaster)."""
     import subprocess
