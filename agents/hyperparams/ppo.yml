@@ -11,10 +11,15 @@ CHICO-HRC-v0:
   n_envs: 8
   # Observation and reward normalisation; the statistics are saved with the model.
   normalize: {norm_obs: true, norm_reward: true}
-  # The policy sees the forecast (safety="forecast" adds it to the observation, 1596 floats).
+  # The policy sees the SeS-GCN forecast (safety="forecast" adds it to the observation, 1596
+  # floats) and acts inside the shield that validation chose (docs/results/ppo.md): constant-
+  # velocity forecast, clearance margins, alpha 0.05. Contacts cost only while the robot moves
+  # (the parked arm is the shield's to clear), and a near miss 0.01 instead of 0.1.
   env_kwargs:
     safety: forecast
     forecaster: sesgcn
+    shield: {forecaster: const_velocity, margins: clearance, alpha: 0.05}
+    reward: {cost_moving_only: true, near_contact_cost: 0.01}
   env_wrapper:
     # Training operators come from the "train" procedural seed range only (curves use "test").
     - agents.wrappers.ProceduralSplit:
@@ -36,4 +41,6 @@ CHICO-HRC-v0:
   ent_coef: 0.0
   vf_coef: 0.5
   max_grad_norm: 0.5
-  policy_kwargs: {net_arch: [256, 256], log_std_init: -0.5}
+  # std 0.2 around the mean (with `chico-hrc train ppo --initial-action 1.0`: full speed);
+  # -0.5 (std 0.61) lost a third of a cycle per minute.
+  policy_kwargs: {net_arch: [256, 256], log_std_init: -1.6}
