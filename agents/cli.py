@@ -242,7 +242,8 @@ def register(groups) -> None:
     p.add_argument("--shield-config", nargs="+", metavar="FIELD=VALUE", default=None,
                    help="ShieldConfig fields of the shield while training, e.g. "
                         "forecaster=const_velocity margins=clearance alpha=0.05 (numbers are "
-                        "read as numbers; default: the env's shield)")
+                        "read as numbers; set on top of the config file's shield, else the "
+                        "env's default shield)")
     p.add_argument("--no-shield", action="store_true",
                    help="observe the forecast but let the policy alone set the speed "
                         "(default: the forecast shield stays on, shielded RL)")

@@ -285,8 +285,10 @@ def _env_setup(cfg: TrainConfig, hp: Hyperparams) -> tuple[dict[str, Any], list]
 
         env_kwargs["shield"] = ShieldConfig(kind="threshold", stop_ttc=0.0,
                                              slow_ttc=0.0)  # alarms never act
-    elif cfg.shield_config is not None:
-        env_kwargs["shield"] = shield_config_from(cfg.shield_config)
+    elif cfg.shield_config is not None:  # on top of the YAML's shield, if it has one
+        base = env_kwargs.get("shield")
+        env_kwargs["shield"] = shield_config_from(
+            {**({} if base is None else asdict(base)), **cfg.shield_config})
     if cfg.cost_moving_only:  # on top of the YAML's reward terms (env_kwargs: reward: {...})
         env_kwargs["reward"] = replace(env_kwargs.get("reward") or RewardConfig(),
                                        cost_moving_only=True)

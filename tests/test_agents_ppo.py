@@ -228,6 +228,12 @@ def test_shield_config_reaches_the_env_and_bad_fields_are_refused(tmp_path, tiny
     shield = kwargs["shield"]
     assert (shield.forecaster, shield.margins, shield.alpha) == ("const_velocity", "clearance",
                                                                  0.05)
+    kwargs, _ = _env_setup(_cfg(tmp_path, tiny_yaml, shield_config={"alpha": 0.2}),
+                           load_hyperparams(tiny_yaml))  # the YAML's shield, alpha replaced
+    from hrc_env.safety.shield import ShieldConfig
+
+    yaml_shield = load_hyperparams(tiny_yaml).env_kwargs["shield"]
+    assert kwargs["shield"] == ShieldConfig(**{**yaml_shield, "alpha": 0.2})
     with pytest.raises(ConfigError, match="unknown ShieldConfig field.*alfa"):
         _cfg(tmp_path, tiny_yaml, shield_config={"alfa": 0.05})
     with pytest.raises(ConfigError, match="alpha must be in"):
