@@ -197,7 +197,8 @@ class ForecastYield(Controller):
     """Verified, ``contact=pfl``: share of the permissible energy
     (``ShieldConfig.pfl_fraction``)."""
     shield_forecaster: str = ""
-    """The shield's own forecaster ("": ``forecaster``; ``ShieldConfig.forecaster``). This
+    """The shield's own forecaster ("": ``forecaster``; ``ShieldConfig.forecaster``; names
+    joined by ``+``, e.g. ``sesgcn+const_velocity``, check all those forecasts at once). This
     controller ignores the observation, so its episodes are those of
     ``forecaster=<shield_forecaster>``; the option matters for policies that observe one
     forecaster and are shielded by another."""
@@ -236,7 +237,10 @@ class ForecastYield(Controller):
                               f"(shield=verified), got shield={self.shield!r}")
         check_forecaster_name(self.forecaster)
         if self.shield_forecaster:
-            check_forecaster_name(self.shield_forecaster)
+            from hrc_env.safety.layer import union_members
+
+            for member in union_members(self.shield_forecaster):
+                check_forecaster_name(member)
 
     @property
     def curve(self) -> str:

@@ -97,6 +97,22 @@ def _limb_axis_map() -> np.ndarray:
 LIMB_AXIS_MAP: np.ndarray = _limb_axis_map()
 
 
+def bodies_axis_map(bodies: int) -> np.ndarray:
+    """``(2 L bodies, 15 bodies)`` :data:`LIMB_AXIS_MAP` of ``bodies`` skeletons side by side
+    (joints ``15 b .. 15 b + 14`` are body b's): [the starts of every body's limbs; their axis
+    vectors], limb ``l`` of body ``b`` at row ``b L + l``. One body: :data:`LIMB_AXIS_MAP`."""
+    if bodies == 1:
+        return LIMB_AXIS_MAP
+    n_limbs, n_joints = LIMB_AXIS_MAP.shape[0] // 2, LIMB_AXIS_MAP.shape[1]
+    out = np.zeros((2 * n_limbs * bodies, n_joints * bodies))
+    for b in range(bodies):
+        cols = slice(b * n_joints, (b + 1) * n_joints)
+        out[b * n_limbs:(b + 1) * n_limbs, cols] = LIMB_AXIS_MAP[:n_limbs]
+        rows = slice((bodies + b) * n_limbs, (bodies + b + 1) * n_limbs)
+        out[rows, cols] = LIMB_AXIS_MAP[n_limbs:]
+    return out
+
+
 def limb_axes(positions: np.ndarray) -> np.ndarray:
     """``(..., 2L, 3)`` limb capsule axes as [start points; axis vectors] (the layout of
     :func:`hrc_env.geometry.axis_distances`) from ``(..., 15, 3)`` joints: one matrix product,

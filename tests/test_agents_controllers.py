@@ -134,6 +134,10 @@ def test_forecast_yield_passes_margin_kind_and_parked_alpha_to_the_shield():
     assert from_spec("forecast_yield").env_kwargs()["shield"].forecaster is None
     with pytest.raises(ConfigError, match="no_such"):
         from_spec("forecast_yield:shield_forecaster=no_such")
+    union = from_spec("forecast_yield:shield_forecaster=sesgcn+const_velocity").env_kwargs()
+    assert union["shield"].forecaster == "sesgcn+const_velocity"
+    with pytest.raises(ConfigError, match="no_such"):
+        from_spec("forecast_yield:shield_forecaster=sesgcn+no_such")
 
 
 def test_cost_penalty_equals_reward_config_cost_weight():

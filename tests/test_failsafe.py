@@ -489,3 +489,90 @@ def test_back_offs_are_planned_only_when_slowing_and_braking_will_not_do(monkeyp
                for r in rs]
     assert checked and all(r[1] <= 4 for r in checked)
     assert all(mode in ("retreat", "stop", "nominal") for mode, n in seen if n == 3)
+
+
+# --------------------------------------------------------------- several forecasts at once
+def test_bodies_axis_map_gives_each_bodys_limb_axes():
+    from hrc_env.skeleton import bodies_axis_map, limb_axes
+
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(2, 4, NUM_JOINTS, 3))
+    both = bodies_axis_map(2) @ np.concatenate([a, b], axis=1)         # (4, 4 L, 3)
+    one_a, one_b = limb_axes(a), limb_axes(b)                         # (4, 2 L, 3)
+    n = NUM_LIMBS
+    np.testing.assert_allclose(both[:, :n], one_a[:, :n])             # starts of body a
+    np.testing.assert_allclose(both[:, n:2 * n], one_b[:, :n])        # starts of body b
+    np.testing.assert_allclose(both[:, 2 * n:3 * n], one_a[:, n:])    # axes of body a
+    np.testing.assert_allclose(both[:, 3 * n:], one_b[:, n:])         # axes of body b
+
+
+def test_a_union_of_forecasts_is_clear_only_where_every_body_is():
+    """Two forecast bodies, each with its own margins: each candidate's clearance (and its
+    tightest limb) is that of the body closer to it, as two one-body checks give."""
+    robot = Iiwa14(DEFAULT_WORKCELL.robot_base_transform())
+    program = RobotProgram(robot=robot)
+    program.advance(1.0, 20 * 10)
+    tip = tool_point(robot, program.q)
+    near = np.repeat(pose_at(tip + [0, -0.35, 0])[None], 25, 0)
+    far = np.repeat(pose_at(tip + [0, -0.9, 0.1])[None], 25, 0)
+    m_near, m_far = np.full((25, NUM_LIMBS), 0.02), np.full((25, NUM_LIMBS), 0.3)
+    cfg = ShieldConfig()
+    union = FailsafeShield(cfg, robot, TIMES, np.concatenate([m_near, m_far], 1))
+    only_near = FailsafeShield(cfg, robot, TIMES, m_near)
+    only_far = FailsafeShield(cfg, robot, TIMES, m_far)
+    plans = np.stack([union._go_then_brake(program, s) for s in (1.0, 0.5, 0.0)])
+    both = np.concatenate([near, far], axis=1)
+    for order in ((near, far), (far, near)):
+        shield = union if order[0] is near else FailsafeShield(
+            cfg, robot, TIMES, np.concatenate([m_far, m_near], 1))
+        got = shield.check(np.concatenate(order, axis=1), plans)
+        a, b = only_near.check(near, plans), only_far.check(far, plans)
+        np.testing.assert_allclose(got.clearance, np.minimum(a.clearance, b.clearance),
+                                   atol=1e-12)
+        np.testing.assert_allclose(got.parked, np.minimum(a.parked, b.parked), atol=1e-12)
+        closer = np.where(a.clearance <= b.clearance, 0, 1)
+        assert list(got.limb) == [(a.limb, b.limb)[c][i] for i, c in enumerate(closer)]
+    assert union.check(both, plans).clearance.min() < only_far.check(far, plans).clearance.min()
+    with pytest.raises(ValueError, match="34\\) radii"):
+        union.check(both, plans, np.zeros((2, 25, NUM_LIMBS)))  # one body's radii for two
+    with pytest.raises(ValueError, match="margins must be"):
+        union.step_radii(np.zeros((2, 25, NUM_LIMBS)))
+
+
+def test_shield_forecaster_union_takes_each_members_calibrated_margins():
+    from hrc_env.safety.layer import UnionForecaster, shield_margins
+
+    kw = dict(margins="clearance", alpha=0.05)
+    env = ChicoHRCEnv(safety="forecast", motion="procedural:place-hp:3",
+                      shield=ShieldConfig(forecaster="sesgcn+const_velocity", **kw))
+    layer = env.safety
+    assert isinstance(layer.shield_forecaster, UnionForecaster)
+    assert layer.shield_forecaster.names == ("sesgcn", "const_velocity")
+    parts = [shield_margins(ShieldConfig(**kw), m, 25, 0.04) for m in ("sesgcn",
+                                                                      "const_velocity")]
+    np.testing.assert_array_equal(layer.failsafe.margins,
+                                  np.concatenate([parts[0][0], parts[1][0]], axis=1))
+    env.reset(seed=4)
+    modes = {env.step(FULL)[-1]["safety_mode"] for _ in range(200)}
+    assert modes - {"nominal"}
+    # the shield decides on both bodies: SeS-GCN's (the observation's), then constant velocity's
+    import forecaster
+
+    decided = layer._checked.forecast
+    assert decided.shape == (25, 2 * NUM_JOINTS, 3)
+    np.testing.assert_array_equal(decided[:, :NUM_JOINTS], layer.last_forecast)
+    cv = forecaster.make("const_velocity").predict(env._inp.operator_past[None])[0]
+    np.testing.assert_allclose(decided[:, NUM_JOINTS:], cv, atol=1e-12)
+
+
+@pytest.mark.parametrize("bad, match", [
+    (dict(forecaster="sesgcn+"), "empty member"),
+    (dict(forecaster="sesgcn+no_such_model"), "no_such_model"),
+    (dict(forecaster="sesgcn+const_velocity", contact="pfl"), "contact='pfl'"),
+    (dict(forecaster="sesgcn+const_velocity", kind="threshold"), "threshold shield"),
+    (dict(forecaster="sesgcn+const_velocity", margins="adaptive"), "margins='adaptive'"),
+    (dict(forecaster="sesgcn+const_velocity", calibration="x.json"), "calibration file"),
+])
+def test_shield_forecaster_union_refuses_what_it_cannot_carry(bad, match):
+    with pytest.raises(ConfigError, match=match):
+        ChicoHRCEnv(safety="forecast", shield=ShieldConfig(**bad))

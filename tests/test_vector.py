@@ -37,7 +37,8 @@ def _same(a, b) -> bool:
 
 
 @pytest.mark.parametrize("safety, shield_forecaster", [("forecast", None), ("none", None),
-                                                      ("forecast", "const_velocity")])
+                                                      ("forecast", "const_velocity"),
+                                                      ("forecast", "zero_velocity+const_velocity")])
 def test_same_episodes_as_single_envs(safety, shield_forecaster):
     """Observations, rewards, ends and every info value of each env equal those of a single
     env reset with seed + i and given the same actions, across a next-step autoreset (also

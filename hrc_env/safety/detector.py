@@ -156,12 +156,13 @@ def frame_separations(positions: np.ndarray, capsules: np.ndarray,
     return d.reshape(*d.shape[:-2], -1).min(axis=-1)
 
 
-def validate_forecast(forecast: np.ndarray, horizon: int) -> np.ndarray:
-    """The forecast as float64 ``(horizon, 15, 3)``; :class:`ForecastError` if shape or values
-    are wrong."""
+def validate_forecast(forecast: np.ndarray, horizon: int, joints: int = NUM_JOINTS) -> np.ndarray:
+    """The forecast as float64 ``(horizon, joints, 3)`` (15 joints; a multiple of 15 for the
+    bodies of several forecasts side by side); :class:`ForecastError` if shape or values are
+    wrong."""
     arr = np.asarray(forecast, dtype=np.float64)
-    if arr.shape != (horizon, NUM_JOINTS, 3):
-        raise ForecastError(f"forecast must have shape ({horizon}, {NUM_JOINTS}, 3) "
+    if arr.shape != (horizon, joints, 3):
+        raise ForecastError(f"forecast must have shape ({horizon}, {joints}, 3) "
                             f"(frames, joints, xyz in m), got {arr.shape}")
     if not np.isfinite(arr).all():
         frame, joint = np.argwhere(~np.isfinite(arr))[0][:2]

@@ -61,7 +61,7 @@ from hrc_env.geometry import (
     swept_separations,
 )
 from hrc_env.safety.shield import SafetyCommand
-from hrc_env.skeleton import LIMB_AXIS_MAP, LIMB_NAMES, LIMB_RADII, limb_segments
+from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, bodies_axis_map, limb_segments
 from hrc_env.task import PathMemory
 from hrc_env.workcell import DEFAULT_WORKCELL, Workcell
 
@@ -179,6 +179,9 @@ class FailsafeShield:
         margins: ``(H, 17)`` calibrated margin of each limb at each look-ahead, m (at
             ``config.alpha``), for the frames in which a candidate plan still moves: the fixed
             margins, used on every step that :meth:`decide` is not given per-step margins.
+            ``(H, 17 m)`` for a forecast of ``m`` bodies side by side (``(H, 15 m, 3)``, a
+            :class:`~hrc_env.safety.layer.UnionForecaster`): body b's limbs are columns
+            ``17 b .. 17 b + 16``, each inflated by its own forecaster's margins.
         parked_margins: the same at ``config.parked_alpha``, for the frames after a candidate
             plan has come to rest (default: ``margins``).
         workcell: the bench (for the clamping test of ``config.contact == "pfl"``).
@@ -202,11 +205,17 @@ class FailsafeShield:
         self._links = np.flatnonzero(keep)
         self.link_radii = np.asarray(robot.capsule_radii, dtype=np.float64)[keep]
         self.link_names = tuple(n for n, k in zip(robot.capsule_names, keep) if k)
+        n_limbs = np.shape(margins)[-1] if np.ndim(margins) == 2 else len(LIMB_NAMES)
+        self.bodies = max(1, n_limbs // len(LIMB_NAMES))
+        if self.pfl and self.bodies > 1:
+            raise ValueError("contact='pfl' needs the forecast of one body, got margins of "
+                             f"{self.bodies} bodies")
+        self._joint_map = bodies_axis_map(self.bodies)
         self.margins = self._checked(margins)
         parked = self.margins if parked_margins is None else self._checked(parked_margins)
         # Inflated limb radii per look-ahead frame, while moving and once at rest: the capsules
         # a candidate plan must stay clear of.
-        base = LIMB_RADII[None, :] + float(config.clearance)
+        base = np.tile(LIMB_RADII, self.bodies)[None, :] + float(config.clearance)
         self._base_radii = base
         self._limb_radii = np.stack([base + self.margins, base + parked])
         self._settle_frames = int(round(config.settle_s / self.dt))
@@ -214,10 +223,11 @@ class FailsafeShield:
 
     def _checked(self, margins) -> np.ndarray:
         margins = np.asarray(margins, dtype=np.float64)
-        if margins.shape != (len(self.times), len(LIMB_NAMES)) or \
+        limbs = len(LIMB_NAMES) * self.bodies
+        if margins.shape != (len(self.times), limbs) or \
                 not np.all(np.isfinite(margins)) or np.any(margins < 0):
             raise ValueError(f"margins must be finite, >= 0 and of shape ({len(self.times)}, "
-                             f"{len(LIMB_NAMES)}), got {margins.shape}")
+                             f"{limbs}), got {margins.shape}")
         return margins
 
     def step_radii(self, margins) -> np.ndarray:
@@ -225,7 +235,7 @@ class FailsafeShield:
         ``(moving (H, 17), parked (H, 17))`` or one ``(2, H, 17)`` array (checked: finite,
         >= 0, of the right shape)."""
         m = np.asarray(margins, dtype=np.float64)
-        shape = (2, len(self.times), len(LIMB_NAMES))
+        shape = (2, len(self.times), len(LIMB_NAMES) * self.bodies)
         if m.shape != shape or not np.isfinite(m).all() or (m < 0).any():
             raise ValueError(f"per-step margins must be finite, >= 0 and of shape {shape}, got "
                              f"{m.shape}")
@@ -427,7 +437,7 @@ def check_batch(requests) -> list[Verdict]:
     else:  # per-request (moving, parked) radii: (R, 2, H, 17)
         radii = np.stack([shield._limb_radii if r is None else np.asarray(r, float) for r in own])
         radius_of = owner
-    dist, pair = swept_separations(stack_batch([r[1] for r in requests]), LIMB_AXIS_MAP, owner,
+    dist, pair = swept_separations(stack_batch([r[1] for r in requests]), shield._joint_map, owner,
                                    radii, radius_of, rest_start, caps, shield._links,
                                    shield.link_radii)
     pfl_frames = None
@@ -441,7 +451,7 @@ def check_batch(requests) -> list[Verdict]:
                                                         shield._settle_frames)
     tight = pair[np.arange(n), worst].tolist()
     nk = len(shield.link_names)
-    limbs = [LIMB_NAMES[i // nk] for i in tight]
+    limbs = [LIMB_NAMES[(i // nk) % len(LIMB_NAMES)] for i in tight]
     links = [shield.link_names[i % nk] for i in tight]
     out, start = [], 0
     for count in counts:

@@ -15,11 +15,12 @@ import math
 import warnings
 from collections import deque
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from hrc_env.errors import ConfigError
+from hrc_env.errors import ConfigError, ForecastError
 from hrc_env.safety.detector import DetectorConfig, ForecastCollisionDetector
 from hrc_env.safety.failsafe import run_checks
 from hrc_env.safety.pfl import PFLConfig, pfl_speed_cap
@@ -33,6 +34,7 @@ from hrc_env.safety.shield import (
     checked_forecast,
 )
 from hrc_env.safety.ssm import SSMConfig, SSMMonitor
+from hrc_env.skeleton import NUM_JOINTS
 
 
 @dataclass(frozen=True)
@@ -211,6 +213,49 @@ class OracleForecaster:
         return np.broadcast_to(future, (past.shape[0],) + future.shape).copy()
 
 
+#: Joins the members of a shield forecaster spec that checks several forecasts at once.
+UNION_SEPARATOR = "+"
+
+
+def union_members(spec) -> tuple:
+    """The forecaster specs of a shield forecaster spec: ``"sesgcn+const_velocity"`` gives
+    ``("sesgcn", "const_velocity")``; a single name, a path that exists or an object: itself
+    alone. An empty member (``"sesgcn+"``) is refused by name."""
+    if not isinstance(spec, str) or UNION_SEPARATOR not in spec or Path(spec).exists():
+        return (spec,)
+    members = tuple(part.strip() for part in spec.split(UNION_SEPARATOR))
+    if not all(members):
+        raise ConfigError(f"shield forecaster {spec!r} has an empty member; join forecaster "
+                          f"names with {UNION_SEPARATOR!r}, e.g. 'sesgcn+const_velocity'")
+    return members
+
+
+class UnionForecaster:
+    """Several forecasts of one operator side by side, for the verified shield.
+
+    ``predict(past)`` returns the members' forecasts joined along the joint axis,
+    ``(B, H, 15 m, 3)`` for ``m`` members. The shield checks every candidate plan against all
+    ``m`` forecast bodies, each limb inflated by its own model's calibrated margin, so a plan is
+    clear only when every member's forecast leaves it clear: a learnt forecast that misses a
+    fast approach is backed up by a constant-velocity one that extrapolates it
+    (``ShieldConfig(forecaster="sesgcn+const_velocity")``, docs/results/clearance.md).
+    """
+
+    def __init__(self, members, names) -> None:
+        self.members, self.names = tuple(members), tuple(names)
+        self.bodies = len(self.members)
+        self.needs_future = any(bool(getattr(m, "needs_future", False)) for m in self.members)
+
+    def predict(self, past: np.ndarray, future: np.ndarray | None = None) -> np.ndarray:
+        outs = [np.asarray(m.predict(past, future) if getattr(m, "needs_future", False)
+                           else m.predict(past), dtype=np.float64) for m in self.members]
+        shapes = {o.shape[:2] + o.shape[3:] for o in outs}
+        if len(shapes) != 1 or any(o.ndim != 4 or o.shape[2] != NUM_JOINTS for o in outs):
+            raise ForecastError(f"the forecasts of {'+'.join(self.names)} do not line up: "
+                                f"shapes {[o.shape for o in outs]}")
+        return np.concatenate(outs, axis=2)
+
+
 class ForecastSafety(NoSafety):
     """``safety="forecast"``: forecast once per step, then the verified (failsafe) shield or
     the paper's threshold shield decides the next step's command.
@@ -271,7 +316,8 @@ class ForecastSafety(NoSafety):
                 raw = model.predict(inp.operator_past[None], inp.operator_future)
             else:
                 raw = model.predict(inp.operator_past[None])
-            return checked_forecast(raw, self.pipeline.detector.config.horizon)
+            return checked_forecast(raw, self.pipeline.detector.config.horizon,
+                                    getattr(model, "bodies", 1))
         except Exception as err:  # noqa: BLE001 - a failing model must stop the robot
             return CheckedForecast(None, f"forecaster raised {type(err).__name__}: {err}")
 
@@ -366,7 +412,9 @@ def _forecast_batch(layers, inputs, model) -> list[CheckedForecast]:
             past.setflags(write=False)  # as in a single env: no forecaster edits its input
             raw = np.asarray(model.predict(past))
             if raw.shape[:1] == (len(layers),):
-                return [checked_forecast(raw[i:i + 1], horizon) for i in range(len(layers))]
+                bodies = getattr(model, "bodies", 1)
+                return [checked_forecast(raw[i:i + 1], horizon, bodies)
+                        for i in range(len(layers))]
         except Exception:  # noqa: BLE001 - retried per layer below, where it is reported
             pass
     return [layer._predict(inp, model) for layer, inp in zip(layers, inputs)]
@@ -477,16 +525,37 @@ def make_safety_layer(cfg, robot, program, dynamics=None):
     forecaster = _layer_forecaster(cfg.forecaster, cfg)
     # The forecaster the shield decides on, and whose calibration gives its margins.
     shield_spec = cfg.forecaster if shield_cfg.forecaster is None else shield_cfg.forecaster
-    own = None if shield_cfg.forecaster is None else _layer_forecaster(shield_spec, cfg)
+    members = union_members(shield_spec)
+    if len(members) > 1:
+        _check_union(shield_cfg, shield_spec)
+        own = UnionForecaster([_layer_forecaster(m, cfg) for m in members], members)
+    else:
+        own = None if shield_cfg.forecaster is None else _layer_forecaster(shield_spec, cfg)
     failsafe = model = None
     if shield_cfg.kind == "verified":
         from hrc_env.safety.failsafe import FailsafeShield
 
-        margins, parked = shield_margins(shield_cfg, shield_spec, cfg.horizon, cfg.frame_dt)
+        # One (moving, parked) margin pair per forecast body, side by side.
+        per_body = [shield_margins(shield_cfg, m, cfg.horizon, cfg.frame_dt) for m in members]
+        margins, parked = (np.concatenate([p[k] for p in per_body], axis=1) for k in (0, 1))
         failsafe = FailsafeShield(shield_cfg, robot, det_cfg.times, margins, parked,
                                   workcell=cfg.workcell)
         model = shield_margin_model(shield_cfg, shield_spec, cfg.horizon, cfg.frame_dt)
     return ForecastSafety(forecaster, detector, shield, program, failsafe, model, own)
+
+
+def _check_union(shield_cfg: ShieldConfig, spec: str) -> None:
+    """A union of forecasts is checked by the verified shield alone, with one margin file per
+    member: refuse the settings that cannot carry several bodies, by name."""
+    why = ("the threshold shield detects on one forecast" if shield_cfg.kind != "verified" else
+           "contact='pfl' rates the contacts of one forecast body" if shield_cfg.contact == "pfl"
+           else "margins='adaptive' scales one forecast's margins" if shield_cfg.margins ==
+           "adaptive" else "each member has its own calibration file" if
+           shield_cfg.calibration is not None else "")
+    if why:
+        raise ConfigError(f"shield forecaster {spec!r} (several forecasts at once) does not work "
+                          f"here: {why}; use the verified shield with margins 'fixed' or "
+                          "'clearance', contact 'none' and no calibration path")
 
 
 def _layer_forecaster(spec, cfg):

@@ -101,7 +101,9 @@ class ShieldConfig:
     """The shield's own forecaster (a ``forecaster.registry`` name or a checkpoint path); None:
     the env's ``forecaster``. With one, the observation keeps the env's forecast (e.g. SeS-GCN
     for a policy) while the shield decides on this one, with this one's calibration; e.g.
-    ``"const_velocity"`` with ``margins="clearance"`` (docs/results/clearance.md)."""
+    ``"const_velocity"`` with ``margins="clearance"`` (docs/results/clearance.md). Names joined
+    by ``+`` (``"sesgcn+const_velocity"``) make the verified shield check every one of those
+    forecasts, each with its own calibration (:class:`hrc_env.safety.layer.UnionForecaster`)."""
     margins: str = "fixed"
     """Verified: ``"fixed"`` (the calibration's unconditional whole-pose radii, the same every
     step), ``"adaptive"`` (locally weighted: quantile x the observed scale of this step, small
@@ -332,9 +334,11 @@ class CheckedForecast:
         return None if self.ok else SafetyCommand(0.0, "stop", f"fault: {self.reason}")
 
 
-def checked_forecast(forecast, horizon: int = 25) -> CheckedForecast:
+def checked_forecast(forecast, horizon: int = 25, bodies: int = 1) -> CheckedForecast:
     """Validate a forecaster's output for one operator: ``(horizon, 15, 3)`` (or a batch of one,
-    ``(1, horizon, 15, 3)``), finite. Never raises on bad values: the env stops instead."""
+    ``(1, horizon, 15, 3)``), finite; ``(horizon, 15 bodies, 3)`` for a
+    :class:`~hrc_env.safety.layer.UnionForecaster`. Never raises on bad values: the env stops
+    instead."""
     try:
         arr = np.asarray(forecast, dtype=np.float64)
     except (TypeError, ValueError) as err:
@@ -342,7 +346,7 @@ def checked_forecast(forecast, horizon: int = 25) -> CheckedForecast:
     if arr.ndim == 4 and arr.shape[0] == 1:
         arr = arr[0]
     try:
-        return CheckedForecast(validate_forecast(arr, horizon))
+        return CheckedForecast(validate_forecast(arr, horizon, NUM_JOINTS * bodies))
     except ForecastError as err:
         return CheckedForecast(None, str(err))
 
