@@ -233,7 +233,7 @@ class FailsafeShield:
     def step_radii(self, margins) -> np.ndarray:
         """``(2, H, 17)`` inflated limb radii (moving, parked) from this step's margins
         ``(moving (H, 17), parked (H, 17))`` or one ``(2, H, 17)`` array (checked: finite,
-        >= 0, of the right shape)."""
+        >= 0, of the right shape; 17 x ``bodies`` limbs for several forecast bodies)."""
         m = np.asarray(margins, dtype=np.float64)
         shape = (2, len(self.times), len(LIMB_NAMES) * self.bodies)
         if m.shape != shape or not np.isfinite(m).all() or (m < 0).any():

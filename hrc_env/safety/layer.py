@@ -547,15 +547,17 @@ def make_safety_layer(cfg, robot, program, dynamics=None):
 def _check_union(shield_cfg: ShieldConfig, spec: str) -> None:
     """A union of forecasts is checked by the verified shield alone, with one margin file per
     member: refuse the settings that cannot carry several bodies, by name."""
-    why = ("the threshold shield detects on one forecast" if shield_cfg.kind != "verified" else
-           "contact='pfl' rates the contacts of one forecast body" if shield_cfg.contact == "pfl"
-           else "margins='adaptive' scales one forecast's margins" if shield_cfg.margins ==
-           "adaptive" else "each member has its own calibration file" if
-           shield_cfg.calibration is not None else "")
-    if why:
-        raise ConfigError(f"shield forecaster {spec!r} (several forecasts at once) does not work "
-                          f"here: {why}; use the verified shield with margins 'fixed' or "
-                          "'clearance', contact 'none' and no calibration path")
+    refused = (
+        (shield_cfg.kind != "verified", "the threshold shield detects on one forecast"),
+        (shield_cfg.contact == "pfl", "contact='pfl' rates the contacts of one forecast body"),
+        (shield_cfg.margins == "adaptive", "margins='adaptive' scales one forecast's margins"),
+        (shield_cfg.calibration is not None, "each member has its own calibration file"),
+    )
+    for applies, why in refused:
+        if applies:
+            raise ConfigError(f"shield forecaster {spec!r} (several forecasts at once) does not "
+                              f"work here: {why}; use the verified shield with margins 'fixed' "
+                              "or 'clearance', contact 'none' and no calibration path")
 
 
 def _layer_forecaster(spec, cfg):
