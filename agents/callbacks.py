@@ -1,4 +1,5 @@
-"""SB3 callbacks for CHICO-HRC-v0 training: episode safety metrics, speed, PPO-Lagrangian.
+"""SB3 callbacks for CHICO-HRC-v0 training: episode safety metrics, speed, update threads,
+PPO-Lagrangian.
 
 Metrics go through SB3's logger under namespaced keys (``safety/...``, ``time/...``), so they
 land in TensorBoard and the run's ``progress.csv`` like SB3's own.
@@ -10,10 +11,33 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 from stable_baselines3.common.callbacks import BaseCallback
 
 from agents.lagrange import LagrangeConfig, LagrangeState, adam_step, save_lagrange_state
 from agents.metrics import episode_metrics
+
+
+class UpdateThreads(BaseCallback):
+    """Torch threads ``update`` during each PPO update and ``collect`` during rollout
+    collection: while the policy is trained the envs wait, so their cores are free for the
+    update's matrix products (``TrainConfig.update_threads``)."""
+
+    def __init__(self, collect: int, update: int) -> None:
+        super().__init__()
+        self.collect, self.update = collect, update
+
+    def _on_rollout_start(self) -> None:
+        torch.set_num_threads(self.collect)
+
+    def _on_rollout_end(self) -> None:
+        torch.set_num_threads(self.update)
+
+    def _on_training_end(self) -> None:
+        torch.set_num_threads(self.collect)
+
+    def _on_step(self) -> bool:
+        return True
 
 
 class EpisodeMetricsCallback(BaseCallback):

@@ -66,7 +66,7 @@ def _train_ppo(args: argparse.Namespace) -> int:
         shield=not args.no_shield, cost_moving_only=args.cost_moving_only,
         shield_config=_shield_fields(args.shield_config),
         vec_env=args.vec_env, progress_bar=not args.no_progress, verbose=args.verbose,
-        initial_action=args.initial_action,
+        initial_action=args.initial_action, update_threads=args.update_threads,
     )
     if args.seeds is not None or args.ray is not None:
         return _train_seeds(cfg, args)
@@ -256,6 +256,10 @@ def register(groups) -> None:
                         "worker processes), subproc (one process per env), dummy (in process, "
                         "one after another) or auto (batched with more than one env; default "
                         "auto)")
+    p.add_argument("--update-threads", type=int, metavar="N",
+                   help="torch threads during each PPO update (the envs wait then; one "
+                        "thread while collecting). A run alone on a machine: its core count, "
+                        "e.g. 2; runs side by side: leave it (default: 1, as collection)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--verbose", type=int, default=0,
                    help="SB3 verbosity: 0 quiet, 1 training logs, 2 debug (default 0)")

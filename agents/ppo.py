@@ -124,6 +124,11 @@ class TrainConfig:
     """Show SB3's tqdm/rich progress bar."""
     torch_threads: int = 1
     """Torch threads per process (1 is fastest for small MLPs on CPU)."""
+    update_threads: int | None = None
+    """Torch threads of the trainer process during each PPO update (back to ``torch_threads``
+    for collection); None: ``torch_threads``. The envs wait during an update, so a run alone
+    on a machine can give it every core: 2 on the 2-core VM made the update 1.65x faster
+    (docs/results/vector_env.md). Runs side by side should keep 1."""
     verbose: int = 0
     """SB3 verbosity (1 also prints the logger table)."""
 
@@ -141,6 +146,11 @@ class TrainConfig:
                                                     and -1.0 <= self.initial_action <= 1.0):
             raise ConfigError(f"initial_action must be a number in [-1, 1], got "
                               f"{self.initial_action!r}")
+        for name in ("torch_threads", "update_threads"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, int) and not isinstance(value, bool)
+                                          and value >= 1):
+                raise ConfigError(f"{name} must be a positive integer, got {value!r}")
         if self.checkpoint_freq < 1 or self.eval_freq < 0 or self.eval_episodes < 1:
             raise ConfigError("checkpoint_freq and eval_episodes must be >= 1, eval_freq >= 0")
         if self.shield_config is not None:
@@ -376,7 +386,7 @@ def train(cfg: TrainConfig, callbacks: tuple = ()) -> TrainResult:
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from agents.callbacks import EpisodeMetricsCallback, LagrangianCallback
+    from agents.callbacks import EpisodeMetricsCallback, LagrangianCallback, UpdateThreads
 
     torch.set_num_threads(cfg.torch_threads)
     hp = load_hyperparams(cfg.config)
@@ -430,6 +440,8 @@ def train(cfg: TrainConfig, callbacks: tuple = ()) -> TrainResult:
     metrics = EpisodeMetricsCallback(MONITOR_KEYWORDS, frame_dt)
     chain = [metrics, _checkpoint_callback(max(cfg.checkpoint_freq // n_envs, 1),
                                            out / "checkpoints")]
+    if cfg.update_threads not in (None, cfg.torch_threads):
+        chain.append(UpdateThreads(cfg.torch_threads, cfg.update_threads))
     if cfg.lagrangian:
         state = load_lagrange_state(out / LAGRANGE_FILE) if checkpoint is not None else None
         chain.append(LagrangianCallback(cfg.lagrange, out / LAGRANGE_FILE, state))

@@ -507,3 +507,32 @@ def test_train_plot_draws_the_logged_curves_and_refuses_other_folders(trained, t
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ConfigError, match="progress.csv"):
         plot_training([tmp_path], tmp_path / "x.png")
+
+
+def test_update_threads_apply_during_updates_only(tmp_path, tiny_yaml, monkeypatch):
+    """update_threads=2: each PPO update runs with 2 torch threads, collection with
+    torch_threads (1), and the trainer ends with 1 again."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    seen = {"update": [], "collect": []}
+    original = PPO.train
+
+    def recording_train(self):
+        seen["update"].append(torch.get_num_threads())
+        return original(self)
+
+    class Collect(BaseCallback):
+        def _on_step(self):
+            seen["collect"].append(torch.get_num_threads())
+            return True
+
+    monkeypatch.setattr(PPO, "train", recording_train)
+    train(_cfg(tmp_path / "run", tiny_yaml, update_threads=2, eval_freq=0, timesteps=192),
+          callbacks=(Collect(),))
+    assert seen["update"] and set(seen["update"]) == {2}
+    assert seen["collect"] and set(seen["collect"]) == {1}
+    assert torch.get_num_threads() == 1
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ConfigError, match="update_threads must be a positive integer"):
+            _cfg(tmp_path / "bad", tiny_yaml, update_threads=bad)
