@@ -79,7 +79,9 @@ class TrainConfig:
     cost_weight: float | None = None
     """Weight of ``info["cost"]`` in the reward; None: the YAML's CostPenalty weight."""
     seed: int = 0
-    """Seed of PPO and of the training envs' resets (operators come from the train split)."""
+    """Seed of PPO and of the training envs' resets (operators come from the train split):
+    env i of a run starts from reset seed ``seed * n_envs + i`` (:func:`env_seeds`), so runs
+    of seeds 0, 1, 2 draw disjoint operator streams."""
     config: str | None = None
     """rl-baselines3-zoo YAML file; None: :func:`default_hyperparams_path`."""
     resume: bool = False
@@ -171,6 +173,12 @@ class Hyperparams:
     env_kwargs: dict[str, Any]
     env_wrapper: tuple[tuple[str, dict[str, Any]], ...]
     ppo_kwargs: dict[str, Any]
+
+
+def env_seeds(seed: int, n_envs: int) -> list[int]:
+    """First reset seeds of the ``n_envs`` training envs of the run with ``seed``: ``seed *
+    n_envs + i``, disjoint between the runs of different seeds (with the same ``n_envs``)."""
+    return [seed * n_envs + i for i in range(n_envs)]
 
 
 def load_hyperparams(path: str | Path | None = None, env_id: str = ENV_ID) -> Hyperparams:
@@ -427,6 +435,9 @@ def train(cfg: TrainConfig, callbacks: tuple = ()) -> TrainResult:
         if cfg.initial_action is not None:
             with torch.no_grad():
                 model.policy.action_net.bias.fill_(cfg.initial_action)
+        # SB3 seeds env i with seed + i, so the runs of seeds 0, 1 and 2 would share most of
+        # their envs' operator streams; these are disjoint (seed 0 keeps SB3's 0, 1, ...).
+        venv.seed(env_seeds(cfg.seed, n_envs)[0])
     _write_json(out / "train_config.json", {
         "train": asdict(cfg), "env_kwargs": env_kwargs, "env_wrapper": wrappers,
         "hyperparams": {**asdict(hp), "ppo_kwargs": {k: repr(v) if callable(v) else v

@@ -536,3 +536,37 @@ def test_update_threads_apply_during_updates_only(tmp_path, tiny_yaml, monkeypat
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ConfigError, match="update_threads must be a positive integer"):
             _cfg(tmp_path / "bad", tiny_yaml, update_threads=bad)
+
+
+def test_runs_of_different_seeds_train_on_disjoint_operator_streams(tmp_path, tiny_yaml):
+    """Env i of the run with seed s starts from reset seed s * n_envs + i: the first
+    operators of seeds 0 and 1 are those of reset seeds 0, 1 and 2, 3 (SB3 alone gives
+    s + i, which shares env streams between consecutive seeds)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from agents.ppo import env_seeds
+    from agents.wrappers import ProceduralSplit
+
+    class FirstMotions(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.motions = None
+
+        def _on_step(self):
+            if self.motions is None:
+                self.motions = [info["motion"] for info in self.locals["infos"]]
+            return True
+
+    def first_operators(reset_seeds):
+        env = ProceduralSplit(gym.make("CHICO-HRC-v0", forecaster=FAST), split="train")
+        return [env.reset(seed=s)[1]["motion"] for s in reset_seeds]
+
+    assert env_seeds(0, 2) == [0, 1] and env_seeds(1, 2) == [2, 3]
+    seen = {}
+    for seed in (0, 1):
+        probe = FirstMotions()
+        train(_cfg(tmp_path / f"s{seed}", tiny_yaml, seed=seed, n_envs=2, timesteps=128,
+                   eval_freq=0), callbacks=(probe,))
+        seen[seed] = probe.motions
+        assert probe.motions == first_operators(env_seeds(seed, 2))
+    assert not set(seen[0]) & set(seen[1])
