@@ -6,7 +6,10 @@
 Replays the first EPISODES procedural operators of the split (the episodes of ``chico-hrc eval
 curves``: operator i reset with seed i, 60 s) under the controller and, at every contact onset
 (a new collision event), counts the shield's ``safety_mode``, the modes of the five steps
-before it, and the touching limb and robot capsule.
+before it, and the touching limb and robot capsule. With ``--moving``, only the moving
+collisions (``info["moving_collisions"]``), with the robot's fastest joint and the closing
+speed at each, and how many steps before it the shield had found no clear candidate
+(``safety_clearance_m`` < 0).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import argparse
 from collections import Counter
 
 import gymnasium as gym
+import numpy as np
 import torch
 
 from agents.controllers import from_spec
@@ -29,27 +33,39 @@ def main() -> None:
     parser.add_argument("episodes", type=int, nargs="?", default=10)
     parser.add_argument("--split", default="validation", choices=["validation", "test"])
     parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--moving", action="store_true",
+                        help="only the collisions with a moving robot part, in detail")
     args = parser.parse_args()
     torch.set_num_threads(1)
     controller = from_spec(args.controller)
     kwargs = controller.env_kwargs()
     env = gym.make(ENV_ID, max_episode_steps=episode_steps(args.seconds, kwargs), **kwargs)
+    counter = "moving_collisions" if args.moving else "collisions"
     modes, before, pairs = Counter(), Counter(), Counter()
     for k in range(args.episodes):
         obs, info = env.reset(seed=k, options={"motion": split_motion(args.split, k)})
         recent = [info.get("safety_mode", "")]
-        events = info["collisions"]
-        done = False
+        unclear = 0  # consecutive steps whose chosen plan was not clear
+        events = info[counter]
+        done, step = False, 0
         while not done:
             obs, _, terminated, truncated, info = env.step(controller.act(obs, info))
+            step += 1
             done = terminated or truncated
-            if info["collisions"] > events:
+            if info[counter] > events:
                 modes[info["safety_mode"]] += 1
                 before[tuple(recent[-5:])] += 1
                 pairs[(info["closest_limb"], info["closest_link"])] += 1
-            events = info["collisions"]
+                if args.moving:
+                    qd = float(np.max(np.abs(env.unwrapped.scene.robot_qd)))
+                    print(f"operator {k}, step {step}: fastest joint {qd:.3f} rad/s, "
+                          f"{info['contact_region']} closing at {info['contact_speed_mps']:.2f} "
+                          f"m/s, no clear plan for {unclear} steps before")
+            events = info[counter]
             recent.append(info["safety_mode"])
-    print(f"{sum(modes.values())} contact onsets in {args.episodes} episodes")
+            unclear = unclear + 1 if info.get("safety_clearance_m", 1.0) < 0.0 else 0
+    print(f"{sum(modes.values())} {'moving collisions' if args.moving else 'contact onsets'} "
+          f"in {args.episodes} episodes")
     print("shield mode at the onset:", dict(modes))
     print("modes of the 5 steps before (most common):", before.most_common(6))
     print("touching limb and robot capsule (most common):", pairs.most_common(8))
