@@ -1,7 +1,7 @@
 """What was the shield doing when the operator touched the robot? Prints the figures of the
 "contacts with the parked arm" section of docs/results/clearance.md.
 
-    python scripts/contact_modes.py CONTROLLER_SPEC [EPISODES] [--split validation]
+    python scripts/contact_modes.py CONTROLLER_SPEC [EPISODES] [--split validation] [--moving]
 
 Replays the first EPISODES procedural operators of the split (the episodes of ``chico-hrc eval
 curves``: operator i reset with seed i, 60 s) under the controller and, at every contact onset
