@@ -50,7 +50,7 @@ EPISODES_FILE = "episodes.csv"
 CURVES_FILE = "curves.csv"
 PLOT_FILE = "curves.png"
 #: Per-episode metrics summarised per point (mean, CI low, CI high).
-METRICS = ("throughput_cpm", "collisions_per_hour", "moving_collisions_per_hour",
+METRICS = ("throughput_cpm", "progress_cpm", "collisions_per_hour", "moving_collisions_per_hour",
            "pfl_violations_per_hour", "pfl_robot_violations_per_hour", "min_separation_m",
            "time_stopped_s", "safety_interventions", "episode_cost")
 #: Collision rates a curve can be plotted (and its Pareto front computed) against.
@@ -138,6 +138,8 @@ class EpisodeResult:
     steps: int
     cycles: int
     throughput_cpm: float
+    progress_cycles: float
+    progress_cpm: float
     collisions: int
     collisions_per_hour: float
     moving_collisions: int

@@ -44,7 +44,9 @@ def episode_metrics(info: Mapping[str, Any], duration_s: float,
                     totals: EpisodeTotals | None = None) -> dict[str, Any]:
     """The metrics of an episode from its last ``info`` and its duration (s of operator time).
 
-    Returns ``cycles``, ``throughput_cpm`` (cycles per minute), ``collisions`` and
+    Returns ``cycles``, ``throughput_cpm`` (completed cycles per minute), ``progress_cycles``
+    and ``progress_cpm`` (the same with the unfinished cycle's fraction counted: on a clip of
+    one or two cycles, completed cycles alone move in steps of a whole cycle), ``collisions`` and
     ``collisions_per_hour``, ``moving_collisions`` (contact while the robot moved, the ones that
     count against the robot) and ``moving_collisions_per_hour``, ``stopped_contacts`` (the
     operator touching a robot that had already stopped), ``time_stopped_s``,
@@ -54,12 +56,15 @@ def episode_metrics(info: Mapping[str, Any], duration_s: float,
     Keys missing from ``info`` (a Monitor record without them) count as 0.
     """
     cycles = int(info.get("cycles_completed", 0))
+    progress = float(info.get("cycle_progress", cycles))
     collisions = int(info.get("collisions", 0))
     moving = int(info.get("moving_collisions", 0))
     out: dict[str, Any] = {
         "duration_s": float(duration_s),
         "cycles": cycles,
         "throughput_cpm": cycles / (duration_s / 60.0) if duration_s > 0 else 0.0,
+        "progress_cycles": progress,
+        "progress_cpm": progress / (duration_s / 60.0) if duration_s > 0 else 0.0,
         "collisions": collisions,
         "collisions_per_hour": per_hour(collisions, duration_s),
         "moving_collisions": moving,

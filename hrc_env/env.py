@@ -131,6 +131,7 @@ class ChicoHRCEnv(gym.Env):
     | contact_robot_energy_j, pfl_robot_violations | on an onset, the energy of the robot's own speed along the normal (the limb at rest; 0 otherwise), and the collision events in which that alone exceeded the limit: the violations a controller can avoid |
     | closest_limb, closest_link | names of the closest limb and robot capsule |
     | cycles_completed | pick-and-place cycles done |
+    | cycle_progress | cycles done as a real number: completed cycles plus the fraction of the current one (never decreases; a back-off is not paid twice) |
     | speed_command, speed_scale | agent's speed command and the speed executed after safety |
     | protective_stop | True while the protective stop holds the robot |
     | forecast_alarm, time_to_collision_s | (forecast) detector verdict, TTC (inf if none) |
@@ -530,6 +531,7 @@ class ChicoHRCEnv(gym.Env):
             closest_limb=LIMB_NAMES[int(sep.index_a)],
             closest_link=self.robot.capsule_names[int(sep.index_b)],
             cycles_completed=int(self.program.cycles_completed),
+            cycle_progress=float(self.program.cycle_progress),
             speed_command=float(speed_command),
             speed_scale=float(self._speed),
             protective_stop=bool(self.program.in_protective_stop),

@@ -25,6 +25,10 @@ def test_rates_from_counters():
     assert m["moving_collisions_per_hour"] == pytest.approx(80.0)
     assert m["stopped_contacts"] == 3 and m["time_stopped_s"] == 4.5
     assert m["safety_interventions"] == 7 and "episode_cost" not in m
+    assert m["progress_cycles"] == 3.0  # no cycle_progress in the info: the completed cycles
+    part = episode_metrics({**info, "cycle_progress": 3.75}, 90.0)
+    assert part["progress_cycles"] == 3.75 and part["progress_cpm"] == pytest.approx(2.5)
+    assert part["throughput_cpm"] == pytest.approx(2.0)
     empty = episode_metrics({}, 0.0)
     assert empty["throughput_cpm"] == 0.0 and empty["collisions_per_hour"] == 0.0
     assert per_hour(1, 1800.0) == pytest.approx(2.0)
@@ -59,6 +63,9 @@ def test_curves_and_wrapper_match_a_hand_computed_episode():
     assert result.duration_s == pytest.approx(duration)
     assert result.cycles == info["cycles_completed"]
     assert result.throughput_cpm == pytest.approx(info["cycles_completed"] / (duration / 60.0))
+    # 2 s is a fraction of a cycle: only the progress measure sees the work done
+    assert result.cycles == 0 and 0.0 < result.progress_cycles == info["cycle_progress"] < 1.0
+    assert result.progress_cpm == pytest.approx(info["cycle_progress"] / (duration / 60.0))
     assert result.collisions == info["collisions"]
     assert result.collisions_per_hour == pytest.approx(info["collisions"] / (duration / 3600))
     assert result.moving_collisions == info["moving_collisions"]

@@ -88,12 +88,16 @@ def test_reset_is_deterministic_for_a_seed():
 
 def test_reward_terms_sum_and_info_keys():
     env = make(reward=hrc_env.config.RewardConfig(cost_weight=0.5))
-    env.reset(seed=0)
+    _, info = env.reset(seed=0)
+    paid, start = 0.0, info["cycle_progress"]
     for _ in range(40):
         _, reward, terminated, _, info = env.step(np.ones(1, np.float32))
         assert not terminated
         total = info["reward_progress"] + info["reward_time"] + info["reward_cost"]
         assert reward == pytest.approx(total, abs=1e-12)
+        paid += info["reward_progress"]
+    # the progress reward pays exactly the cycle progress (1 per cycle by default)
+    assert paid == pytest.approx(info["cycle_progress"] - start) and paid > 0.0
     for key in ("cost", "min_separation_m", "collision", "cycles_completed", "closest_limb",
                 "closest_link"):
         assert key in info
@@ -106,6 +110,10 @@ def test_full_speed_completes_cycles_and_stop_action_halts():
         _, _, _, truncated, info = env.step(np.ones(1, np.float32))
     assert info["cycles_completed"] >= 1
     assert info["collisions"] == 0 and info["cost"] == 0.0
+    # cycle_progress: the completed cycles plus the current one's fraction, which the progress
+    # reward pays out step by step
+    assert info["cycles_completed"] <= info["cycle_progress"] <= info["cycles_completed"] + 1
+    assert info["cycle_progress"] > info["cycles_completed"]  # 700 steps: 3.1 cycles of 8.96 s
     for _ in range(40):  # 0 = stop: after the jerk-limited stop the robot stands still
         obs, *_ = env.step(np.zeros(1, np.float32))
     qd = obs[env.unwrapped.observation_structure["robot_qd"]]
