@@ -190,10 +190,16 @@ class RewardConfig:
     contact with a stopped robot; the operator walking into the parked arm is then free, which
     keeps a learner's cost to what its speed choices can change). ``cost_contact`` and
     ``cost_near`` in ``info`` stay the raw indicators."""
+    no_clear_plan_cost: float = 0.0
+    """Cost of a step on which the verified shield found no clear plan (``info
+    ["safety_clearance_m"] < 0``: even braking now meets the inflated forecast). It is a warning
+    that a strike may come too late to brake for, 50-100 times more frequent than a moving
+    collision, so a learner can be taught to slow before it. 0: off. In ``info["cost_no_clear"]``
+    as the raw indicator; other safety layers never set it."""
 
     def __post_init__(self) -> None:
         check_fields(self)  # finite real weights: a NaN would make every reward NaN
-        for name in ("near_contact_distance", "near_contact_cost"):
+        for name in ("near_contact_distance", "near_contact_cost", "no_clear_plan_cost"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"RewardConfig.{name} must be >= 0, got {getattr(self, name)!r}")
 

@@ -101,7 +101,9 @@ class ChicoHRCEnv(gym.Env):
     ``info["cost"] = cost_contact + near_contact_cost * cost_near`` (safety-gymnasium
     convention): ``cost_contact`` is 1 on a step in contact, ``cost_near`` is 1 on a step with a
     separation below ``near_contact_distance`` (0.10 m) but no contact. With
-    ``RewardConfig(cost_moving_only=True)`` the cost is 0 while the robot stands still.
+    ``RewardConfig(cost_moving_only=True)`` the cost is 0 while the robot stands still. With
+    ``RewardConfig(no_clear_plan_cost=c)`` a step on which the verified shield found no clear
+    plan (``cost_no_clear``: ``safety_clearance_m < 0``) adds ``c``.
 
     ## Starting State
     The robot rests at the cycle's home configuration; the operator motion starts at its 10th
@@ -119,7 +121,7 @@ class ChicoHRCEnv(gym.Env):
     ## Info
     | key | meaning |
     |---|---|
-    | cost, cost_contact, cost_near | safety cost of the step (see Cost) |
+    | cost, cost_contact, cost_near, cost_no_clear | safety cost of the step (see Cost) |
     | min_separation_m | exact minimum limb x link capsule distance (m) |
     | collision | True if in contact this step |
     | collisions | collision events so far: contact onsets more than ``protective_stop_s`` after the previous contact |
@@ -243,6 +245,7 @@ class ChicoHRCEnv(gym.Env):
         self.safety.reset(self._inp)
         self.safety.observe(self._inp)
         self._speed = 0.0
+        self._no_clear_plan = False
         self._collisions = 0
         self._moving_collisions = 0
         self._pfl_violations = 0
@@ -296,6 +299,7 @@ class ChicoHRCEnv(gym.Env):
         by one frame, and move the operator to the next frame."""
         cfg, clock = self.config, self.clock
         self._speed, planner_speed = self._execute(command, speed_command)
+        self._no_clear_plan = bool(command.clearance < 0.0)
         clock.lap("safety")
         reference = self.program.advance(planner_speed, cfg.substeps)
         clock.lap("planner")
@@ -480,7 +484,9 @@ class ChicoHRCEnv(gym.Env):
         self._last_phase = progress
         cost_contact = float(contact)
         cost_near = float((not contact) and self._separation.distance < rc.near_contact_distance)
-        cost = cost_contact + rc.near_contact_cost * cost_near
+        cost_no_clear = float(self._no_clear_plan)
+        cost = cost_contact + rc.near_contact_cost * cost_near \
+            + rc.no_clear_plan_cost * cost_no_clear
         if rc.cost_moving_only and not self._robot_moving():
             cost = 0.0
         return {
@@ -490,6 +496,7 @@ class ChicoHRCEnv(gym.Env):
             "cost": cost,
             "cost_contact": cost_contact,
             "cost_near": cost_near,
+            "cost_no_clear": cost_no_clear,
         }
 
     def _observation(self) -> np.ndarray:
@@ -519,7 +526,7 @@ class ChicoHRCEnv(gym.Env):
         sep = self._separation
         info: dict[str, Any] = dict(reward_terms or {
             "reward_progress": 0.0, "reward_time": 0.0, "reward_cost": 0.0,
-            "cost": 0.0, "cost_contact": 0.0, "cost_near": 0.0,
+            "cost": 0.0, "cost_contact": 0.0, "cost_near": 0.0, "cost_no_clear": 0.0,
         })
         info.update(
             min_separation_m=float(sep.distance),

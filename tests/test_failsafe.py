@@ -576,3 +576,31 @@ def test_shield_forecaster_union_takes_each_members_calibrated_margins():
 def test_shield_forecaster_union_refuses_what_it_cannot_carry(bad, match):
     with pytest.raises(ConfigError, match=match):
         ChicoHRCEnv(safety="forecast", shield=ShieldConfig(**bad))
+
+
+def test_no_clear_plan_cost_charges_the_steps_on_which_the_shield_finds_nothing_clear():
+    """An operator who appears right on the path of the moving tool, seen through a zero-velocity
+    forecast: even braking at once cannot keep clear of them, so those steps cost
+    ``no_clear_plan_cost`` more and ``cost_no_clear`` marks them. With the operator away
+    nothing is charged."""
+    from hrc_env.config import RewardConfig
+
+    probe, _, _ = agent_episode([1.0] * 20, still_motion(pose_at(FAR), 40))
+    ahead = probe.robot.link_capsules(probe.program.q)[-1].mean(axis=0)  # the tool at 0.8 s
+    away = still_motion(pose_at(FAR), 14).positions
+    there = np.repeat(pose_at(ahead + np.array([0.0, 0.0, 0.05]))[None], 46, axis=0)
+    appears = Motion(np.concatenate([away, there]), np.ones((60, NUM_JOINTS), bool),
+                     source="appears-ahead")
+    reward = RewardConfig(no_clear_plan_cost=0.5)
+    _, _, infos = agent_episode([1.0] * 30, appears, safety="forecast",
+                                forecaster="zero_velocity", reward=reward)
+    flags = [i["cost_no_clear"] for i in infos]
+    assert flags == [float(i["safety_clearance_m"] < 0) for i in infos] and max(flags) == 1.0
+    for info in infos:
+        assert info["cost"] == pytest.approx(info["cost_contact"] + 0.1 * info["cost_near"]
+                                             + 0.5 * info["cost_no_clear"])
+    _, _, calm = agent_episode([1.0] * 30, still_motion(pose_at(FAR), 40), safety="forecast",
+                               forecaster="zero_velocity", reward=reward)
+    assert all(i["cost_no_clear"] == 0.0 and i["cost"] == 0.0 for i in calm)
+    with pytest.raises(ConfigError, match="no_clear_plan_cost"):
+        RewardConfig(no_clear_plan_cost=-1.0)
