@@ -202,6 +202,9 @@ class ForecastYield(Controller):
     controller ignores the observation, so its episodes are those of
     ``forecaster=<shield_forecaster>``; the option matters for policies that observe one
     forecaster and are shielded by another."""
+    brake: str = "nominal"
+    """Limits of the robot's commanded stops, the shield's fallback brake among them:
+    ``nominal`` or ``stop`` (the protective-stop limits; ``PlannerConfig.stop_limits``)."""
     name: ClassVar[str] = "forecast_yield"
     SWEEP: ClassVar = tuple({"alpha": a} for a in (0.5, 0.3, 0.1)) + (
         {"alpha": 0.3, "settle_s": 0.0},) + tuple(
@@ -235,6 +238,11 @@ class ForecastYield(Controller):
         if self.contact != "none" and self.shield != "verified":
             raise ConfigError("forecast_yield contact=pfl needs the verified shield "
                               f"(shield=verified), got shield={self.shield!r}")
+        from hrc_env.planner import STOP_LIMITS
+
+        if self.brake not in STOP_LIMITS:
+            raise ConfigError(f"forecast_yield brake must be one of {choices(STOP_LIMITS)}, "
+                              f"got {self.brake!r}")
         check_forecaster_name(self.forecaster)
         if self.shield_forecaster:
             from hrc_env.safety.layer import union_members
@@ -255,7 +263,11 @@ class ForecastYield(Controller):
         from hrc_env.safety.detector import DetectorConfig
         from hrc_env.safety.shield import ShieldConfig
 
-        return {"safety": "forecast", "forecaster": self.forecaster,
+        from hrc_env.planner import PlannerConfig
+
+        kwargs = {} if self.brake == "nominal" else \
+            {"planner": PlannerConfig(stop_limits=self.brake)}
+        return {**kwargs, "safety": "forecast", "forecaster": self.forecaster,
                 "detector": DetectorConfig(threshold=self.threshold, margin_rate=self.margin_rate),
                 "shield": ShieldConfig(kind=self.shield, alpha=self.alpha,
                                        parked_alpha=self.parked_alpha, clearance=self.clearance,

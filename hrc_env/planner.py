@@ -79,6 +79,10 @@ def _vector(name: str, value, positive: bool = True) -> tuple[float, ...]:
     return tuple(float(v) for v in arr)
 
 
+#: Limits a commanded stop can use (``PlannerConfig.stop_limits``).
+STOP_LIMITS = ("nominal", "stop")
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
     """Limits and timing of the planner. SI units: s, rad, rad/s, rad/s^2, rad/s^3."""
@@ -103,6 +107,13 @@ class PlannerConfig:
     """Protective-stop jerk (estimate: stop deceleration in STOP_JERK_TIME); >= the nominal."""
     protective_hold: float = 1.0
     """Seconds a protective stop holds after standstill (CHICO: the robot stops for 1 s)."""
+    stop_limits: str = "nominal"
+    """Limits of a commanded stop (speed 0: the agent's stop request, a safety layer's stop and
+    the verified shield's fallback brake, which it checks with the same planner):
+    ``"nominal"`` (``max_acceleration``, ``max_jerk``) or ``"stop"`` (``stop_acceleration``,
+    ``stop_jerk``: the robot's fastest controlled stop, as in the protective stop, but with
+    the joints synchronised so the arm stays on its path). A protective stop always uses the
+    stop limits."""
     min_speed_scale: float = 0.01
     """Speed scales below this are a stop: ruckig cannot plan with near-zero velocity limits (its
     trajectories are limited to a few thousand seconds)."""
@@ -113,6 +124,13 @@ class PlannerConfig:
         (float(lo), float(hi)) for lo, hi in np.asarray(JOINT_RANGE)
     )
     """Joint position limits (rad); goals outside are rejected (ruckig community has none)."""
+
+    @property
+    def command_stop_limits(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(acceleration, jerk) limits of a commanded stop (see ``stop_limits``)."""
+        if self.stop_limits == "stop":
+            return self.stop_acceleration, self.stop_jerk
+        return self.max_acceleration, self.max_jerk
 
     def __post_init__(self) -> None:
         for name in ("control_period", "velocity_fraction", "protective_hold",
@@ -141,6 +159,9 @@ class PlannerConfig:
         for stop, nominal in (("stop_acceleration", "max_acceleration"), ("stop_jerk", "max_jerk")):
             if any(s < n for s, n in zip(getattr(self, stop), getattr(self, nominal))):
                 raise ConfigError(f"PlannerConfig.{stop} must be >= {nominal} for every joint")
+        if self.stop_limits not in STOP_LIMITS:
+            raise ConfigError(f"PlannerConfig.stop_limits must be one of "
+                              f"{', '.join(map(repr, STOP_LIMITS))}, got {self.stop_limits!r}")
         rng = np.asarray(self.joint_range, dtype=float)
         well_formed = rng.shape == (N_JOINTS, 2) and np.all(np.isfinite(rng))
         if not well_formed or np.any(rng[:, 0] >= rng[:, 1]):
@@ -373,7 +394,7 @@ class Planner:
             "goal": self._input(ruckig.ControlInterface.Position, ruckig.Synchronization.Time,
                                 cfg.max_acceleration, cfg.max_jerk),
             "stop": self._input(ruckig.ControlInterface.Velocity, ruckig.Synchronization.Time,
-                                cfg.max_acceleration, cfg.max_jerk),
+                                *cfg.command_stop_limits),
             "pstop": self._input(ruckig.ControlInterface.Velocity, ruckig.Synchronization.No,
                                  cfg.stop_acceleration, cfg.stop_jerk),
         }
@@ -690,8 +711,8 @@ class Planner:
 
     def _solve(self, kind: str, state, target=None, scale: float = 1.0) -> _Trajectory | str:
         """Run ruckig from ``state`` (q, qd, qdd): to rest at ``target`` with the velocity
-        limits scaled by ``scale`` (kind "goal"), or to zero velocity with the nominal ("stop")
-        or protective ("pstop") limits. Returns the trajectory, or a message saying why it
+        limits scaled by ``scale`` (kind "goal"), or to zero velocity with the commanded-stop
+        ("stop", ``PlannerConfig.stop_limits``) or protective ("pstop") limits. Returns the trajectory, or a message saying why it
         failed."""
         inp = self._inputs[kind]
         inp.current_position, inp.current_velocity, inp.current_acceleration = state
@@ -862,7 +883,8 @@ class Branch:
         return self
 
     def stop(self) -> Branch:
-        """Brake to rest with the nominal limits (the shield's fallback) and stay there."""
+        """Brake to rest with the commanded-stop limits (``PlannerConfig.stop_limits``; the
+        shield's fallback) and stay there."""
         return self.command(0.0)
 
     def retreat(self, q: Sequence[float], speed_scale: float = 1.0) -> Branch:

@@ -233,10 +233,14 @@ def assert_within_limits(env, refs) -> None:
     assert np.all(np.abs(jerk) <= np.asarray(cfg.stop_jerk) * 1.05 + 1.0)
 
 
-def test_verified_shield_keeps_the_planner_limits_through_slowdowns_and_stops():
+@pytest.mark.parametrize("stop_limits", ["nominal", "stop"])
+def test_verified_shield_keeps_the_planner_limits_through_slowdowns_and_stops(stop_limits):
+    """Also when its fallback brake (and so every stop it commands) uses the stop limits."""
     env, refs, modes, infos = episode("procedural:place-lp:101", 500, safety="forecast",
-                                      forecaster="oracle")
-    assert {"slow", "stop"} <= set(modes)
+                                      forecaster="oracle",
+                                      planner=PlannerConfig(stop_limits=stop_limits))
+    # (with the harder brake the shield can wait longer, and here it never needs to slow)
+    assert {"slow", "stop"} <= set(modes) if stop_limits == "nominal" else "stop" in modes
     assert_within_limits(env, refs)
     # It only slows or backs off relative to the request, and reports its decision.
     for info in infos:

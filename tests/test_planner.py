@@ -100,23 +100,35 @@ def _min_stop_time(v0: np.ndarray, acc: np.ndarray, jerk: np.ndarray) -> np.ndar
     return np.where(reaches_acc, v0 / acc + acc / jerk, 2 * np.sqrt(v0 / jerk))
 
 
-@pytest.mark.parametrize("protective", [True, False])
-def test_stop_takes_the_jerk_limited_minimum_time(protective):
-    planner = Planner()
+@pytest.mark.parametrize("protective, stop_limits", [(True, "nominal"), (False, "nominal"),
+                                                     (False, "stop")])
+def test_stop_takes_the_jerk_limited_minimum_time(protective, stop_limits):
+    """A protective stop brakes with the stop limits; a commanded stop (speed 0) with the
+    nominal ones, or with the stop limits under ``PlannerConfig(stop_limits="stop")``."""
+    planner = Planner(PlannerConfig(stop_limits=stop_limits))
     _cruise(planner)
     v0 = planner.qd
+    hard = protective or stop_limits == "stop"
+    acc, jerk = ((CFG.stop_acceleration, CFG.stop_jerk) if hard
+                 else (CFG.max_acceleration, CFG.max_jerk))
+    expected = _min_stop_time(v0, np.asarray(acc), np.asarray(jerk))
+    q_prev = planner.q
     if protective:
         planner.protective_stop(hold_s=5.0)
-        expected = _min_stop_time(v0, np.asarray(CFG.stop_acceleration), np.asarray(CFG.stop_jerk))
     else:
         planner.set_speed_scale(0.0)
-        expected = _min_stop_time(v0, np.asarray(CFG.max_acceleration), np.asarray(CFG.max_jerk))
-    _, qd, _ = _run(planner, 3.0, step=1)
+    q, qd, _ = _run(planner, 3.0, step=1)
     moving = np.flatnonzero(np.any(np.abs(qd) > 1e-9, axis=1))
     t_stop = (moving[-1] + 1) * DT
     assert t_stop == pytest.approx(expected.max(), abs=2 * DT)
     assert planner.is_stopped and np.allclose(planner.qd, 0.0)
     assert planner.mode is (Mode.PROTECTIVE_STOP if protective else Mode.STOPPED)
+    _check_limits(q, np.asarray(acc), np.asarray(jerk), q_prev)
+
+
+def test_stop_limits_must_be_a_known_name():
+    with pytest.raises(ConfigError, match="stop_limits"):
+        PlannerConfig(stop_limits="emergency")
 
 
 def test_lowered_speed_scale_brakes_into_the_new_limit():
