@@ -193,8 +193,9 @@ class RewardConfig:
     no_clear_plan_cost: float = 0.0
     """Cost of a step on which the verified shield found no clear plan (``info
     ["safety_clearance_m"] < 0``: even braking now meets the inflated forecast). It is a warning
-    that a strike may come too late to brake for, 50-100 times more frequent than a moving
-    collision, so a learner can be taught to slow before it. 0: off. In ``info["cost_no_clear"]``
+    that a strike may come too late to brake for, and far more frequent than a moving collision
+    (37 such steps in 8 validation episodes at full speed, against one moving collision in 40
+    episodes; docs/results/ppo.md), so a learner might be taught to slow before it. 0: off. In ``info["cost_no_clear"]``
     as the raw indicator; other safety layers never set it."""
 
     def __post_init__(self) -> None:
