@@ -461,14 +461,17 @@ def plot_curves(out: str | Path, y: str = "collisions_per_hour") -> Path:
     curves = np.array([r["curve"] for r in rows])
     pareto = np.array([r[_pareto_key(y)] == "True" for r in rows])
     fig, ax = plt.subplots(figsize=(7, 5), dpi=120)
-    for curve in dict.fromkeys(curves):
+    names = list(dict.fromkeys(curves))
+    colours = plt.get_cmap("tab10" if len(names) <= 10 else "tab20").colors  # no repeats
+    for curve, colour in zip(names, colours * (len(names) // len(colours) + 1)):
         idx = np.flatnonzero(curves == curve)
         idx = idx[np.argsort(val["throughput_cpm"][idx])]
         px, py = val["throughput_cpm"][idx], val[y][idx]
         xerr = np.stack([px - val["throughput_cpm_low"][idx],
                          val["throughput_cpm_high"][idx] - px])
         yerr = np.stack([py - val[f"{y}_low"][idx], val[f"{y}_high"][idx] - py])
-        ax.errorbar(px, py, xerr=xerr, yerr=yerr, marker="o", capsize=3, label=curve)
+        ax.errorbar(px, py, xerr=xerr, yerr=yerr, marker="o", capsize=3, label=curve,
+                    color=colour)
     front = np.flatnonzero(pareto)
     front = front[np.argsort(val["throughput_cpm"][front])]
     ax.plot(val["throughput_cpm"][front], val[y][front], "k--", lw=1, zorder=0,
