@@ -204,7 +204,7 @@ class ForecastYield(Controller):
     forecaster and are shielded by another."""
     brake: str = "nominal"
     """Limits of the robot's commanded stops, the shield's fallback brake among them:
-    ``nominal`` or ``stop`` (the protective-stop limits; ``PlannerConfig.stop_limits``)."""
+    ``nominal`` or ``protective`` (the protective-stop limits; ``PlannerConfig.stop_limits``)."""
     name: ClassVar[str] = "forecast_yield"
     SWEEP: ClassVar = tuple({"alpha": a} for a in (0.5, 0.3, 0.1)) + (
         {"alpha": 0.3, "settle_s": 0.0},) + tuple(

@@ -195,8 +195,8 @@ class RewardConfig:
     ["safety_clearance_m"] < 0``: even braking now meets the inflated forecast). It is a warning
     that a strike may come too late to brake for, and far more frequent than a moving collision
     (37 such steps in 8 validation episodes at full speed, against one moving collision in 40
-    episodes; docs/results/ppo.md), so a learner might be taught to slow before it. 0: off. In ``info["cost_no_clear"]``
-    as the raw indicator; other safety layers never set it."""
+    episodes; docs/results/ppo.md), so a learner might be taught to slow before it. 0: off.
+    In ``info["cost_no_clear"]`` as the raw indicator; other safety layers never set it."""
 
     def __post_init__(self) -> None:
         check_fields(self)  # finite real weights: a NaN would make every reward NaN

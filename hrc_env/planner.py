@@ -80,7 +80,7 @@ def _vector(name: str, value, positive: bool = True) -> tuple[float, ...]:
 
 
 #: Limits a commanded stop can use (``PlannerConfig.stop_limits``).
-STOP_LIMITS = ("nominal", "stop")
+STOP_LIMITS = ("nominal", "protective")
 
 
 @dataclass(frozen=True)
@@ -110,10 +110,11 @@ class PlannerConfig:
     stop_limits: str = "nominal"
     """Limits of a commanded stop (speed 0: the agent's stop request, a safety layer's stop and
     the verified shield's fallback brake, which it checks with the same planner):
-    ``"nominal"`` (``max_acceleration``, ``max_jerk``) or ``"stop"`` (``stop_acceleration``,
+    ``"nominal"`` (``max_acceleration``, ``max_jerk``) or ``"protective"`` (``stop_acceleration``,
     ``stop_jerk``: the robot's fastest controlled stop, as in the protective stop, but with
     the joints synchronised so the arm stays on its path). A protective stop always uses the
-    stop limits."""
+    stop limits. ``SSMConfig.stop_limits`` names the same two choices for the stopping time in
+    S_p; under ``safety="ssm"`` set both alike."""
     min_speed_scale: float = 0.01
     """Speed scales below this are a stop: ruckig cannot plan with near-zero velocity limits (its
     trajectories are limited to a few thousand seconds)."""
@@ -128,7 +129,7 @@ class PlannerConfig:
     @property
     def command_stop_limits(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """(acceleration, jerk) limits of a commanded stop (see ``stop_limits``)."""
-        if self.stop_limits == "stop":
+        if self.stop_limits == "protective":
             return self.stop_acceleration, self.stop_jerk
         return self.max_acceleration, self.max_jerk
 
@@ -712,8 +713,8 @@ class Planner:
     def _solve(self, kind: str, state, target=None, scale: float = 1.0) -> _Trajectory | str:
         """Run ruckig from ``state`` (q, qd, qdd): to rest at ``target`` with the velocity
         limits scaled by ``scale`` (kind "goal"), or to zero velocity with the commanded-stop
-        ("stop", ``PlannerConfig.stop_limits``) or protective ("pstop") limits. Returns the trajectory, or a message saying why it
-        failed."""
+        ("stop", ``PlannerConfig.stop_limits``) or protective ("pstop") limits. Returns the
+        trajectory, or a message saying why it failed."""
         inp = self._inputs[kind]
         inp.current_position, inp.current_velocity, inp.current_acceleration = state
         if kind == "goal":

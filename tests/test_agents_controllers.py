@@ -138,8 +138,9 @@ def test_forecast_yield_passes_margin_kind_and_parked_alpha_to_the_shield():
     assert union["shield"].forecaster == "sesgcn+const_velocity"
     with pytest.raises(ConfigError, match="no_such"):
         from_spec("forecast_yield:shield_forecaster=sesgcn+no_such")
-    # brake=stop: the robot's commanded stops (the shield's fallback) use the stop limits
-    assert from_spec("forecast_yield:brake=stop").env_kwargs()["planner"].stop_limits == "stop"
+    # brake=protective: the robot's commanded stops (the shield's fallback) use the stop limits
+    planner = from_spec("forecast_yield:brake=protective").env_kwargs()["planner"]
+    assert planner.stop_limits == "protective"
     assert "planner" not in from_spec("forecast_yield").env_kwargs()
     with pytest.raises(ConfigError, match="brake must be one of"):
         from_spec("forecast_yield:brake=hard")

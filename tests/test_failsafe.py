@@ -233,7 +233,7 @@ def assert_within_limits(env, refs) -> None:
     assert np.all(np.abs(jerk) <= np.asarray(cfg.stop_jerk) * 1.05 + 1.0)
 
 
-@pytest.mark.parametrize("stop_limits", ["nominal", "stop"])
+@pytest.mark.parametrize("stop_limits", ["nominal", "protective"])
 def test_verified_shield_keeps_the_planner_limits_through_slowdowns_and_stops(stop_limits):
     """Also when its fallback brake (and so every stop it commands) uses the stop limits."""
     env, refs, modes, infos = episode("procedural:place-lp:101", 500, safety="forecast",

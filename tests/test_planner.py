@@ -101,14 +101,14 @@ def _min_stop_time(v0: np.ndarray, acc: np.ndarray, jerk: np.ndarray) -> np.ndar
 
 
 @pytest.mark.parametrize("protective, stop_limits", [(True, "nominal"), (False, "nominal"),
-                                                     (False, "stop")])
+                                                     (False, "protective")])
 def test_stop_takes_the_jerk_limited_minimum_time(protective, stop_limits):
     """A protective stop brakes with the stop limits; a commanded stop (speed 0) with the
-    nominal ones, or with the stop limits under ``PlannerConfig(stop_limits="stop")``."""
+    nominal ones, or with the stop limits under ``PlannerConfig(stop_limits="protective")``."""
     planner = Planner(PlannerConfig(stop_limits=stop_limits))
     _cruise(planner)
     v0 = planner.qd
-    hard = protective or stop_limits == "stop"
+    hard = protective or stop_limits == "protective"
     acc, jerk = ((CFG.stop_acceleration, CFG.stop_jerk) if hard
                  else (CFG.max_acceleration, CFG.max_jerk))
     expected = _min_stop_time(v0, np.asarray(acc), np.asarray(jerk))
