@@ -202,9 +202,11 @@ class ForecastYield(Controller):
     controller ignores the observation, so its episodes are those of
     ``forecaster=<shield_forecaster>``; the option matters for policies that observe one
     forecaster and are shielded by another."""
-    brake: str = "nominal"
+    brake: str = ""
     """Limits of the robot's commanded stops, the shield's fallback brake among them:
-    ``nominal`` or ``protective`` (the protective-stop limits; ``PlannerConfig.stop_limits``)."""
+    ``nominal`` or ``protective`` (the protective-stop limits; ``PlannerConfig.stop_limits``);
+    "": the env's choice (protective under the verified shield, nominal under the threshold
+    shield). The rows measured before 2026-12-24 used ``nominal``."""
     name: ClassVar[str] = "forecast_yield"
     SWEEP: ClassVar = tuple({"alpha": a} for a in (0.5, 0.3, 0.1)) + (
         {"alpha": 0.3, "settle_s": 0.0},) + tuple(
@@ -240,7 +242,7 @@ class ForecastYield(Controller):
                               f"(shield=verified), got shield={self.shield!r}")
         from hrc_env.planner import STOP_LIMITS
 
-        if self.brake not in STOP_LIMITS:
+        if self.brake and self.brake not in STOP_LIMITS:
             raise ConfigError(f"forecast_yield brake must be one of {choices(STOP_LIMITS)}, "
                               f"got {self.brake!r}")
         check_forecaster_name(self.forecaster)
@@ -265,8 +267,7 @@ class ForecastYield(Controller):
 
         from hrc_env.planner import PlannerConfig
 
-        kwargs = {} if self.brake == "nominal" else \
-            {"planner": PlannerConfig(stop_limits=self.brake)}
+        kwargs = {"planner": PlannerConfig(stop_limits=self.brake)} if self.brake else {}
         return {**kwargs, "safety": "forecast", "forecaster": self.forecaster,
                 "detector": DetectorConfig(threshold=self.threshold, margin_rate=self.margin_rate),
                 "shield": ShieldConfig(kind=self.shield, alpha=self.alpha,

@@ -184,9 +184,14 @@ class Policy:
     def env_kwargs(self) -> dict[str, Any]:
         """The ``gym.make`` kwargs the policy was trained with (safety mode, forecaster, ...).
         Folders written before the reverse speed command record no ``action_mode``: they were
-        trained with ``"forward"``."""
+        trained with ``"forward"``; folders written before the env chose the brake by safety
+        layer record no ``planner``: they were trained with the nominal brake."""
         kwargs = decode_kwargs(self.metadata.env_kwargs)
         kwargs.setdefault("action_mode", "forward")
+        if "planner" not in kwargs:  # written before the brake followed the safety layer
+            from hrc_env.planner import PlannerConfig
+
+            kwargs["planner"] = PlannerConfig(stop_limits="nominal")
         return kwargs
 
     def check_env(self, env) -> None:

@@ -478,8 +478,11 @@ def train(cfg: TrainConfig, callbacks: tuple = ()) -> TrainResult:
     wall = time.perf_counter() - t0
     weight = float(venv.get_attr("cost_weight", indices=0)[0])
     structure = venv.get_attr("observation_structure", indices=0)[0]
+    # The planner as the env resolved it (its brake follows the safety layer), so that the
+    # policy is evaluated with the brake it was trained with.
+    kept = {"planner": venv.get_attr("config", indices=0)[0].planner, **env_kwargs}
     metadata = PolicyMetadata(
-        env_id=ENV_ID, env_kwargs=encode_kwargs({k: v for k, v in env_kwargs.items()
+        env_id=ENV_ID, env_kwargs=encode_kwargs({k: v for k, v in kept.items()
                                                  if k != "motion"}),  # motion: the eval's
         observation_shape=tuple(venv.observation_space.shape),
         observation_structure={k: (s.start, s.stop) for k, s in structure.items()},

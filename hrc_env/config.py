@@ -250,7 +250,9 @@ class EnvConfig:
     task: Any = None
     """:class:`hrc_env.task.TaskConfig` or None for its defaults."""
     planner: Any = None
-    """:class:`hrc_env.planner.PlannerConfig` or None for its defaults."""
+    """:class:`hrc_env.planner.PlannerConfig` or None for its defaults. Its ``stop_limits``,
+    when None, is resolved here: ``"protective"`` under the verified forecast shield, else
+    ``"nominal"``."""
     detector: Any = None
     """:class:`hrc_env.safety.detector.DetectorConfig` or None for its defaults."""
     shield: Any = None
@@ -292,6 +294,7 @@ class EnvConfig:
         if self.frame_dt <= 0:
             raise ConfigError(f"frame_dt must be a positive number, got {self.frame_dt!r}")
         self._resolve_time()
+        self._resolve_brake()
         if self.protective_stop_s < 0:
             raise ConfigError(f"protective_stop_s must be >= 0, got {self.protective_stop_s!r}")
         if self.history < 2 or self.horizon < 1:
@@ -331,6 +334,18 @@ class EnvConfig:
                     f"{cls.__name__}.{attr} = {getattr(given, attr)} s does not match frame_dt / "
                     f"substeps = {self.frame_dt} / {self.substeps} = {physics_dt} s: the robot "
                     "would not run on operator time")
+
+    def _resolve_brake(self) -> None:
+        """The planner's commanded-stop limits when left to the env (``stop_limits=None``): the
+        verified forecast shield brakes at the protective-stop limits (``docs/results/
+        brake.md``), everything else at the nominal ones."""
+        from dataclasses import replace
+
+        if self.planner.stop_limits is not None:
+            return
+        kind = getattr(self.shield, "kind", "verified") if self.shield is not None else "verified"
+        verified = self.safety == "forecast" and kind == "verified"
+        self.planner = replace(self.planner, stop_limits="protective" if verified else "nominal")
 
     @property
     def min_motion_frames(self) -> int:

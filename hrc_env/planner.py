@@ -107,9 +107,11 @@ class PlannerConfig:
     """Protective-stop jerk (estimate: stop deceleration in STOP_JERK_TIME); >= the nominal."""
     protective_hold: float = 1.0
     """Seconds a protective stop holds after standstill (CHICO: the robot stops for 1 s)."""
-    stop_limits: str = "nominal"
+    stop_limits: str | None = None
     """Limits of a commanded stop (speed 0: the agent's stop request, a safety layer's stop and
-    the verified shield's fallback brake, which it checks with the same planner):
+    the verified shield's fallback brake, which it checks with the same planner). None (the
+    default): the env chooses, ``"protective"`` under the verified forecast shield and
+    ``"nominal"`` otherwise (a planner on its own: nominal; ``EnvConfig``). Else
     ``"nominal"`` (``max_acceleration``, ``max_jerk``) or ``"protective"`` (``stop_acceleration``,
     ``stop_jerk``: the robot's fastest controlled stop, as in the protective stop, but with
     the joints synchronised so the arm stays on its path). A protective stop always uses the
@@ -160,7 +162,7 @@ class PlannerConfig:
         for stop, nominal in (("stop_acceleration", "max_acceleration"), ("stop_jerk", "max_jerk")):
             if any(s < n for s, n in zip(getattr(self, stop), getattr(self, nominal))):
                 raise ConfigError(f"PlannerConfig.{stop} must be >= {nominal} for every joint")
-        if self.stop_limits not in STOP_LIMITS:
+        if self.stop_limits is not None and self.stop_limits not in STOP_LIMITS:
             raise ConfigError(f"PlannerConfig.stop_limits must be one of "
                               f"{', '.join(map(repr, STOP_LIMITS))}, got {self.stop_limits!r}")
         rng = np.asarray(self.joint_range, dtype=float)

@@ -141,7 +141,9 @@ def test_forecast_yield_passes_margin_kind_and_parked_alpha_to_the_shield():
     # brake=protective: the robot's commanded stops (the shield's fallback) use the stop limits
     planner = from_spec("forecast_yield:brake=protective").env_kwargs()["planner"]
     assert planner.stop_limits == "protective"
-    assert "planner" not in from_spec("forecast_yield").env_kwargs()
+    assert "planner" not in from_spec("forecast_yield").env_kwargs()  # the env's choice
+    assert from_spec("forecast_yield:brake=nominal").env_kwargs()["planner"].stop_limits == \
+        "nominal"
     with pytest.raises(ConfigError, match="brake must be one of"):
         from_spec("forecast_yield:brake=hard")
 

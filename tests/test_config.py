@@ -27,7 +27,23 @@ def test_dicts_become_their_dataclasses():
     assert cfg.workcell == Workcell(table_height=0.9)
     assert cfg.scene == SceneConfig(render_width=320, render_height=240)
     assert cfg.task == TaskConfig(supply_position=(0.05, 0.25))
-    assert cfg.planner == PlannerConfig(velocity_fraction=0.5)
+    assert cfg.planner == PlannerConfig(velocity_fraction=0.5, stop_limits="nominal")
+
+
+def test_the_env_picks_the_brake_of_the_safety_layer():
+    """Left to the env, commanded stops brake at the protective-stop limits under the verified
+    shield (its fallback brake) and at the nominal ones otherwise; a given choice is kept."""
+    from hrc_env.safety.shield import ShieldConfig
+
+    assert EnvConfig().planner.stop_limits == "nominal"
+    assert EnvConfig(safety="ssm").planner.stop_limits == "nominal"
+    assert EnvConfig(safety="forecast").planner.stop_limits == "protective"
+    threshold = EnvConfig(safety="forecast", shield=ShieldConfig(kind="threshold"))
+    assert threshold.planner.stop_limits == "nominal"
+    kept = EnvConfig(safety="forecast", planner=PlannerConfig(stop_limits="nominal"))
+    assert kept.planner.stop_limits == "nominal"
+    env = gym.make("CHICO-HRC-v0", safety="forecast", motion=FAST)
+    assert env.unwrapped.program.planner.config.stop_limits == "protective"
 
 
 def test_a_dict_reward_drives_the_env():

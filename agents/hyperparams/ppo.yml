@@ -20,6 +20,9 @@ CHICO-HRC-v0:
     forecaster: sesgcn
     shield: {forecaster: const_velocity, margins: clearance, alpha: 0.05}
     reward: {cost_moving_only: true, near_contact_cost: 0.01}
+    # The reported PPO points were trained with the nominal brake (the env now brakes at the
+    # protective-stop limits under the verified shield unless told otherwise).
+    planner: {stop_limits: nominal}
   env_wrapper:
     # Training operators come from the "train" procedural seed range only (curves use "test").
     - agents.wrappers.ProceduralSplit:
