@@ -343,8 +343,8 @@ class EnvConfig:
 
         if self.planner.stop_limits is not None:
             return
-        kind = getattr(self.shield, "kind", "verified") if self.shield is not None else "verified"
-        verified = self.safety == "forecast" and kind == "verified"
+        verified = self.safety == "forecast" and (self.shield is None
+                                                  or self.shield.kind == "verified")
         self.planner = replace(self.planner, stop_limits="protective" if verified else "nominal")
 
     @property

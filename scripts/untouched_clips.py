@@ -16,12 +16,14 @@ import argparse
 import csv
 from collections import defaultdict
 
+from agents.controllers import parse_spec
+
 
 def label(point: str) -> str:
     """A short name for a controller spec: forecaster, margins and alpha of a shield."""
-    if ":" not in point:
-        return point
-    fields = dict(item.split("=", 1) for item in point.split(":", 1)[1].split(",") if "=" in item)
+    name, fields = parse_spec(point)
+    if not fields:
+        return name
     return f"{fields.get('forecaster')}, {fields.get('margins')}, alpha {fields.get('alpha')}"
 
 

@@ -26,17 +26,15 @@ departure from the standard (an assumption about this operator, not a certified 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from hrc_env.errors import ConfigError, choices
 from hrc_env.geometry import min_capsule_distance
+from hrc_env.planner import STOP_LIMITS
 from hrc_env.skeleton import LIMB_RADII, NUM_JOINTS, limb_segments
 
-#: Which planner limits bound the stop: ``"nominal"`` (the jerk-limited stop the shield commands
-#: with speed 0) or ``"protective"`` (the planner's fastest, protective stop).
-STOP_LIMITS = ("nominal", "protective")
 #: SSM decisions, least to most restrictive.
 SSM_MODES = ("nominal", "slow", "stop")
 
@@ -253,10 +251,7 @@ class SSMMonitor:
 
             planner_config = PlannerConfig()
         self.robot = robot
-        if self.config.stop_limits == "nominal":
-            acc, jerk = planner_config.max_acceleration, planner_config.max_jerk
-        else:
-            acc, jerk = planner_config.stop_acceleration, planner_config.stop_jerk
+        acc, jerk = replace(planner_config, stop_limits=self.config.stop_limits).command_stop_limits
         self.stop_deceleration = np.asarray(acc, dtype=np.float64)
         self.stop_jerk = np.asarray(jerk, dtype=np.float64)
 
