@@ -1,0 +1,78 @@
+"""Choose a controller point by a confidence bound on its moving collisions.
+
+Reads one or more ``episodes.csv`` files of ``chico-hrc eval curves`` (the same episodes for
+every point), and prints per point: episodes, cycles, moving collisions, the one-sided upper
+confidence bound of the moving-collision count (Poisson), and whether that bound is at most
+``--ratio`` times the baseline point's count on the same episodes. The chosen point is the one
+with the most cycles among those that qualify (``docs/results/selection.md``).
+
+    python scripts/select_by_bound.py runs/sel/val120/episodes.csv
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+from collections import defaultdict
+
+
+def poisson_upper(k: int, confidence: float = 0.95) -> float:
+    """The upper bound ``lam`` with P(X <= k | lam) = 1 - confidence (chi2.ppf(c, 2k+2) / 2)."""
+    def cdf(lam: float) -> float:
+        term = total = math.exp(-lam)
+        for i in range(1, k + 1):
+            term *= lam / i
+            total += term
+        return total
+    lo, hi = 0.0, 10.0 + 10.0 * k
+    for _ in range(200):  # bisection: cdf falls with lam
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if cdf(mid) > 1.0 - confidence else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[1])
+    parser.add_argument("episodes", nargs="+", help="episodes.csv files")
+    parser.add_argument("--baseline", default="full_speed", help="point of the baseline")
+    parser.add_argument("--ratio", type=float, default=0.02,
+                        help="allowed moving collisions as a share of the baseline's")
+    parser.add_argument("--confidence", type=float, default=0.95)
+    parser.add_argument("--seeds", default="", help="FIRST:LAST (inclusive) seed range only")
+    args = parser.parse_args()
+    lo, hi = (int(s) for s in args.seeds.split(":")) if args.seeds else (-1, 1 << 62)
+    rows: dict[str, dict[int, dict]] = defaultdict(dict)
+    for path in args.episodes:
+        with open(path, newline="") as f:
+            for r in csv.DictReader(f):
+                if lo <= int(r["seed"]) <= hi:
+                    rows[r["point"]][int(r["seed"])] = r
+    if args.baseline not in rows:
+        raise SystemExit(f"no episodes of the baseline point {args.baseline!r}")
+    seeds = set(rows[args.baseline])
+    base = sum(int(r["moving_collisions"]) for r in rows[args.baseline].values())
+    allowed = args.ratio * base
+    print(f"{len(seeds)} episodes; {args.baseline}: {base} moving collisions, allowance "
+          f"{args.ratio} x = {allowed:.2f}")
+    print("| point | episodes | cycles | progress | moving collisions | upper bound | qualifies |")
+    print("|---|---|---|---|---|---|---|")
+    best = None
+    for point, by_seed in rows.items():
+        if set(by_seed) != seeds:
+            print(f"| {point} | {len(by_seed)} (not the baseline's episodes: skipped) |")
+            continue
+        cycles = sum(int(r["cycles"]) for r in by_seed.values())
+        progress = sum(float(r["progress_cycles"]) for r in by_seed.values())
+        k = sum(int(r["moving_collisions"]) for r in by_seed.values())
+        ub = poisson_upper(k, args.confidence)
+        ok = point != args.baseline and ub <= allowed
+        print(f"| {point} | {len(by_seed)} | {cycles} | {progress:.1f} | {k} | {ub:.2f} | "
+              f"{'yes' if ok else 'no'} |")
+        if ok and (best is None or cycles > best[1]):
+            best = (point, cycles)
+    print("chosen:", best[0] if best else "none qualifies")
+
+
+if __name__ == "__main__":
+    main()
