@@ -13,23 +13,15 @@ from __future__ import annotations
 
 import argparse
 import csv
-import math
 from collections import defaultdict
+
+from scipy.stats import chi2
 
 
 def poisson_upper(k: int, confidence: float = 0.95) -> float:
-    """The upper bound ``lam`` with P(X <= k | lam) = 1 - confidence (chi2.ppf(c, 2k+2) / 2)."""
-    def cdf(lam: float) -> float:
-        term = total = math.exp(-lam)
-        for i in range(1, k + 1):
-            term *= lam / i
-            total += term
-        return total
-    lo, hi = 0.0, 10.0 + 10.0 * k
-    for _ in range(200):  # bisection: cdf falls with lam
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if cdf(mid) > 1.0 - confidence else (lo, mid)
-    return 0.5 * (lo + hi)
+    """The one-sided upper confidence bound of a Poisson mean after ``k`` events (exact:
+    chi2.ppf(confidence, 2 k + 2) / 2)."""
+    return float(chi2.ppf(confidence, 2 * k + 2) / 2.0)
 
 
 def main() -> None:
