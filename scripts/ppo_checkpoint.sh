@@ -3,6 +3,7 @@
 #   bash scripts/ppo_checkpoint.sh RUN_DIR STEPS   ->   RUN_DIR_ckSTEPS/
 # (the run's policy.json and spaces.npz, the checkpoint's model and normalisation statistics)
 set -euo pipefail
+[[ $# -eq 2 ]] || { echo "usage: bash scripts/ppo_checkpoint.sh RUN_DIR STEPS" >&2; exit 2; }
 run=${1%/}; steps=$2; out=${run}_ck$steps
 for f in "$run/policy.json" "$run/spaces.npz" "$run/checkpoints/ppo_${steps}_steps.zip" \
          "$run/checkpoints/ppo_vecnormalize_${steps}_steps.npz"; do

@@ -24,6 +24,16 @@ def poisson_upper(k: int, confidence: float = 0.95) -> float:
     return float(chi2.ppf(confidence, 2 * k + 2) / 2.0)
 
 
+def _seed_range(parser: argparse.ArgumentParser, text: str) -> tuple[int, int]:
+    """``"FIRST:LAST"`` -> (FIRST, LAST); every seed when empty."""
+    if not text:
+        return -1, 1 << 62
+    first, sep, last = text.partition(":")
+    if not (sep and first.isdigit() and last.isdigit() and int(first) <= int(last)):
+        parser.error(f"--seeds must be FIRST:LAST with 0 <= FIRST <= LAST, got {text!r}")
+    return int(first), int(last)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[1])
     parser.add_argument("episodes", nargs="+", help="episodes.csv files")
@@ -33,13 +43,19 @@ def main() -> None:
     parser.add_argument("--confidence", type=float, default=0.95)
     parser.add_argument("--seeds", default="", help="FIRST:LAST (inclusive) seed range only")
     args = parser.parse_args()
-    lo, hi = (int(s) for s in args.seeds.split(":")) if args.seeds else (-1, 1 << 62)
-    rows: dict[str, dict[int, dict]] = defaultdict(dict)
+    if not 0.0 < args.ratio <= 1.0:
+        parser.error(f"--ratio must be in (0, 1], got {args.ratio}")
+    if not 0.0 < args.confidence < 1.0:
+        parser.error(f"--confidence must be in (0, 1), got {args.confidence}")
+    lo, hi = _seed_range(parser, args.seeds)
+    # An episode is its operator (motion spec) and reset seed: files of several splits may
+    # share seeds but never an operator.
+    rows: dict[str, dict[tuple[int, str], dict]] = defaultdict(dict)
     for path in args.episodes:
         with open(path, newline="") as f:
             for r in csv.DictReader(f):
                 if lo <= int(r["seed"]) <= hi:
-                    rows[r["point"]][int(r["seed"])] = r
+                    rows[r["point"]][int(r["seed"]), r["motion"]] = r
     if args.baseline not in rows:
         raise SystemExit(f"no episodes of the baseline point {args.baseline!r}")
     seeds = set(rows[args.baseline])
