@@ -14,56 +14,37 @@ speed at each, and how many steps before it the shield had found no clear candid
 
 from __future__ import annotations
 
-import argparse
 from collections import Counter
 
-import gymnasium as gym
 import numpy as np
-import torch
-
-from agents.controllers import from_spec
-from agents.curves import episode_steps
-from agents.wrappers import split_motion
-from hrc_env import ENV_ID
+from replay import replay, replay_parser
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("controller", help="controller spec, e.g. forecast_yield:alpha=0.1")
-    parser.add_argument("episodes", type=int, nargs="?", default=10)
-    parser.add_argument("--split", default="validation", choices=["validation", "test"])
-    parser.add_argument("--seconds", type=float, default=60.0)
+    parser = replay_parser(__doc__, "forecast_yield:alpha=0.1")
     parser.add_argument("--moving", action="store_true",
                         help="only the collisions with a moving robot part, in detail")
     args = parser.parse_args()
-    torch.set_num_threads(1)
-    controller = from_spec(args.controller)
-    kwargs = controller.env_kwargs()
-    env = gym.make(ENV_ID, max_episode_steps=episode_steps(args.seconds, kwargs), **kwargs)
     counter = "moving_collisions" if args.moving else "collisions"
     modes, before, pairs = Counter(), Counter(), Counter()
-    for k in range(args.episodes):
-        obs, info = env.reset(seed=k, options={"motion": split_motion(args.split, k)})
-        recent = [info.get("safety_mode", "")]
-        unclear = 0  # consecutive steps whose chosen plan was not clear
-        events = info[counter]
-        done, step = False, 0
-        while not done:
-            obs, _, terminated, truncated, info = env.step(controller.act(obs, info))
-            step += 1
-            done = terminated or truncated
-            if info[counter] > events:
-                modes[info["safety_mode"]] += 1
-                before[tuple(recent[-5:])] += 1
-                pairs[(info["closest_limb"], info["closest_link"])] += 1
-                if args.moving:
-                    qd = float(np.max(np.abs(env.unwrapped.scene.robot_qd)))
-                    print(f"operator {k}, step {step}: fastest joint {qd:.3f} rad/s, "
-                          f"{info['contact_region']} closing at {info['contact_speed_mps']:.2f} "
-                          f"m/s, no clear plan for {unclear} steps before")
+    for k, step, env, info in replay(args):
+        if step == 0:  # a new episode
+            recent = [info.get("safety_mode", "")]
+            unclear = 0  # consecutive steps whose chosen plan was not clear
             events = info[counter]
-            recent.append(info["safety_mode"])
-            unclear = unclear + 1 if info.get("safety_clearance_m", 1.0) < 0.0 else 0
+            continue
+        if info[counter] > events:
+            modes[info["safety_mode"]] += 1
+            before[tuple(recent[-5:])] += 1
+            pairs[(info["closest_limb"], info["closest_link"])] += 1
+            if args.moving:
+                qd = float(np.max(np.abs(env.unwrapped.scene.robot_qd)))
+                print(f"operator {k}, step {step}: fastest joint {qd:.3f} rad/s, "
+                      f"{info['contact_region']} closing at {info['contact_speed_mps']:.2f} "
+                      f"m/s, no clear plan for {unclear} steps before")
+        events = info[counter]
+        recent.append(info["safety_mode"])
+        unclear = unclear + 1 if info.get("safety_clearance_m", 1.0) < 0.0 else 0
     print(f"{sum(modes.values())} {'moving collisions' if args.moving else 'contact onsets'} "
           f"in {args.episodes} episodes")
     print("shield mode at the onset:", dict(modes))
