@@ -145,7 +145,7 @@ def _eval_curves(args: argparse.Namespace) -> int:
                      else CurveConfig.controllers),
         policies=tuple(args.policy or ()), seconds=args.seconds, workers=args.workers,
         seed=args.seed, forecaster=args.forecaster, progress=not args.no_progress,
-        split=args.split, ray=args.ray, retries=args.retries,
+        split=args.split, ray=args.ray, retries=args.retries, turn_taking=args.turn_taking,
     )
     try:
         out = run_curves(cfg)
@@ -303,6 +303,12 @@ def register(groups) -> None:
                         "(default 0)")
     p.add_argument("--forecaster", help="forecaster of the forecast_yield sweep: a name "
                    "or a checkpoint path (default sesgcn)")
+    from hrc_env.operator import TURN_TAKING
+
+    p.add_argument("--turn-taking", choices=TURN_TAKING, default="reactive",
+                   help="operators wait for the robot they see (reactive, the default) or "
+                        "pace their bay picks to its nominal cycle (scripted: the benchmark "
+                        "before reactive operators)")
     p.add_argument("--replot", action="store_true",
                    help="only redo curves.csv and curves.png from DIR/episodes.csv")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

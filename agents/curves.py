@@ -45,6 +45,7 @@ from agents.metrics import EpisodeTotals, episode_metrics
 from agents.stats import bootstrap_ci, pareto_front
 from agents.wrappers import split_motion
 from hrc_env.errors import ConfigError
+from hrc_env.operator import TURN_TAKING
 
 EPISODES_FILE = "episodes.csv"
 CURVES_FILE = "curves.csv"
@@ -85,6 +86,10 @@ class CurveConfig:
     """Index of the first operator of the split and first reset seed."""
     forecaster: str | None = None
     """Forecaster of the default ``forecast_yield`` sweep; None: the controller's (sesgcn)."""
+    turn_taking: str = "reactive"
+    """How the operators take turns with the robot (``OperatorConfig.turn_taking``):
+    ``"reactive"`` (they wait for the robot they see) or ``"scripted"`` (paced to the robot's
+    nominal cycle: the benchmark before reactive operators)."""
     progress: bool = True
     """Show a tqdm progress bar."""
     ray: str | None = None
@@ -105,6 +110,9 @@ class CurveConfig:
             raise ConfigError(f"split must be 'validation' or 'test', got {self.split!r}")
         if self.retries < 0:
             raise ConfigError(f"retries must be >= 0, got {self.retries!r}")
+        if self.turn_taking not in TURN_TAKING:
+            raise ConfigError(f"turn_taking must be one of {TURN_TAKING}, got "
+                              f"{self.turn_taking!r}")
         if self.ray is not None and self.ray not in SPECIAL_ADDRESSES:
             parse_address(self.ray)  # a malformed address fails here, before any episode
 
@@ -124,6 +132,7 @@ class EpisodeTask:
     motion: str
     seed: int
     seconds: float
+    turn_taking: str = "reactive"
 
 
 @dataclass(frozen=True)
@@ -181,7 +190,7 @@ def tasks(cfg: CurveConfig) -> list[EpisodeTask]:
 
     motions = [split_motion(cfg.split, cfg.seed + i) for i in range(cfg.episodes)]
     motions += [spec for m in cfg.motions for spec in expand(m)]
-    return [EpisodeTask(curve, point, motion, cfg.seed + i, cfg.seconds)
+    return [EpisodeTask(curve, point, motion, cfg.seed + i, cfg.seconds, cfg.turn_taking)
             for curve, point in points(cfg) for i, motion in enumerate(motions)]
 
 
@@ -190,6 +199,18 @@ def episode_steps(seconds: float, env_kwargs: dict[str, Any]) -> int:
     from hrc_env.config import EnvConfig
 
     return max(int(round(seconds / env_kwargs.get("frame_dt", EnvConfig.frame_dt))), 1)
+
+
+def with_turn_taking(env_kwargs: dict[str, Any], turn_taking: str) -> dict[str, Any]:
+    """``env_kwargs`` with the operator's ``turn_taking`` set (other operator fields kept)."""
+    from dataclasses import replace
+
+    from hrc_env.operator import OperatorConfig
+
+    given = env_kwargs.get("operator") or OperatorConfig()
+    if isinstance(given, dict):
+        given = OperatorConfig(**given)
+    return {**env_kwargs, "operator": asdict(replace(given, turn_taking=turn_taking))}
 
 
 _WORKER_ENVS: OrderedDict = OrderedDict()
@@ -202,16 +223,16 @@ def _worker_init() -> None:
     torch.set_num_threads(1)
 
 
-def _env_for(point: str, seconds: float):
+def _env_for(point: str, seconds: float, turn_taking: str = "reactive"):
     """The (controller, env) for a point, built once per worker and kept in a small cache."""
     import gymnasium as gym
 
     from hrc_env import ENV_ID
 
-    key = (point, seconds)
+    key = (point, seconds, turn_taking)
     if key not in _WORKER_ENVS:
         controller = from_spec(point)
-        kwargs = controller.env_kwargs()
+        kwargs = with_turn_taking(controller.env_kwargs(), turn_taking)
         env = gym.make(ENV_ID, max_episode_steps=episode_steps(seconds, kwargs), **kwargs)
         controller.check_env(env)
         _WORKER_ENVS[key] = (controller, env)
@@ -223,7 +244,7 @@ def _env_for(point: str, seconds: float):
 
 def run_episode(task: EpisodeTask) -> EpisodeResult:
     """Play one episode and measure it (called in worker processes)."""
-    controller, env = _env_for(task.point, task.seconds)
+    controller, env = _env_for(task.point, task.seconds, task.turn_taking)
     obs, info = env.reset(seed=task.seed, options={"motion": task.motion})
     totals, step_time = EpisodeTotals(), 0.0
     totals.reset(info)

@@ -77,6 +77,8 @@ def rollout_scores(model, specs: Sequence[str], stride: int = DEFAULT_STRIDE,
                    seconds: float = 60.0, progress: bool = False) -> ClearanceScores:
     """Clearance scores of ``model`` on each clip of ``specs``: one full-speed rollout per clip
     (the env's default cell), windows every ``stride`` steps, all forecast in one batch per clip.
+    The operators play as scripted (``OperatorConfig(turn_taking="scripted")``), as when the
+    shipped calibration files were made, so the same command gives the same file.
     """
     import gymnasium as gym
 
@@ -99,21 +101,21 @@ def rollout_scores(model, specs: Sequence[str], stride: int = DEFAULT_STRIDE,
     full = np.ones(1, np.float32)
     for i, spec in enumerate(items):
         if env is None:
-            env = gym.make("hrc_env:CHICO-HRC-v0", safety="none", motion=spec).unwrapped
+            env = gym.make("hrc_env:CHICO-HRC-v0", safety="none", motion=spec,
+                           operator={"turn_taking": "scripted"}).unwrapped
             horizon, history = env.config.horizon, env.config.history
-        _, info = env.reset(seed=i, options={"motion": spec})
-        caps, frames = [env.scene.robot_capsules().copy()], [info["frame"]]
+        env.reset(seed=i, options={"motion": spec})
+        caps = [env.scene.robot_capsules().copy()]
         for _ in range(int(round(seconds / env.config.frame_dt))):
-            _, _, terminated, truncated, info = env.step(full)
+            _, _, terminated, truncated, _ = env.step(full)
             caps.append(env.scene.robot_capsules().copy())
-            frames.append(info["frame"])
             if terminated or truncated:
                 break
-        starts = np.arange(0, len(frames) - horizon, stride)
+        starts = np.arange(0, len(caps) - horizon, stride)
         if not len(starts):
             continue
-        pos = env.motion.positions
-        t = np.asarray(frames)[starts]
+        pos = env.operator.trajectory()  # the frames as played, step by step
+        t = starts + history - 1
         past = pos[t[:, None] + np.arange(1 - history, 1)]
         true = pos[t[:, None] + np.arange(1, horizon + 1)]
         robot = np.asarray(caps)[starts[:, None] + np.arange(1, horizon + 1)]

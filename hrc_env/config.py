@@ -161,6 +161,7 @@ NESTED_CONFIGS: dict[str, tuple[str, str]] = {
     "ssm": ("hrc_env.safety.ssm", "SSMConfig"),
     "pfl": ("hrc_env.safety.pfl", "PFLConfig"),
     "contact": ("hrc_env.contact", "ContactConfig"),
+    "operator": ("hrc_env.operator", "OperatorConfig"),
 }
 
 
@@ -263,6 +264,9 @@ class EnvConfig:
     """:class:`hrc_env.safety.pfl.PFLConfig` or None for its defaults."""
     contact: Any = None
     """:class:`hrc_env.contact.ContactConfig` (how contact onsets are judged) or None."""
+    operator: Any = None
+    """:class:`hrc_env.operator.OperatorConfig` (how the operator's clip plays: reactive or
+    scripted turn-taking) or None for its defaults."""
 
     def __post_init__(self) -> None:
         """Check every field's type, finiteness and range; dicts for ``workcell``, ``reward``

@@ -25,6 +25,7 @@ from hrc_env.geometry import (
     closest_capsule_pairs,
     stack_batch,
 )
+from hrc_env.operator import OperatorPlayback
 from hrc_env.profiling import StageClock
 from hrc_env.robot import JOINT_RANGE, MAX_VELOCITY, Iiwa14
 from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, NUM_JOINTS, limb_segments
@@ -118,6 +119,14 @@ class ChicoHRCEnv(gym.Env):
     is True when the operator motion runs out of frames, or after ``max_episode_steps`` (1500
     steps = 60 s, set at registration, applied by Gymnasium's TimeLimit).
 
+    ## Operator
+    The clip plays one frame per step. Procedural operators take turns with the robot at the
+    bay: by default (``operator={"turn_taking": "reactive"}``, :mod:`hrc_env.operator`) a
+    patient operator about to reach into the bay waits, standing still, while the real robot's
+    tool is there or is planned to be there before the hand arrives, so a robot that runs late
+    is waited for. ``"scripted"`` plays the clips as generated, paced to the robot's nominal
+    cycle (the benchmark before reactive operators). Recorded clips play unchanged.
+
     ## Info
     | key | meaning |
     |---|---|
@@ -145,6 +154,7 @@ class ChicoHRCEnv(gym.Env):
     | planner_status | "ok" or the ruckig error the planner fell back from |
     | invalid_action | True if the action was NaN or infinite (the robot then stops) |
     | motion | spec of the operator motion, frame | its current frame index |
+    | operator_waiting | True while the operator holds still at a turn, waiting for the robot to leave the bay |
 
     ## Arguments
     Every field of :class:`hrc_env.config.EnvConfig` is a keyword of ``gym.make``: ``motion``
@@ -152,7 +162,7 @@ class ChicoHRCEnv(gym.Env):
     ("sesgcn" | "sts" | "zero_velocity" | "const_velocity" | "oracle" or an object with
     ``predict``), ``frame_dt``, ``substeps``, ``history``, ``horizon``, ``protective_stop_s``,
     ``workcell``, ``reward`` and the nested ``scene``, ``task``, ``planner``, ``detector``,
-    ``shield``, ``ssm``, ``pfl``, ``contact`` configs; plus ``render_mode`` ("rgb_array" | "human").
+    ``shield``, ``ssm``, ``pfl``, ``contact``, ``operator`` configs; plus ``render_mode`` ("rgb_array" | "human").
 
     ## Version History
     * v0: initial release.
@@ -180,6 +190,9 @@ class ChicoHRCEnv(gym.Env):
         self._dynamics = None  # RobotDynamics, built on first use (contact onsets, PFL)
         self.safety = _make_safety(cfg, self.robot, self.program, self.robot_dynamics)
         self._signed = cfg.action_mode == "reverse"
+        self.operator = OperatorPlayback(cfg.operator, cfg.frame_dt)
+        bay = self.program.task.waypoints["bay"].position
+        self._bay = (np.asarray(bay[:2], dtype=float), cfg.workcell.table_top)
         self._build_spaces()
         self.clock = StageClock()  # per-stage timing for `chico-hrc bench env`; off by default
         self._viewer = None
@@ -238,7 +251,7 @@ class ChicoHRCEnv(gym.Env):
         self.motion = motion.resampled(1.0 / self.config.frame_dt)
         if self.motion.num_frames < self.config.min_motion_frames:
             raise _too_short(self.motion, self.config.history)
-        self._t = self.config.history - 1
+        self.operator.reset(self.motion, self.config.history - 1)
         self.program.reset()
         self.scene.reset(self.program.q)
         self._inp = self._safety_input()
@@ -258,7 +271,7 @@ class ChicoHRCEnv(gym.Env):
         self._last_phase = self.program.cycle_progress
         self._separation = self._measure_separation()
         if self.render_mode is not None:
-            self.scene.set_operator(self.motion.positions[self._t])
+            self.scene.set_operator(self.operator.now())
         return self._observation(), self._info(reward_terms=None, speed_command=0.0)
 
     def step(self, action):
@@ -305,16 +318,16 @@ class ChicoHRCEnv(gym.Env):
         clock.lap("planner")
         self.scene.follow(reference.q, reference.qd)  # one servo target per 2 ms substep
         clock.lap("physics")
-        self._t += 1
+        self.operator.advance(self.robot_in_bay)
 
     def finish_step(self, speed_command: float, invalid: bool):
         """Contact bookkeeping, reward, observation and info of the step (after ``observe``)."""
         contact = self._register_contact()
         terms = self._reward_terms(contact)
         reward = terms["reward_progress"] + terms["reward_time"] + terms["reward_cost"]
-        truncated = self._t + 1 >= self.motion.num_frames
+        truncated = self.operator.finished
         if self.render_mode is not None:
-            self.scene.set_operator(self.motion.positions[self._t])
+            self.scene.set_operator(self.operator.now())
         info = self._info(terms, speed_command)
         info["invalid_action"] = invalid
         obs = self._observation()
@@ -387,12 +400,11 @@ class ChicoHRCEnv(gym.Env):
 
     def operator_past(self) -> np.ndarray:
         """``(history, 15, 3)`` operator frames up to now (world frame, m)."""
-        t, h = self._t, self.config.history
-        return self.motion.positions[t - h + 1 : t + 1]
+        return self.operator.past(self.config.history)
 
     def operator_now(self) -> np.ndarray:
         """``(15, 3)`` the operator's current frame (world frame, m)."""
-        return self.motion.positions[self._t]
+        return self.operator.now()
 
     def robot_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Measured joint positions (rad) and velocities (rad/s) of the simulated robot."""
@@ -407,10 +419,20 @@ class ChicoHRCEnv(gym.Env):
             self._dynamics = RobotDynamics.from_scene(self.scene)
         return self._dynamics
 
+    def robot_in_bay(self, start_s: float, end_s: float) -> bool:
+        """Whether the robot's tool point is in the bay (``OperatorConfig.bay_radius`` of the
+        place point, below ``bay_height``) at any of 5 times of its plan from ``start_s`` to
+        ``end_s`` s ahead: what a reactive operator checks before reaching there."""
+        op = self.operator.config
+        times = np.linspace(start_s, end_s, 5)
+        tool = self.robot.flange_pose(self.program.preview(times))[:, :3, 3]
+        xy, top = self._bay
+        near = np.linalg.norm(tool[:, :2] - xy, axis=1) <= op.bay_radius
+        return bool(np.any(near & (tool[:, 2] <= top + op.bay_height)))
+
     def operator_future(self) -> np.ndarray:
         """``(horizon, 15, 3)`` true future frames (the oracle), repeating the last frame."""
-        idx = np.minimum(self._t + np.arange(1, self.config.horizon + 1), self.motion.num_frames - 1)
-        return self.motion.positions[idx]
+        return self.operator.future(self.config.horizon)
 
     def _measure_separation(self):
         """Exact minimum over all limb x robot-link capsule pairs, from the simulated joints."""
@@ -419,7 +441,7 @@ class ChicoHRCEnv(gym.Env):
     def separation_capsules(self) -> tuple[np.ndarray, np.ndarray]:
         """``(17, 2, 3)`` operator limb and ``(K, 2, 3)`` robot capsule end points now (world
         frame, m): the pairs of :meth:`_measure_separation`."""
-        return limb_segments(self.motion.positions[self._t]), self.scene.robot_capsules()
+        return limb_segments(self.operator.now()), self.scene.robot_capsules()
 
     def _robot_moving(self) -> bool:
         """Whether any joint turns faster than ``_MOVING_SPEED`` (a "moving" robot for collision
@@ -470,9 +492,9 @@ class ChicoHRCEnv(gym.Env):
         """ISO/TS 15066 measurement of the touching limb x link pair (on onsets only)."""
         sep = self._separation
         limb, link = int(sep.index_a), int(sep.index_b)
-        positions = self.motion.positions
+        now, before = self.operator.now(), self.operator.now(back=1)
         return assess_contact(
-            limb_segments(positions[self._t])[limb], limb_segments(positions[self._t - 1])[limb],
+            limb_segments(now)[limb], limb_segments(before)[limb],
             limb, self.scene.robot_capsules(), self.robot.capsule_radii, link,
             self.scene.robot_q, self.scene.robot_qd, self.robot_dynamics(), self.config.frame_dt,
             self._contact_config, self.config.workcell)
@@ -545,7 +567,8 @@ class ChicoHRCEnv(gym.Env):
             time_stopped_s=float(self._time_stopped),
             planner_status=self.program.planner_status,
             motion=self.motion.source,
-            frame=int(self._t),
+            frame=self.operator.frame,
+            operator_waiting=self.operator.waiting,
             invalid_action=False,
         )
         onset = self._onset

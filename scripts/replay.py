@@ -10,19 +10,21 @@ import gymnasium as gym
 import torch
 
 from agents.controllers import from_spec
-from agents.curves import episode_steps
+from agents.curves import episode_steps, with_turn_taking
 from agents.wrappers import split_motion
 from hrc_env import ENV_ID
 
 
 def replay_parser(doc: str, example: str) -> argparse.ArgumentParser:
-    """A parser with ``controller``, ``episodes`` (default 10), ``--split`` and ``--seconds``;
+    """A parser with ``controller``, ``episodes`` (default 10), ``--split``, ``--seconds`` and
+    ``--turn-taking``;
     its description the first paragraph of ``doc``."""
     parser = argparse.ArgumentParser(description=doc.split("\n\n")[0])
     parser.add_argument("controller", help=f"controller spec, e.g. {example}")
     parser.add_argument("episodes", type=int, nargs="?", default=10)
     parser.add_argument("--split", default="validation", choices=["validation", "test"])
     parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--turn-taking", default="reactive", choices=["reactive", "scripted"])
     return parser
 
 
@@ -31,7 +33,7 @@ def replay(args: argparse.Namespace):
     ``args.controller`` (step 0: the reset's info), one torch thread."""
     torch.set_num_threads(1)
     controller = from_spec(args.controller)
-    kwargs = controller.env_kwargs()
+    kwargs = with_turn_taking(controller.env_kwargs(), args.turn_taking)
     env = gym.make(ENV_ID, max_episode_steps=episode_steps(args.seconds, kwargs), **kwargs)
     for k in range(args.episodes):
         obs, info = env.reset(seed=k, options={"motion": split_motion(args.split, k)})

@@ -2,8 +2,9 @@
 
 Reads one or more ``episodes.csv`` files of ``chico-hrc eval curves`` (the same episodes for
 every point), and prints per point: episodes, cycles, moving collisions, the one-sided upper
-confidence bound of the moving-collision count (Poisson), and whether that bound is at most
-``--ratio`` times the baseline point's count on the same episodes. The chosen point is the one
+confidence bound of the moving-collision count (Poisson), whether that bound is at most
+``--ratio`` times the baseline point's count on the same episodes, and all contacts (collision
+events, the stopped robot included) as a share of the baseline's. The chosen point is the one
 with the most cycles among those that qualify (``docs/results/selection.md``).
 
     python scripts/select_by_bound.py runs/sel/val120/episodes.csv
@@ -60,11 +61,13 @@ def main() -> None:
         raise SystemExit(f"no episodes of the baseline point {args.baseline!r}")
     seeds = set(rows[args.baseline])
     base = sum(int(r["moving_collisions"]) for r in rows[args.baseline].values())
+    base_contacts = sum(int(r["collisions"]) for r in rows[args.baseline].values())
     allowed = args.ratio * base
     print(f"{len(seeds)} episodes; {args.baseline}: {base} moving collisions, allowance "
           f"{args.ratio} x = {allowed:.2f}")
-    print("| point | episodes | cycles | progress | moving collisions | upper bound | qualifies |")
-    print("|---|---|---|---|---|---|---|")
+    print("| point | episodes | cycles | progress | moving collisions | upper bound | qualifies "
+          "| contacts (x baseline) |")
+    print("|---|---|---|---|---|---|---|---|")
     best = None
     for point, by_seed in rows.items():
         if set(by_seed) != seeds:
@@ -75,8 +78,10 @@ def main() -> None:
         k = sum(int(r["moving_collisions"]) for r in by_seed.values())
         ub = poisson_upper(k, args.confidence)
         ok = point != args.baseline and ub <= allowed
+        contacts = sum(int(r["collisions"]) for r in by_seed.values())
+        share = contacts / base_contacts if base_contacts else float("nan")
         print(f"| {point} | {len(by_seed)} | {cycles} | {progress:.1f} | {k} | {ub:.2f} | "
-              f"{'yes' if ok else 'no'} |")
+              f"{'yes' if ok else 'no'} | {contacts} ({share:.2f}) |")
         if ok and (best is None or cycles > best[1]):
             best = (point, cycles)
     print("chosen:", best[0] if best else "none qualifies")

@@ -8,7 +8,16 @@ import numpy as np
 import pytest
 import torch
 
-from agents.curves import CurveConfig, plot_curves, points, run_curves, summarise, tasks
+from agents.curves import (
+    CurveConfig,
+    _env_for,
+    plot_curves,
+    points,
+    run_curves,
+    summarise,
+    tasks,
+    with_turn_taking,
+)
 from agents.wrappers import SEED_SPLITS
 from hrc_env.cli import main
 from hrc_env.errors import ConfigError
@@ -86,6 +95,20 @@ def test_points_and_tasks():
     assert all(s >= 1_500_000_000 for s in seeds[1])
     ckpt = CurveConfig(out="x", controllers=("forecast_yield",), forecaster="runs/x/student.pt")
     assert all("forecaster=runs/x/student.pt" in p for _, p in points(ckpt))
+
+
+def test_turn_taking_reaches_every_episode_env():
+    cfg = CurveConfig(out="x", episodes=2, controllers=("full_speed",), turn_taking="scripted")
+    assert {t.turn_taking for t in tasks(cfg)} == {"scripted"}
+    _, env = _env_for("full_speed", 2.0, "scripted")
+    assert env.unwrapped.config.operator.turn_taking == "scripted"
+    _, env = _env_for("full_speed", 2.0)
+    assert env.unwrapped.config.operator.turn_taking == "reactive"
+    kwargs = with_turn_taking({"operator": {"max_wait": 3.0}, "safety": "ssm"}, "scripted")
+    assert kwargs["operator"]["max_wait"] == 3.0 and kwargs["safety"] == "ssm"
+    assert kwargs["operator"]["turn_taking"] == "scripted"
+    with pytest.raises(ConfigError, match="turn_taking"):
+        CurveConfig(out="x", turn_taking="polite")
 
 
 def test_bad_curve_configs():

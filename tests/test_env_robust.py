@@ -86,7 +86,7 @@ def test_a_motion_at_another_frame_rate_plays_at_its_recorded_speed(fps, invalid
     assert env.motion.fps == pytest.approx(1.0 / dt)
     assert env.motion.num_frames == int(np.floor(1.96 / dt + 1e-6)) + 1
     for _ in range(15):
-        t = env.unwrapped._t * dt
+        t = env.operator.frame * dt  # a clip without turns: one frame per step
         np.testing.assert_allclose(env.operator_now(), base + t * velocity, atol=1e-12)
         env.step(np.array([0.0], np.float32))
     # An invalid source frame invalidates the env frames interpolated from it, and only those.
@@ -238,9 +238,10 @@ def test_deepcopy_and_pickle_mid_episode_continue_identically(safety):
     np.testing.assert_array_equal(frames[0], frames[1])
     np.testing.assert_array_equal(frames[0], frames[2])
     # the copies are independent: stepping one leaves the others where they were
-    t = env.unwrapped._t
+    played = len(env.unwrapped.operator.trajectory())
     twin.step(np.array([1.0], np.float32))
-    assert env.unwrapped._t == t and twin.unwrapped._t == t + 1
+    assert len(env.unwrapped.operator.trajectory()) == played
+    assert len(twin.unwrapped.operator.trajectory()) == played + 1
 
 
 def test_a_pickled_planner_recomputes_its_trajectories():

@@ -99,13 +99,13 @@ def oracle_env(motion, **kwargs):
 
 def test_forecast_observation_is_the_next_frames_not_the_last_one():
     motion = load("procedural:place-lp:101")
-    env = oracle_env(motion)
+    env = oracle_env(motion, operator={"turn_taking": "scripted"})  # one frame per step
     env.reset(seed=0)
     rot, origin = env._base[:3, :3], env._base[:3, 3]
     sl = env.observation_structure["forecast"]
     for _ in range(30):
         obs, *_ = env.step(FULL)
-    t = env._t
+    t = env.operator.frame
     observed = obs[sl].reshape(25, NUM_JOINTS, 3)
     truth = (motion.positions[t + 1:t + 26] - origin) @ rot
     np.testing.assert_allclose(observed, truth, atol=1e-5)
@@ -238,7 +238,8 @@ def test_verified_shield_keeps_the_planner_limits_through_slowdowns_and_stops(st
     """Also when its fallback brake (and so every stop it commands) uses the stop limits."""
     env, refs, modes, infos = episode("procedural:place-lp:101", 500, safety="forecast",
                                       forecaster="oracle",
-                                      planner=PlannerConfig(stop_limits=stop_limits))
+                                      planner=PlannerConfig(stop_limits=stop_limits),
+                                      operator={"turn_taking": "scripted"})  # it meets the robot
     # (with the harder brake the shield can wait longer, and here it never needs to slow)
     assert {"slow", "stop"} <= set(modes) if stop_limits == "nominal" else "stop" in modes
     assert_within_limits(env, refs)
@@ -439,7 +440,9 @@ def test_shield_forecaster_of_its_own_decides_while_the_observation_keeps_the_en
     forecaster for everything, while the observation's forecast is the env forecaster's."""
     shield = ShieldConfig(forecaster="const_velocity", margins="clearance", alpha=0.05)
     own = ShieldConfig(margins="clearance", alpha=0.05)
-    kw = dict(motion="procedural:place-hp:3", safety="forecast")
+    # Scripted operators: a reactive one would wait for the robot, which moves differently here.
+    kw = dict(motion="procedural:place-hp:3", safety="forecast",
+              operator={"turn_taking": "scripted"})
     split = ChicoHRCEnv(forecaster="zero_velocity", shield=shield, **kw)
     whole = ChicoHRCEnv(forecaster="const_velocity", shield=own, **kw)
     plain = ChicoHRCEnv(forecaster="zero_velocity", shield=own, **kw)

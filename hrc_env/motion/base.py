@@ -92,11 +92,17 @@ class Motion:
         return self.num_frames / self.fps
 
     def slice(self, start: int, stop: int | None = None) -> "Motion":
-        """Frames ``start:stop`` as a new Motion (same source and metadata)."""
+        """Frames ``start:stop`` as a new Motion (same source and metadata; the times of
+        ``metadata["turns"]`` shifted to the slice's start, those outside it dropped)."""
         sl = slice(start, stop)
         rp = None if self.robot_points is None else self.robot_points[sl]
+        meta = dict(self.metadata)
+        first, last, _ = sl.indices(self.num_frames)
+        if meta.get("turns"):
+            t0, t1 = first / self.fps, last / self.fps
+            meta["turns"] = [[t - t0, *rest] for t, *rest in meta["turns"] if t0 <= t < t1]
         return Motion(self.positions[sl], self.valid[sl], self.fps, self.source, self.action,
-                      rp, dict(self.metadata))
+                      rp, meta)
 
     def resampled(self, fps: float) -> "Motion":
         """This motion at ``fps`` frames per second (itself when already there): positions and

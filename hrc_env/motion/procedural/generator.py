@@ -22,7 +22,7 @@ from hrc_env.motion.procedural.constants import (
 )
 from hrc_env.motion.procedural.kinematics import min_jerk, sway
 from hrc_env.motion.procedural.posture import fill_rest, pose, solve_posture
-from hrc_env.motion.procedural.script import Script
+from hrc_env.motion.procedural.script import TURN_REACTION, Script
 from hrc_env.motion.procedural.sites import Sites
 from hrc_env.workcell import DEFAULT_WORKCELL, Workcell
 
@@ -46,7 +46,9 @@ def generate(action: str, seed: int = 0, config: ProceduralConfig | None = None,
     """One procedural clip of ``action`` (a CHICO stem) by operator ``seed``, 25 fps, world frame.
 
     Deterministic in (action, seed, config, workcell). ``metadata`` holds the seed, the
-    operator's anthropometry and placement, the tempo and the largest reach shortfall.
+    operator's anthropometry and placement, the tempo, the largest reach shortfall and the
+    ``turns``: ``[time, lead, reaction]`` (s) of each bay pick that waits its turn, for the
+    reactive playback of :mod:`hrc_env.operator`.
     """
     action = _check_action(action)
     seed = _check_seed(seed)
@@ -73,6 +75,10 @@ def generate(action: str, seed: int = 0, config: ProceduralConfig | None = None,
                                                    HAND_SWAY_FREQ)
     hands = sites.clear_bench(hands, WRIST_CLEARANCE, CLEARANCE_RAMP)
     positions, shortfall = pose(body, trunk, hands)
+    # The reaction of each recorded turn, from its own stream: the clip stays as it was.
+    turns = [(t0, lead) for t0, lead in script.turns if 0.0 <= t0 < cfg.duration]
+    reactions = np.random.default_rng([seed, 100 + ACTIONS.index(action)]).uniform(
+        *TURN_REACTION, len(turns)) / tempo
     metadata = {
         "seed": seed,
         "paper_action": PAPER_NAMES[action],
@@ -81,6 +87,7 @@ def generate(action: str, seed: int = 0, config: ProceduralConfig | None = None,
         "operator_yaw": body.yaw,
         "tempo": float(tempo),
         "reach_shortfall_max": float(shortfall.max()),
+        "turns": [[float(t0), float(lead), float(r)] for (t0, lead), r in zip(turns, reactions)],
         "config": {f.name: getattr(cfg, f.name) for f in fields(cfg) if f.name != "sites"},
     }
     return Motion(positions, np.ones(positions.shape[:2], dtype=bool), CHICO_FPS,

@@ -65,6 +65,9 @@ class Script:
         c, sn = np.cos(body.yaw), np.sin(body.yaw)
         self._to_world = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
         self._robot_azimuth = float(body.azimuth(robot))
+        self.turns: list[tuple[float, float]] = []
+        """(time, lead) of every bay pick that takes its turn: the instant (s) the operator
+        decides to reach, after any wait for the nominal robot, and the hand's lead (s)."""
 
     def _pos(self, target, side: int) -> np.ndarray:
         """Approximate world position of a target (rest poses as if standing upright)."""
@@ -112,7 +115,9 @@ class Script:
     def take_turn(self, lead: float = TURN_LEAD) -> None:
         """Before a bay pick: wait until the robot's arm has left the bay, so that the hand
         (arriving about ``lead`` s from now) does not meet it, unless the operator is impatient.
-        Paced to the robot's nominal cycle: a robot running late is still met."""
+        Paced to the robot's nominal cycle, so a robot running late is still met; the decision
+        instant is recorded in :attr:`turns`, where a reactive playback
+        (:mod:`hrc_env.operator`) looks at the real robot once more."""
         cfg = self.cfg
         if cfg.robot_cycle <= 0 or self.rng.uniform() < cfg.impatience:
             return
@@ -120,6 +125,7 @@ class Script:
         busy0, busy1 = cfg.robot_bay_busy
         if busy0 - TURN_MARGIN <= phase <= busy1:
             self.wait(busy1 - phase + self.rng.uniform(*TURN_REACTION) / self.tempo)
+        self.turns.append((self.t, lead))
 
     def reach_down(self, side: str, point: np.ndarray, dwell: float, speed: float = 1.0) -> None:
         """Come down onto ``point`` from above with one hand, dwell there, and lift off again."""
