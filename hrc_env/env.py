@@ -162,7 +162,8 @@ class ChicoHRCEnv(gym.Env):
     ("sesgcn" | "sts" | "zero_velocity" | "const_velocity" | "oracle" or an object with
     ``predict``), ``frame_dt``, ``substeps``, ``history``, ``horizon``, ``protective_stop_s``,
     ``workcell``, ``reward`` and the nested ``scene``, ``task``, ``planner``, ``detector``,
-    ``shield``, ``ssm``, ``pfl``, ``contact``, ``operator`` configs; plus ``render_mode`` ("rgb_array" | "human").
+    ``shield``, ``ssm``, ``pfl``, ``contact``, ``operator`` configs; plus ``render_mode``
+    ("rgb_array" | "human").
 
     ## Version History
     * v0: initial release.
@@ -431,7 +432,8 @@ class ChicoHRCEnv(gym.Env):
         return bool(np.any(near & (tool[:, 2] <= top + op.bay_height)))
 
     def operator_future(self) -> np.ndarray:
-        """``(horizon, 15, 3)`` true future frames (the oracle), repeating the last frame."""
+        """``(horizon, 15, 3)`` true future frames (the oracle), repeating the last frame; the
+        held frame while the operator waits (:meth:`hrc_env.operator.OperatorPlayback.future`)."""
         return self.operator.future(self.config.horizon)
 
     def _measure_separation(self):

@@ -82,9 +82,9 @@ class OperatorPlayback:
 
     ``reset(motion, start)`` begins at clip frame ``start``; ``advance(robot_in_bay)`` moves to
     the next step, asking ``robot_in_bay(t0, t1)`` (is the robot's tool in the bay at some
-    time from ``t0`` to ``t1`` s ahead in its plan?) only at a turn and while waiting. ``past``/``now``/
-    ``future`` give the played frames, ``frame`` the clip frame, ``waiting`` whether the operator
-    is waiting for the robot.
+    time from ``t0`` to ``t1`` s ahead in its plan?) only at a turn and while waiting.
+    ``past``/``now``/``future`` give the played frames, ``frame`` the clip frame, ``waiting``
+    whether the operator is waiting for the robot.
     """
 
     def __init__(self, config: OperatorConfig | None = None, frame_dt: float = 0.04):
