@@ -370,6 +370,8 @@ def finished_episodes(cfg: CurveConfig, todo: list[EpisodeTask]) -> dict:
                           f"a resume cannot check it is the same sweep; choose a new "
                           f"--out") from None
     mine = _identity(cfg)
+    if isinstance(stored, dict):
+        stored.setdefault("turn_taking", "scripted")  # sweeps from before reactive operators
     changed = [k for k in mine if stored.get(k) != mine[k]] if isinstance(stored, dict) \
         else list(mine)
     if changed:

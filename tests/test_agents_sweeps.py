@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import os
 import signal
 import subprocess
@@ -103,6 +104,16 @@ def test_a_resume_must_be_the_same_sweep(tmp_path, reference):
         run_curves(CurveConfig(out=str(out), **{**SWEEP, "episodes": 3}))
     with pytest.raises(ConfigError, match="seconds: 2.0 there, 3.0 now"):
         run_curves(CurveConfig(out=str(out), **{**SWEEP, "seconds": 3.0}))
+    with pytest.raises(ConfigError, match="turn_taking: 'reactive' there, 'scripted' now"):
+        run_curves(CurveConfig(out=str(out), **{**SWEEP, "turn_taking": "scripted"}))
+    # a sweep stored before reactive operators existed was played with scripted ones
+    old = json.loads((out / "curves_config.json").read_text())
+    del old["turn_taking"]
+    (out / "curves_config.json").write_text(json.dumps(old))
+    with pytest.raises(ConfigError, match="turn_taking: 'scripted' there, 'reactive' now"):
+        run_curves(CurveConfig(out=str(out), **SWEEP))
+    (out / "curves_config.json").write_bytes(
+        (reference.parent / "curves_config.json").read_bytes())
     assert (out / "episodes.csv").read_bytes() == before  # never overwritten
     # how it runs is not what it measures: other workers or Ray may resume it
     done = run_curves(CurveConfig(out=str(out), **{**SWEEP, "workers": 2}))
