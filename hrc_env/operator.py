@@ -101,9 +101,8 @@ class OperatorPlayback:
         self._played[: start + 1] = np.arange(start + 1)
         self._step = start
         self._wait: tuple[float, float, float] | None = None  # (lead, reaction, waited)
-        self._clear_for = 0.0
-        self.waits = 0
-        """Turns at which the operator has waited for the robot in this episode."""
+        self._clear_for = 0.0  # seconds the robot has been seen clear during this wait
+        self.waits = 0  # turns at which the operator has waited for the robot, this episode
 
     @property
     def frame(self) -> int:
@@ -120,7 +119,7 @@ class OperatorPlayback:
         """Whether the clip's last frame is playing and the operator is not waiting."""
         return self._wait is None and self.frame + 1 >= self.motion.num_frames
 
-    def advance(self, robot_in_bay: Callable[[float], bool]) -> None:
+    def advance(self, robot_in_bay: Callable[[float, float], bool]) -> None:
         """Play the next step's frame: the next clip frame, or the same one while waiting."""
         frame = self.frame
         if self._wait is not None and self._keep_waiting(robot_in_bay):
@@ -136,7 +135,7 @@ class OperatorPlayback:
                 self._wait, self._clear_for = (float(lead), float(reaction), 0.0), 0.0
                 self.waits += 1
 
-    def _keep_waiting(self, robot_in_bay: Callable[[float], bool]) -> bool:
+    def _keep_waiting(self, robot_in_bay: Callable[[float, float], bool]) -> bool:
         """One more step of waiting? Ends a reaction time after the robot is seen clear (or
         after ``max_wait``)."""
         lead, reaction, waited = self._wait
