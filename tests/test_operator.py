@@ -128,6 +128,11 @@ def test_procedural_clips_record_their_turns_within_the_clip():
         assert np.all((turns[:, 0] >= 0) & (turns[:, 0] < motion.duration))
         assert np.all(np.diff(turns[:, 0]) > 0) and np.all(turns[:, 2] > 0)
     assert generate("hammer", 3).metadata["turns"] == []  # no bay picks
+    # the bay picks that do not wait are recorded apart: about ProceduralConfig.impatience
+    clips = [generate("place-lp", seed) for seed in range(20)]
+    patient = sum(len(m.metadata["turns"]) for m in clips)
+    impatient = sum(len(m.metadata["impatient_reaches"]) for m in clips)
+    assert 0.05 < impatient / (patient + impatient) < 0.3
     later = motion.slice(250)  # a slice keeps its turns at the same frames
     assert later.metadata["turns"][0][0] == pytest.approx(turns[turns[:, 0] >= 10.0][0, 0] - 10)
 

@@ -92,15 +92,17 @@ class Motion:
         return self.num_frames / self.fps
 
     def slice(self, start: int, stop: int | None = None) -> "Motion":
-        """Frames ``start:stop`` as a new Motion (same source and metadata; the times of
-        ``metadata["turns"]`` shifted to the slice's start, those outside it dropped)."""
+        """Frames ``start:stop`` as a new Motion (same source and metadata; the times of a
+        procedural clip's ``turns`` and ``impatient_reaches`` shifted to the slice's start,
+        those outside it dropped)."""
         sl = slice(start, stop)
         rp = None if self.robot_points is None else self.robot_points[sl]
         meta = dict(self.metadata)
         first, last, _ = sl.indices(self.num_frames)
-        if meta.get("turns"):
-            t0, t1 = first / self.fps, last / self.fps
-            meta["turns"] = [[t - t0, *rest] for t, *rest in meta["turns"] if t0 <= t < t1]
+        t0, t1 = first / self.fps, last / self.fps
+        for key in ("turns", "impatient_reaches"):
+            if meta.get(key):
+                meta[key] = [[t - t0, *rest] for t, *rest in meta[key] if t0 <= t < t1]
         return Motion(self.positions[sl], self.valid[sl], self.fps, self.source, self.action,
                       rp, meta)
 

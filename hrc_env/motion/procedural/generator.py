@@ -48,7 +48,8 @@ def generate(action: str, seed: int = 0, config: ProceduralConfig | None = None,
     Deterministic in (action, seed, config, workcell). ``metadata`` holds the seed, the
     operator's anthropometry and placement, the tempo, the largest reach shortfall and the
     ``turns``: ``[time, lead, reaction]`` (s) of each bay pick that waits its turn, for the
-    reactive playback of :mod:`hrc_env.operator`.
+    reactive playback of :mod:`hrc_env.operator`, and the ``impatient_reaches``: ``[time,
+    lead]`` of those that do not wait.
     """
     action = _check_action(action)
     seed = _check_seed(seed)
@@ -88,6 +89,8 @@ def generate(action: str, seed: int = 0, config: ProceduralConfig | None = None,
         "tempo": float(tempo),
         "reach_shortfall_max": float(shortfall.max()),
         "turns": [[float(t0), float(lead), float(r)] for (t0, lead), r in zip(turns, reactions)],
+        "impatient_reaches": [[float(t0), float(lead)] for t0, lead in script.impatient
+                              if 0.0 <= t0 < cfg.duration],
         "config": {f.name: getattr(cfg, f.name) for f in fields(cfg) if f.name != "sites"},
     }
     return Motion(positions, np.ones(positions.shape[:2], dtype=bool), CHICO_FPS,

@@ -68,6 +68,8 @@ class Script:
         self.turns: list[tuple[float, float]] = []
         """(time, lead) of every bay pick that takes its turn: the instant (s) the operator
         decides to reach, after any wait for the nominal robot, and the hand's lead (s)."""
+        self.impatient: list[tuple[float, float]] = []
+        """(time, lead) of every bay pick that does not wait (``impatience``)."""
 
     def _pos(self, target, side: int) -> np.ndarray:
         """Approximate world position of a target (rest poses as if standing upright)."""
@@ -119,7 +121,10 @@ class Script:
         instant is recorded in :attr:`turns`, where a reactive playback
         (:mod:`hrc_env.operator`) looks at the real robot once more."""
         cfg = self.cfg
-        if cfg.robot_cycle <= 0 or self.rng.uniform() < cfg.impatience:
+        if cfg.robot_cycle <= 0:
+            return
+        if self.rng.uniform() < cfg.impatience:
+            self.impatient.append((self.t, lead))
             return
         phase = (self.t + lead - cfg.robot_phase) % cfg.robot_cycle
         busy0, busy1 = cfg.robot_bay_busy
