@@ -1,11 +1,13 @@
 """Are the contacts with a shielded robot the operator's turn-taking meeting a late robot?
 
     python scripts/contact_lateness.py CONTROLLER_SPEC [EPISODES] [--split validation]
+        [--turn-taking scripted]
 
-The procedural operators pace their bay picks to the robot's *nominal* cycle
+Procedural clips pace their bay picks to the robot's *nominal* cycle
 (``ProceduralConfig.robot_cycle`` and ``robot_bay_busy``, ``take_turn`` in
 ``hrc_env/motion/procedural/script.py``): they wait while a full-speed robot would be at the
-bay. Replays the first EPISODES operators of the split (as ``chico-hrc eval curves`` does) and,
+bay. Scripted operators stop there; reactive ones (the default, :mod:`hrc_env.operator`) also
+wait for the real robot. Replays the first EPISODES operators of the split (as ``chico-hrc eval curves`` does) and,
 at every contact onset, compares where the robot's nominal cycle is (from the elapsed time) with
 where the robot is (from ``info["cycle_progress"]``). Prints how many onsets come while the
 nominal robot has left the bay but the real one is still there ("late in the bay"), and the
