@@ -100,8 +100,8 @@ class OperatorPlayback:
         self._played = np.empty(max(2 * motion.num_frames, start + 2), dtype=np.int64)
         self._played[: start + 1] = np.arange(start + 1)
         self._step = start
-        self._wait: tuple[float, float, float] | None = None  # (lead, reaction, waited)
-        self._clear_for = 0.0  # seconds the robot has been seen clear during this wait
+        # While waiting: (lead, reaction, seconds waited, seconds the robot has been seen clear).
+        self._wait: tuple[float, float, float, float] | None = None
         self.waits = 0  # turns at which the operator has waited for the robot, this episode
 
     @property
@@ -132,22 +132,19 @@ class OperatorPlayback:
             lead, reaction = turns[self._next_turn, 1:]
             self._next_turn += 1
             if robot_in_bay(lead, lead + self.config.turn_margin):
-                self._wait, self._clear_for = (float(lead), float(reaction), 0.0), 0.0
+                self._wait = (float(lead), float(reaction), 0.0, 0.0)
                 self.waits += 1
 
     def _keep_waiting(self, robot_in_bay: Callable[[float, float], bool]) -> bool:
         """One more step of waiting? Ends a reaction time after the robot is seen clear (or
         after ``max_wait``)."""
-        lead, reaction, waited = self._wait
+        lead, reaction, waited, clear = self._wait
         waited += self.frame_dt
-        if robot_in_bay(lead, lead + self.config.turn_margin):
-            self._clear_for = 0.0
-        else:
-            self._clear_for += self.frame_dt
-        if self._clear_for >= reaction - _EPS or waited >= self.config.max_wait - _EPS:
+        clear = 0.0 if robot_in_bay(lead, lead + self.config.turn_margin) else clear + self.frame_dt
+        if clear >= reaction - _EPS or waited >= self.config.max_wait - _EPS:
             self._wait = None
             return False
-        self._wait = (lead, reaction, waited)
+        self._wait = (lead, reaction, waited, clear)
         return True
 
     def _push(self, frame: int) -> None:

@@ -13,18 +13,18 @@ from agents.controllers import from_spec
 from agents.curves import episode_steps, with_turn_taking
 from agents.wrappers import split_motion
 from hrc_env import ENV_ID
+from hrc_env.operator import TURN_TAKING
 
 
 def replay_parser(doc: str, example: str) -> argparse.ArgumentParser:
     """A parser with ``controller``, ``episodes`` (default 10), ``--split``, ``--seconds`` and
-    ``--turn-taking``;
-    its description the first paragraph of ``doc``."""
+    ``--turn-taking``; its description the first paragraph of ``doc``."""
     parser = argparse.ArgumentParser(description=doc.split("\n\n")[0])
     parser.add_argument("controller", help=f"controller spec, e.g. {example}")
     parser.add_argument("episodes", type=int, nargs="?", default=10)
     parser.add_argument("--split", default="validation", choices=["validation", "test"])
     parser.add_argument("--seconds", type=float, default=60.0)
-    parser.add_argument("--turn-taking", default="reactive", choices=["reactive", "scripted"])
+    parser.add_argument("--turn-taking", default="reactive", choices=TURN_TAKING)
     return parser
 
 
