@@ -173,7 +173,7 @@ class ForecastYield(Controller):
     shield: str = "verified"
     """``verified`` (minimal intervention, calibrated margins, backing off) or ``threshold``
     (the paper's fixed detector threshold; ``ShieldConfig.kind``)."""
-    alpha: float = 0.1
+    alpha: float = 0.07
     """Verified: miscoverage of the calibrated forecast margins (``ShieldConfig.alpha``)."""
     parked_alpha: float = 0.5
     """Verified: miscoverage of the margins on frames after a plan has come to rest, >= alpha
@@ -183,10 +183,10 @@ class ForecastYield(Controller):
     settle_s: float = 0.4
     """Verified: seconds of rest after a go or slow plan stops that must be clear too
     (``ShieldConfig.settle_s``)."""
-    margins: str = "fixed"
-    """Verified: ``fixed`` (unconditional whole-pose radii), ``adaptive`` (locally weighted,
-    from the observed motion each step) or ``clearance`` (radii of the forecast clearance
-    error; ``ShieldConfig.margins``)."""
+    margins: str = "clearance"
+    """Verified: ``clearance`` (radii of the forecast clearance error), ``fixed``
+    (unconditional whole-pose radii) or ``adaptive`` (locally weighted, from the observed
+    motion each step; ``ShieldConfig.margins``)."""
     calibration: str = ""
     """Verified: calibration JSON of the margins ("": the forecaster's shipped file;
     ``ShieldConfig.calibration``)."""
@@ -208,8 +208,7 @@ class ForecastYield(Controller):
     "": the env's choice (protective under the verified shield, nominal under the threshold
     shield). The rows measured before 2026-12-24 used ``nominal``."""
     name: ClassVar[str] = "forecast_yield"
-    SWEEP: ClassVar = tuple({"alpha": a} for a in (0.5, 0.3, 0.1)) + (
-        {"alpha": 0.3, "settle_s": 0.0},) + tuple(
+    SWEEP: ClassVar = tuple({"alpha": a} for a in (0.3, 0.1, 0.07, 0.02)) + tuple(
         {"shield": "threshold", "threshold": t, "slowdown": 0.3} for t in (0.05, 0.13, 0.25))
 
     def __post_init__(self) -> None:

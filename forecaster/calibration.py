@@ -42,8 +42,9 @@ import numpy as np
 from forecaster.errors import ForecasterError
 
 #: Miscoverage levels a calibration stores by default (sorted ascending).
-DEFAULT_ALPHAS: tuple[float, ...] = (0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.5)
-#: The shield's default miscoverage level (issue 10: cover the true pose 90 % of the time).
+DEFAULT_ALPHAS: tuple[float, ...] = (0.01, 0.02, 0.05, 0.07, 0.1, 0.2, 0.3, 0.5)
+#: The level the calibration API and CLI report when not told one (cover the true pose 90 % of
+#: the time; the verified shield's own default is ``ShieldConfig.alpha``).
 DEFAULT_ALPHA = 0.1
 NUM_JOINTS = 15
 #: Wrists and elbows (the joints that move fastest and reach the robot) and the rest.

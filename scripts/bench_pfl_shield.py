@@ -18,7 +18,7 @@ steps = 0
 for motion in motions:
     envs = {}
     for c in ("none", "pfl"):
-        spec = f"forecast_yield:alpha=0.1,contact={c}"
+        spec = f"forecast_yield:margins=fixed,alpha=0.1,contact={c}"
         env = ChicoHRCEnv(motion=motion, **from_spec(spec).env_kwargs())
         env.reset(seed=0)
         envs[c] = env

@@ -21,7 +21,7 @@ from replay import replay, replay_parser
 
 
 def main() -> None:
-    parser = replay_parser(__doc__, "forecast_yield:alpha=0.1")
+    parser = replay_parser(__doc__, "forecast_yield:margins=fixed,alpha=0.1")
     parser.add_argument("--moving", action="store_true",
                         help="only the collisions with a moving robot part, in detail")
     args = parser.parse_args()

@@ -209,7 +209,7 @@ def test_the_env_passes_adaptive_margins_from_the_observed_motion(tmp_path):
     def stopped_steps(margins: str) -> int:
         env = ChicoHRCEnv(motion="procedural:hammer:5", safety="forecast",
                           forecaster="zero_velocity",
-                          shield=ShieldConfig(margins=margins, calibration=str(path)))
+                          shield=ShieldConfig(margins=margins, alpha=0.1, calibration=str(path)))
         env.reset(seed=0)
         modes = [env.step(np.ones(1, np.float32))[4]["safety_mode"] for _ in range(30)]
         env.close()
@@ -217,8 +217,8 @@ def test_the_env_passes_adaptive_margins_from_the_observed_motion(tmp_path):
 
     assert stopped_steps("fixed") == 0
     assert stopped_steps("adaptive") > 20
-    model = shield_margin_model(ShieldConfig(margins="adaptive", calibration=str(path)),
-                                "zero_velocity", T, DT)
+    model = shield_margin_model(ShieldConfig(margins="adaptive", alpha=0.1,
+                                             calibration=str(path)), "zero_velocity", T, DT)
     past = np.zeros((10, NUM_JOINTS, 3))
     out = model(past, np.zeros((T, NUM_JOINTS, 3)))
     np.testing.assert_allclose(out[0, :, 0], 40.0 * 0.2 * TIMES)
@@ -227,8 +227,8 @@ def test_the_env_passes_adaptive_margins_from_the_observed_motion(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         with pytest.raises(ConfigError, match="fixed.calibration.json.*'scale'"):
-            shield_margin_model(ShieldConfig(margins="adaptive", calibration=str(fixed_path)),
-                                "zero_velocity", T, DT)
+            shield_margin_model(ShieldConfig(margins="adaptive", alpha=0.1,
+                                             calibration=str(fixed_path)), "zero_velocity", T, DT)
     with pytest.raises(ConfigError, match="margins"):
         ShieldConfig(margins="wide")
 

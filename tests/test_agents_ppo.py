@@ -573,11 +573,11 @@ def test_runs_of_different_seeds_train_on_disjoint_operator_streams(tmp_path, ti
 
 
 def test_a_folder_from_before_the_brake_choice_loads_with_the_nominal_brake(trained, tmp_path):
-    """Training records the planner the env resolved (the shipped YAML: the nominal brake the
-    reported points were trained with); a folder without one predates the protective brake of
-    the verified shield, so it is evaluated with the nominal brake it was trained with."""
+    """Training records the planner the env resolved (the shipped YAML: the protective brake
+    the reported points were trained with); a folder without one predates the protective brake
+    of the verified shield, so it is evaluated with the nominal brake it was trained with."""
     meta = json.loads((trained.out / "policy.json").read_text())
-    assert meta["env_kwargs"]["planner"]["fields"]["stop_limits"] == "nominal"
+    assert meta["env_kwargs"]["planner"]["fields"]["stop_limits"] == "protective"
     dst = _copy(trained, tmp_path)
     del meta["env_kwargs"]["planner"]
     (dst / "policy.json").write_text(json.dumps(meta))

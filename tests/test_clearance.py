@@ -140,7 +140,7 @@ def test_env_shield_uses_the_clearance_row_for_every_limb(tmp_path):
     path = _cal(table, 0.5).save(tmp_path / "zv.json")
     env = gym.make("hrc_env:CHICO-HRC-v0", safety="forecast", forecaster="zero_velocity",
                    motion="procedural:hammer:3",
-                   shield=ShieldConfig(margins="clearance", calibration=str(path)))
+                   shield=ShieldConfig(margins="clearance", alpha=0.1, calibration=str(path)))
     failsafe = env.unwrapped.safety.failsafe
     np.testing.assert_allclose(failsafe.margins, np.repeat(table[0][:, None], 17, axis=1),
                                atol=1e-6)
@@ -150,7 +150,30 @@ def test_env_shield_uses_the_clearance_row_for_every_limb(tmp_path):
     plain = _cal().save(tmp_path / "plain.json")
     with pytest.raises(ConfigError, match=r"plain\.json.*'clearance_m' missing"):
         gym.make("hrc_env:CHICO-HRC-v0", safety="forecast", forecaster="zero_velocity",
-                 shield=ShieldConfig(margins="clearance", calibration=str(plain)))
+                 shield=ShieldConfig(margins="clearance", alpha=0.1, calibration=str(plain)))
+
+
+@pytest.mark.parametrize("name", ["sesgcn", "sts", "dctmlp", "zero_velocity", "const_velocity"])
+def test_the_default_shield_finds_its_margins_in_every_shipped_file(name):
+    """The default verified shield (clearance margins at alpha 0.07) works with every shipped
+    forecaster: its file holds clearance radii at that level (no warning, no error), and they
+    are the file's clearance row, narrower than its whole-pose radii."""
+    import warnings
+
+    from hrc_env.safety.layer import shield_margins
+    from hrc_env.safety.shield import ShieldConfig
+
+    cfg = ShieldConfig()
+    assert (cfg.margins, cfg.alpha) == ("clearance", 0.07)
+    found = C.calibration_for(name, horizon=25, dt=0.04)
+    assert found is not None and 0.07 in found.alphas and found.clearance_m is not None
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        moving, parked = shield_margins(cfg, name, 25, 0.04)
+    np.testing.assert_allclose(moving, found.clearance_margins(0.07))
+    np.testing.assert_allclose(parked, found.clearance_margins(cfg.parked_alpha))
+    whole, _ = shield_margins(ShieldConfig(margins="fixed"), name, 25, 0.04)
+    assert np.all(moving[-1] < whole[-1])
 
 
 def test_cli_calibrate_clearance_then_coverage(tmp_path, capsys):

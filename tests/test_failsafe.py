@@ -484,7 +484,7 @@ def test_back_offs_are_planned_only_when_slowing_and_braking_will_not_do(monkeyp
     monkeypatch.setattr(fs, "check_batch", lambda requests: (
         rounds.append(sum(len(r[2]) for r in requests)) or real(requests)))
     env = ChicoHRCEnv(motion="procedural:place-hp:3", safety="forecast",
-                      forecaster="const_velocity")
+                      forecaster="const_velocity", shield={"margins": "fixed", "alpha": 0.1})
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     seen = {}

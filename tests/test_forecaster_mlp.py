@@ -186,6 +186,6 @@ def test_the_shipped_dctmlp_loads_by_name_with_its_calibration():
     assert cal is not None and cal.forecaster == "dctmlp.pt"
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a forecaster without a calibration would warn
-        moving, parked = shield_margins(ShieldConfig(), "dctmlp", 25, 0.04)
-    sesgcn, _ = shield_margins(ShieldConfig(), "sesgcn", 25, 0.04)
+        moving, parked = shield_margins(ShieldConfig(margins="fixed"), "dctmlp", 25, 0.04)
+    sesgcn, _ = shield_margins(ShieldConfig(margins="fixed"), "sesgcn", 25, 0.04)
     assert moving.shape == (25, 17) and (moving[-1] < sesgcn[-1]).all()

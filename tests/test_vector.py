@@ -190,7 +190,8 @@ def test_check_batch_equals_separate_checks():
     """The verified shield's batched check of several envs' candidate sets equals each check."""
     from hrc_env.safety.failsafe import check_batch
 
-    venv = ChicoHRCVectorEnv(num_envs=2, safety="forecast", forecaster="const_velocity")
+    venv = ChicoHRCVectorEnv(num_envs=2, safety="forecast", forecaster="const_velocity",
+                             shield={"margins": "fixed", "alpha": 0.1})
     venv.reset(seed=2)
     for _ in range(5):
         venv.step(np.ones((2, 1)))
@@ -357,7 +358,7 @@ class _BatchShy:
     {"safety": "forecast", "forecaster": _BatchShy()},  # a batch fails: per-env fallback
     {"safety": "ssm"},
     # PFL contacts judged per env inside the batched check; this operator makes them pass
-    {"safety": "forecast", "shield": {"contact": "pfl"},
+    {"safety": "forecast", "shield": {"contact": "pfl", "margins": "fixed", "alpha": 0.1},
      "motion": ["procedural:span_light:1", "procedural:place-lp:101"]},
 ])
 def test_same_episodes_for_other_layers(kw):

@@ -12,17 +12,15 @@ CHICO-HRC-v0:
   # Observation and reward normalisation; the statistics are saved with the model.
   normalize: {norm_obs: true, norm_reward: true}
   # The policy sees the SeS-GCN forecast (safety="forecast" adds it to the observation, 1596
-  # floats) and acts inside the shield that validation chose (docs/results/ppo.md): constant-
-  # velocity forecast, clearance margins, alpha 0.05. Contacts cost only while the robot moves
+  # floats) and acts inside the SeS-GCN shield with clearance margins at alpha 0.07 and the
+  # stop-limit brake (docs/results/brake.md, selection.md). Contacts cost only while the robot moves
   # (the parked arm is the shield's to clear), and a near miss 0.01 instead of 0.1.
   env_kwargs:
     safety: forecast
     forecaster: sesgcn
-    shield: {forecaster: const_velocity, margins: clearance, alpha: 0.05}
+    shield: {margins: clearance, alpha: 0.07}
     reward: {cost_moving_only: true, near_contact_cost: 0.01}
-    # The reported PPO points were trained with the nominal brake (the env now brakes at the
-    # protective-stop limits under the verified shield unless told otherwise).
-    planner: {stop_limits: nominal}
+    planner: {stop_limits: protective}
   env_wrapper:
     # Training operators come from the "train" procedural seed range only (curves use "test").
     - agents.wrappers.ProceduralSplit:

@@ -60,12 +60,13 @@ class ShieldConfig:
 
     kind: str = "verified"
     """``"verified"`` or ``"threshold"`` (see the class docstring)."""
-    alpha: float = 0.1
-    """Verified: miscoverage of the calibrated forecast margins (the radius that covers the
-    whole true pose, or with ``margins="clearance"`` the true clearance to the robot, with
-    probability 1 - alpha per look-ahead frame); the knob of its curve. Must
-    be one of the levels in the forecaster's calibration file. 0.1 is the calibration's default;
-    0.3 gives more throughput for more moving collisions (docs/results/shield.md)."""
+    alpha: float = 0.07
+    """Verified: miscoverage of the calibrated forecast margins (the true clearance to the
+    robot, or with ``margins="fixed"`` the radius that covers the whole true pose, with
+    probability 1 - alpha per look-ahead frame); the knob of its curve. Must be one of the
+    levels in the forecaster's calibration file. 0.07 with clearance margins is what validation
+    chose for issue 10's target (docs/results/selection.md, reactive.md); ``margins="fixed",
+    alpha=0.1`` is the conservative end (no moving collision in 720 operators)."""
     parked_alpha: float = 0.5
     """Verified: miscoverage of the margins for the look-ahead frames after a candidate plan
     has come to rest (>= alpha; 0.5: the median error). ISO/TS 15066 permits contact with a
@@ -104,13 +105,14 @@ class ShieldConfig:
     ``"const_velocity"`` with ``margins="clearance"`` (docs/results/clearance.md). Names joined
     by ``+`` (``"sesgcn+const_velocity"``) make the verified shield check every one of those
     forecasts, each with its own calibration (:class:`hrc_env.safety.layer.UnionForecaster`)."""
-    margins: str = "fixed"
-    """Verified: ``"fixed"`` (the calibration's unconditional whole-pose radii, the same every
-    step), ``"adaptive"`` (locally weighted: quantile x the observed scale of this step, small
-    while the operator is still; needs a calibration file with a ``scale``,
-    ``chico-hrc forecaster calibrate --scale speed``) or ``"clearance"`` (every limb inflated by
-    the quantile of how much closer than forecast the operator truly comes to the robot,
-    :mod:`forecaster.clearance`; needs ``clearance_m`` in the file, ``calibrate --clearance``)."""
+    margins: str = "clearance"
+    """Verified: ``"clearance"`` (default: every limb inflated by the quantile of how much
+    closer than forecast the operator truly comes to the robot, :mod:`forecaster.clearance`;
+    needs ``clearance_m`` in the file, ``calibrate --clearance``; every shipped file has it),
+    ``"fixed"`` (the calibration's unconditional whole-pose radii, the same every step) or
+    ``"adaptive"`` (locally weighted: quantile x the observed scale of this step, small while
+    the operator is still; needs a calibration file with a ``scale``, ``chico-hrc forecaster
+    calibrate --scale speed``)."""
     slow_cap: float = 0.3
     """Speed cap while slowing, as a fraction of the nominal velocity limits."""
     stop_ttc: float = 0.5
