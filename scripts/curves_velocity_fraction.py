@@ -5,7 +5,8 @@ override is applied to the controller classes here, so it does not reach spawned
 
     PYTHONPATH=. python scripts/curves_velocity_fraction.py VF OUT EPISODES SPEC [SPEC ...]
 
-e.g. ``0.75 runs/fast075 12 full_speed pfl:fraction=1.0 forecast_yield:margins=fixed,alpha=0.1`` (test split).
+e.g. ``0.75 runs/fast075 12 full_speed pfl:fraction=1.0 forecast_yield:margins=fixed,alpha=0.1``
+(test split).
 """
 
 import sys

@@ -26,10 +26,11 @@ def main() -> None:
     parser.add_argument("--picks", default="impatient", choices=["impatient", "patient"])
     args = parser.parse_args()
     key = "impatient_reaches" if args.picks == "impatient" else "turns"
-    rows = []
+    rows, open_ = [], {}
     for k, step, env, info in replay(args):
         core = env.unwrapped
         if step == 0:
+            rows.extend(open_.values())  # picks still open when the last episode ended
             reaches = [list(r[:2]) + [None] for r in core.motion.metadata.get(key, ())]
             open_ = {}  # index -> record, while the pick's window is open
             events = info["collisions"]
