@@ -483,7 +483,7 @@ def plot_curves(out: str | Path, y: str = "collisions_per_hour") -> Path:
                      y, f"{y}_low", f"{y}_high")}
     curves = np.array([r["curve"] for r in rows])
     pareto = np.array([r[_pareto_key(y)] == "True" for r in rows])
-    fig, ax = plt.subplots(figsize=(7, 5), dpi=120)
+    fig, ax = plt.subplots(figsize=(9, 5), dpi=120)
     names = list(dict.fromkeys(curves))
     colours = plt.get_cmap("tab10" if len(names) <= 10 else "tab20").colors  # no repeats
     for curve, colour in zip(names, colours * (len(names) // len(colours) + 1)):
@@ -503,9 +503,13 @@ def plot_curves(out: str | Path, y: str = "collisions_per_hour") -> Path:
                edgecolors="k", zorder=3)
     ax.set_xlabel("throughput (cycles per minute)")
     ax.set_ylabel(y.replace("_", " ").replace("per hour", "per hour (contact onsets)"))
+    # Linear up to one event per hour, logarithmic above: the safe end of a curve (0-10/h)
+    # stays readable beside an unshielded point at 100/h or more.
+    ax.set_yscale("symlog", linthresh=1.0)
+    ax.set_ylim(bottom=-0.2)
     ax.set_title("CHICO-HRC-v0: safety vs throughput (mean, 95% bootstrap CI)")
-    ax.grid(alpha=0.3)
-    ax.legend()
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")  # beside the axes
     fig.tight_layout()
     path = out / (PLOT_FILE if y == "collisions_per_hour" else f"curves_{y}.png")
     fig.savefig(path)
