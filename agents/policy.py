@@ -158,6 +158,28 @@ def structure_of(env) -> dict[str, tuple[int, int]]:
             for k, s in env.unwrapped.observation_structure.items()}
 
 
+#: The verified shield's defaults until 2026-12-25, for policy folders that record no shield or
+#: one without these fields (``ShieldConfig`` now defaults to clearance margins at 0.07).
+OLD_SHIELD_DEFAULTS = {"margins": "fixed", "alpha": 0.1}
+
+
+def _with_old_shield_defaults(data: dict[str, Any]) -> dict[str, Any]:
+    """``env_kwargs`` of a policy folder with the shield fields it leaves out filled in with
+    :data:`OLD_SHIELD_DEFAULTS` (training now records the whole resolved shield)."""
+    if data.get("safety") != "forecast":
+        return data
+    shield = data.get("shield")
+    if shield is None:
+        fields: dict[str, Any] = {}
+    elif isinstance(shield, dict) and set(shield) == {"config", "fields"} \
+            and isinstance(shield["fields"], dict):
+        fields = shield["fields"]
+    else:  # a plain value: decode_kwargs passes it on to the env, which checks it
+        return data
+    filled = {**OLD_SHIELD_DEFAULTS, **fields}
+    return {**data, "shield": {"config": "hrc_env.safety.shield.ShieldConfig", "fields": filled}}
+
+
 class Policy:
     """A loaded policy: ``act(obs, info)`` normalises the observation and returns the action."""
 
@@ -185,8 +207,10 @@ class Policy:
         """The ``gym.make`` kwargs the policy was trained with (safety mode, forecaster, ...).
         Folders written before the reverse speed command record no ``action_mode``: they were
         trained with ``"forward"``; folders written before the env chose the brake by safety
-        layer record no ``planner``: they were trained with the nominal brake."""
-        kwargs = decode_kwargs(self.metadata.env_kwargs)
+        layer record no ``planner``: they were trained with the nominal brake; a forecast
+        shield recorded without ``margins`` (or not at all) was the default of before
+        2026-12-25, fixed margins at alpha 0.1."""
+        kwargs = decode_kwargs(_with_old_shield_defaults(self.metadata.env_kwargs))
         kwargs.setdefault("action_mode", "forward")
         if "planner" not in kwargs:  # written before the brake followed the safety layer
             from hrc_env.planner import PlannerConfig

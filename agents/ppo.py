@@ -478,9 +478,15 @@ def train(cfg: TrainConfig, callbacks: tuple = ()) -> TrainResult:
     wall = time.perf_counter() - t0
     weight = float(venv.get_attr("cost_weight", indices=0)[0])
     structure = venv.get_attr("observation_structure", indices=0)[0]
-    # The planner as the env resolved it (its brake follows the safety layer), so that the
-    # policy is evaluated with the brake it was trained with.
-    kept = {"planner": venv.get_attr("config", indices=0)[0].planner, **env_kwargs}
+    # The planner as the env resolved it (its brake follows the safety layer), and the shield,
+    # so that the policy is evaluated with the brake and the shield it was trained with, even
+    # after a default changes.
+    resolved = venv.get_attr("config", indices=0)[0]
+    kept = {"planner": resolved.planner, **env_kwargs}
+    if resolved.safety == "forecast" and kept.get("shield") is None:
+        from hrc_env.safety.shield import ShieldConfig
+
+        kept["shield"] = ShieldConfig(step_time=resolved.frame_dt)
     metadata = PolicyMetadata(
         env_id=ENV_ID, env_kwargs=encode_kwargs({k: v for k, v in kept.items()
                                                  if k != "motion"}),  # motion: the eval's

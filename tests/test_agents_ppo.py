@@ -585,3 +585,35 @@ def test_a_folder_from_before_the_brake_choice_loads_with_the_nominal_brake(trai
     assert kwargs["planner"].stop_limits == "nominal"
     env = gym.make("CHICO-HRC-v0", **kwargs)
     assert env.unwrapped.program.planner.config.stop_limits == "nominal"
+
+
+def test_a_folder_keeps_its_shield_when_the_default_changes(tmp_path, tiny_yaml, trained):
+    """Training records the whole resolved shield, also when the config names none; a folder
+    that records none, or one without ``margins``, was trained with the default of before
+    2026-12-25 (fixed margins at alpha 0.1) and is evaluated with it."""
+    from hrc_env.safety.shield import ShieldConfig
+
+    data = yaml.safe_load(tiny_yaml.read_text())
+    del data["CHICO-HRC-v0"]["env_kwargs"]["shield"]  # the env's default shield
+    bare = tmp_path / "bare.yml"
+    bare.write_text(yaml.safe_dump(data))
+    run = train(_cfg(tmp_path / "run", bare, timesteps=64, eval_freq=0, checkpoint_freq=10_000))
+    meta = json.loads((run.out / "policy.json").read_text())
+    fields = meta["env_kwargs"]["shield"]["fields"]
+    assert (fields["margins"], fields["alpha"]) == ("clearance", 0.07)
+    assert from_spec(f"ppo:{run.out}").env_kwargs()["shield"] == ShieldConfig(step_time=0.04)
+    meta = json.loads((trained.out / "policy.json").read_text())
+    for edit in ("no shield", "no margins"):
+        dst = _copy(trained, tmp_path / edit.replace(" ", "_"))
+        old = json.loads(json.dumps(meta))
+        if edit == "no shield":
+            del old["env_kwargs"]["shield"]
+        else:
+            del old["env_kwargs"]["shield"]["fields"]["margins"]
+            del old["env_kwargs"]["shield"]["fields"]["alpha"]
+        (dst / "policy.json").write_text(json.dumps(old))
+        shield = from_spec(f"ppo:{dst}").env_kwargs()["shield"]
+        assert (shield.margins, shield.alpha) == ("fixed", 0.1), edit
+        env = gym.make("CHICO-HRC-v0", **from_spec(f"ppo:{dst}").env_kwargs())
+        assert env.unwrapped.safety.failsafe.config.margins == "fixed"
+        env.close()
