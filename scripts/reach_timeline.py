@@ -67,8 +67,7 @@ def main() -> None:
         sel = [r for r in rows if r["in_bay"] == flag]
         n = sum(1 for r in sel if r["contact"])
         print(f"robot in bay at decision={flag}: {len(sel)} picks, {n} contacts")
-    leads = np.array([r["lead"] for r in rows]) if rows else np.zeros(0)
-    print(f"lead s: median {np.median(leads) if len(leads) else np.nan:.2f}")
+    print(f"lead s: median {np.median([r['lead'] for r in rows]) if rows else np.nan:.2f}")
 
 
 if __name__ == "__main__":
