@@ -176,8 +176,10 @@ def _with_old_shield_defaults(data: dict[str, Any]) -> dict[str, Any]:
         fields = shield["fields"]
     else:  # a plain value: decode_kwargs passes it on to the env, which checks it
         return data
-    filled = {**OLD_SHIELD_DEFAULTS, **fields}
-    return {**data, "shield": {"config": "hrc_env.safety.shield.ShieldConfig", "fields": filled}}
+    from hrc_env.safety.shield import ShieldConfig
+
+    path = f"{ShieldConfig.__module__}.{ShieldConfig.__qualname__}"  # as encode_kwargs writes it
+    return {**data, "shield": {"config": path, "fields": {**OLD_SHIELD_DEFAULTS, **fields}}}
 
 
 class Policy:

@@ -484,9 +484,9 @@ def train(cfg: TrainConfig, callbacks: tuple = ()) -> TrainResult:
     resolved = venv.get_attr("config", indices=0)[0]
     kept = {"planner": resolved.planner, **env_kwargs}
     if resolved.safety == "forecast" and kept.get("shield") is None:
-        from hrc_env.safety.shield import ShieldConfig
+        from hrc_env.safety.layer import resolved_shield_config
 
-        kept["shield"] = ShieldConfig(step_time=resolved.frame_dt)
+        kept["shield"] = resolved_shield_config(resolved)
     metadata = PolicyMetadata(
         env_id=ENV_ID, env_kwargs=encode_kwargs({k: v for k, v in kept.items()
                                                  if k != "motion"}),  # motion: the eval's

@@ -500,11 +500,17 @@ def shield_margin_model(shield_cfg: ShieldConfig, forecaster_spec, horizon: int,
     return found.margin_model((shield_cfg.alpha, shield_cfg.parked_alpha))
 
 
+def resolved_shield_config(cfg) -> ShieldConfig:
+    """The shield an env with :class:`~hrc_env.config.EnvConfig` ``cfg`` runs: ``cfg.shield``,
+    or the default one at the env's frame time."""
+    return cfg.shield if cfg.shield is not None else ShieldConfig(step_time=cfg.frame_dt)
+
+
 def make_safety_layer(cfg, robot, program, dynamics=None):
     """Build the layer for an :class:`~hrc_env.config.EnvConfig` (``program``: the env's
     :class:`~hrc_env.task.RobotProgram`; ``dynamics``: a callable returning the robot's
     :class:`~hrc_env.contact.RobotDynamics`, for ``safety="pfl"``)."""
-    shield_cfg = cfg.shield if cfg.shield is not None else ShieldConfig(step_time=cfg.frame_dt)
+    shield_cfg = resolved_shield_config(cfg)
     shield = Shield(shield_cfg)
     if cfg.safety == "none":
         return NoSafety()
