@@ -64,15 +64,21 @@ def test_margin_tracks_an_under_forecast_and_misses_at_the_level():
     assert np.allclose(share[0], 0.1, atol=0.02) and np.allclose(share[1], 0.5, atol=0.02)
 
 
-def test_margin_shrinks_where_the_calibration_over_covers():
-    """A forecast 0.05 m closer to the robot than the operator comes: a 0.2 m calibrated margin
-    shrinks to 0, and the frames are missed only once the tracked quantile is below the error."""
-    truth, forecast = _operator_near(0.2), _operator_near(0.15)
+def test_margins_never_shrink_below_the_calibration():
+    """A forecast 0.05 m closer to the robot than the operator comes: the 0.2 m calibrated
+    margin stays as it is (a tracker that also shrank it let more collisions through), and a
+    margin raised by a run of misses comes back down to it."""
+    truth, closer, farther = _operator_near(0.2), _operator_near(0.15), _operator_near(0.5)
     on = _tracker(base=0.2, rate=0.02)
     for _ in range(300):
-        on.observe(truth, Q, np.repeat(forecast[None], H, axis=0))
-    assert np.all(on.margins() == 0.0)
-    assert on.scored.min() > 250 and on.misses[0].max() < 0.1 * 300
+        on.observe(truth, Q, np.repeat(closer[None], H, axis=0))
+    assert np.all(on.margins() == 0.2) and on.misses.sum() == 0 and on.scored.min() > 250
+    for _ in range(30):  # 0.3 m under-forecast: misses raise the margins
+        on.observe(truth, Q, np.repeat(farther[None], H, axis=0))
+    assert on.margins()[0, 0, 0] > 0.3
+    for _ in range(2000):
+        on.observe(truth, Q, np.repeat(closer[None], H, axis=0))
+    assert np.all(on.margins() == 0.2)
 
 
 def test_each_frame_is_scored_when_it_comes_due():
@@ -87,7 +93,7 @@ def test_each_frame_is_scored_when_it_comes_due():
         on.observe(truth, Q, np.repeat(truth[None], H, axis=0))
         assert on.misses[0, 4] == (1 if step >= 5 else 0), step
     assert on.misses[:, np.arange(H) != 4].sum() == 0
-    assert on.offsets[0, 4] > 0 > on.offsets[0, 3]
+    assert on.offsets[0, 4] > 0 and on.offsets[0, 3] == 0
 
 
 def test_operators_far_from_the_robot_do_not_score():
@@ -110,22 +116,25 @@ def test_bad_online_settings_are_refused(kw, field):
 
 
 def test_online_shield_in_the_env():
-    """With a rate the env's shield runs the tracked margins (its reported margin moves off the
-    calibrated one, and a reset brings it back); with rate 0 the margins stay calibrated."""
-    def run(rate):
-        env = gym.make(hrc_env.ENV_ID, safety="forecast", max_episode_steps=200,
-                       shield=ShieldConfig(online_rate=rate)).unwrapped
-        env.reset(seed=2)
-        margins = [env.step(np.ones(1, np.float32))[4]["safety_margin_m"] for _ in range(150)]
-        return env, margins
-
-    env, tracked = run(0.01)
-    _, fixed = run(0.0)
-    assert len(set(fixed)) == 1 and len(set(tracked)) > 1
-    assert env.safety.online.scored.sum() > 0
+    """With a rate the env's shield decides each step on the tracker's margins of that moment
+    (the margin it reports), some offset grows, and a reset brings back the calibrated margins;
+    with rate 0 they stay calibrated."""
+    env = gym.make(hrc_env.ENV_ID, safety="forecast", max_episode_steps=400,
+                   shield=ShieldConfig(online_rate=0.02)).unwrapped
     env.reset(seed=2)
-    assert np.all(env.safety.online.offsets == 0)
-    assert env.step(np.ones(1, np.float32))[4]["safety_margin_m"] == fixed[0]
+    online = env.safety.online
+    for _ in range(300):
+        before = online.margins()
+        reported = env.step(np.ones(1, np.float32))[4]["safety_margin_m"]
+        assert reported == pytest.approx(before[0, -1].max())
+    assert online.scored.sum() > 0 and online.offsets.max() > 0
+    env.reset(seed=2)
+    assert np.all(online.offsets == 0)
+    static = gym.make(hrc_env.ENV_ID, safety="forecast", max_episode_steps=400).unwrapped
+    static.reset(seed=2)
+    assert static.safety.online is None
+    reported = {static.step(np.ones(1, np.float32))[4]["safety_margin_m"] for _ in range(100)}
+    assert reported == {pytest.approx(online.base[0, -1].max())}
 
 
 def test_controller_spec_reaches_the_shield():

@@ -15,11 +15,11 @@ tracker of conformal PID control (Angelopoulos, Candes and Tibshirani, 2023):
     ``q <- q + rate x (miss - level)``, ``miss = score > calibrated margin + q``
 
 (``q`` as it is now, when the score arrives: compared with the ``q`` of ``k`` steps ago, a run of
-misses would go on raising frame ``k``'s margin for ``k`` steps after it already covered them),
-so that over any sequence of scores the share of
-misses approaches the level: the margins grow after a run of misses and shrink while they are
-covered. The tracked quantile ``calibrated + q`` stays within ``[-max_extra, calibrated + max_extra]``,
-and a margin is never below 0. All
+misses would go on raising frame ``k``'s margin for ``k`` steps after it already covered them).
+``q`` stays in ``[0, max_extra]``: the margins grow after a run of misses, until the share of
+misses is back at the level, and shrink back towards the calibration while they are covered,
+never below it. So where the forecaster errs more than on its calibration data (a new person,
+sensor or motion) the margins widen, and where it errs less they stay as calibrated. All
 look-ahead frames are updated at once (one distance call for the due frames and the truth).
 """
 
@@ -64,11 +64,12 @@ class OnlineMargins:
         self.levels = np.asarray(levels, dtype=float)[:, None]
         self.robot = robot
         self.rate, self.near_m = float(rate), float(near_m)
-        # Offsets act on the frame's margin (the same for every limb in clearance margins). The
-        # tracked quantile, base + offset, may go below 0 (a margin is then 0): clipping it at 0
-        # would let misses push it up while covered frames could not pull it down.
+        # Offsets act on the frame's margin (the same for every limb in clearance margins). They
+        # only add to the calibration: a two-sided tracker, which also shrinks over-covered
+        # margins, let more moving collisions through on validation operators
+        # (docs/results/online.md).
         self._frame_base = self.base.max(axis=2)
-        self._low = np.full_like(self._frame_base, -float(max_extra)) - self._frame_base
+        self._low = np.zeros_like(self._frame_base)
         self._high = np.full_like(self._frame_base, float(max_extra))
         self._robot_radii = np.asarray(robot.capsule_radii, dtype=float)
         self.reset()
