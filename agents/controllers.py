@@ -202,9 +202,6 @@ class ForecastYield(Controller):
     controller ignores the observation, so its episodes are those of
     ``forecaster=<shield_forecaster>``; the option matters for policies that observe one
     forecaster and are shielded by another."""
-    online_rate: float = 0.0
-    """Verified, ``margins=clearance``: step of the online correction of the margins, m per
-    scored frame (``ShieldConfig.online_rate``; 0: the calibrated margins as they are)."""
     brake: str = ""
     """Limits of the robot's commanded stops, the shield's fallback brake among them:
     ``nominal`` or ``protective`` (the protective-stop limits; ``PlannerConfig.stop_limits``);
@@ -234,7 +231,6 @@ class ForecastYield(Controller):
         _check_range("forecast_yield slowdown", self.slowdown, 0.0, 1.0)
         _check_range("forecast_yield margin_rate", self.margin_rate, 0.0, 1.0)
         _check_range("forecast_yield pfl_fraction", self.pfl_fraction, 1e-6, 1.0)
-        _check_range("forecast_yield online_rate", self.online_rate, 0.0, 0.1)
         from hrc_env.safety.shield import CONTACT_MODES
 
         if self.contact not in CONTACT_MODES:
@@ -278,8 +274,7 @@ class ForecastYield(Controller):
                                        settle_s=self.settle_s, slow_cap=self.slowdown,
                                        margins=self.margins, calibration=self.calibration or None,
                                        contact=self.contact, pfl_fraction=self.pfl_fraction,
-                                       forecaster=self.shield_forecaster or None,
-                                       online_rate=self.online_rate)}
+                                       forecaster=self.shield_forecaster or None)}
 
 
 @dataclass(frozen=True)

@@ -355,7 +355,6 @@ class _BatchShy:
 @pytest.mark.parametrize("kw", [
     {"safety": "forecast", "forecaster": "oracle"},  # the true future: one call per env
     {"safety": "forecast", "shield": {"kind": "threshold"}},  # no verified-shield checks
-    {"safety": "forecast", "shield": {"online_rate": 0.01}},  # margins tracked per env
     {"safety": "forecast", "forecaster": _BatchShy()},  # a batch fails: per-env fallback
     {"safety": "ssm"},
     # PFL contacts judged per env inside the batched check; this operator makes them pass

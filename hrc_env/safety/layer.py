@@ -272,13 +272,10 @@ class ForecastSafety(NoSafety):
             ``ShieldConfig(margins="adaptive")``); None: the failsafe's fixed margins.
         shield_forecaster: the shield's own forecaster (``ShieldConfig.forecaster``); None:
             the shield decides on ``forecaster``'s forecast, the observation's.
-        online: the margins corrected online (:class:`hrc_env.safety.online.OnlineMargins`,
-            ``ShieldConfig(online_rate=...)``); None: the calibrated ones as they are.
     """
 
     def __init__(self, forecaster, detector: ForecastCollisionDetector, shield: Shield,
-                 program, failsafe=None, margin_model=None, shield_forecaster=None,
-                 online=None) -> None:
+                 program, failsafe=None, margin_model=None, shield_forecaster=None) -> None:
         self.pipeline = ForecastShield(forecaster, detector, shield)
         self.forecaster = forecaster
         self.shield_forecaster = shield_forecaster
@@ -287,7 +284,6 @@ class ForecastSafety(NoSafety):
         self.program = program
         self.failsafe = failsafe
         self.margin_model = margin_model
-        self.online = online
         self.times = detector.config.times
         self._checked: CheckedForecast | None = None
         self._command = NOMINAL
@@ -297,8 +293,6 @@ class ForecastSafety(NoSafety):
         self._command = NOMINAL
         if self.failsafe is not None:
             self.failsafe.reset()
-        if self.online is not None:
-            self.online.reset()
 
     @property
     def last_forecast(self):
@@ -340,12 +334,8 @@ class ForecastSafety(NoSafety):
             self._command = shield.fault(reason)
             return self._command
         if self.failsafe is not None:
-            if self.online is not None:
-                margins = self.online.margins()
-            elif self.margin_model is not None:
-                margins = self.margin_model(inp.operator_past, checked.forecast)
-            else:
-                margins = None
+            margins = None if self.margin_model is None else \
+                self.margin_model(inp.operator_past, checked.forecast)
             self._command = yield from self.failsafe.decide_steps(
                 checked.forecast, inp.requested, self.program, margins, inp.operator_now)
             return self._command
@@ -405,9 +395,6 @@ def observe_batch(layers, inputs) -> None:
     found = dict(zip(ok, detections))
     for i, (layer, check) in enumerate(zip(layers, checked)):
         layer._checked = decided[i]
-        if layer.online is not None:
-            layer.online.observe(inputs[i].operator_now, inputs[i].robot_q,
-                                 decided[i].forecast if decided[i].ok else None)
         pipeline = layer.pipeline
         if not check.ok:
             pipeline.last_forecast, pipeline.last_detection = None, None
@@ -550,7 +537,7 @@ def make_safety_layer(cfg, robot, program, dynamics=None):
         own = UnionForecaster([_layer_forecaster(m, cfg) for m in members], members)
     else:
         own = None if shield_cfg.forecaster is None else _layer_forecaster(shield_spec, cfg)
-    failsafe = model = online = None
+    failsafe = model = None
     if shield_cfg.kind == "verified":
         from hrc_env.safety.failsafe import FailsafeShield
 
@@ -560,23 +547,7 @@ def make_safety_layer(cfg, robot, program, dynamics=None):
         failsafe = FailsafeShield(shield_cfg, robot, det_cfg.times, margins, parked,
                                   workcell=cfg.workcell)
         model = shield_margin_model(shield_cfg, shield_spec, cfg.horizon, cfg.frame_dt)
-        if shield_cfg.online_rate > 0:
-            online = online_margins(shield_cfg, margins, parked, robot, len(members))
-    return ForecastSafety(forecaster, detector, shield, program, failsafe, model, own, online)
-
-
-def online_margins(shield_cfg: ShieldConfig, margins: np.ndarray, parked: np.ndarray, robot,
-                   bodies: int = 1):
-    """The :class:`~hrc_env.safety.online.OnlineMargins` of ``ShieldConfig(online_rate=...)``
-    from the calibrated ``(H, 17)`` margins (clearance margins of one forecast body)."""
-    from forecaster.clearance import DEFAULT_NEAR_M
-    from hrc_env.safety.online import OnlineMargins
-
-    if bodies != 1:
-        raise ConfigError("ShieldConfig.online_rate corrects the margins of one forecast body, "
-                          f"not a union of {bodies}")
-    return OnlineMargins(margins, parked, (shield_cfg.alpha, shield_cfg.parked_alpha), robot,
-                         shield_cfg.online_rate, shield_cfg.online_max_extra, DEFAULT_NEAR_M)
+    return ForecastSafety(forecaster, detector, shield, program, failsafe, model, own)
 
 
 def _check_union(shield_cfg: ShieldConfig, spec: str) -> None:

@@ -113,14 +113,6 @@ class ShieldConfig:
     ``"adaptive"`` (locally weighted: quantile x the observed scale of this step, small while
     the operator is still; needs a calibration file with a ``scale``, ``chico-hrc forecaster
     calibrate --scale speed``)."""
-    online_rate: float = 0.0
-    """Verified, ``margins="clearance"``: step (m per scored frame) of the online correction of
-    the calibrated margins from the forecasts' outcomes while the cell runs
-    (:mod:`hrc_env.safety.online`: each margin's share of misses tracks its alpha on the
-    operator at hand, a person or sensor the calibration never saw included); 0: off, the
-    calibrated margins as they are."""
-    online_max_extra: float = 0.3
-    """Verified, ``online_rate`` > 0: the most the online correction may add to a margin, m."""
     slow_cap: float = 0.3
     """Speed cap while slowing, as a fraction of the nominal velocity limits."""
     stop_ttc: float = 0.5
@@ -189,14 +181,6 @@ class ShieldConfig:
         if not (isinstance(self.settle_s, (int, float)) and 0.0 <= self.settle_s <= 10.0):
             raise ConfigError(f"ShieldConfig.settle_s must be in [0, 10] s, got "
                               f"{self.settle_s!r}")
-        for name in ("online_rate", "online_max_extra"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
-                raise ConfigError(f"ShieldConfig.{name} must be a finite number >= 0 m, got "
-                                  f"{value!r}")
-        if self.online_rate > 0 and self.margins != "clearance":
-            raise ConfigError(f"ShieldConfig.online_rate corrects clearance margins online; it "
-                              f"needs margins='clearance', got margins={self.margins!r}")
         if not (isinstance(self.retreat_speed, (int, float)) and 0.0 < self.retreat_speed <= 1.0):
             raise ConfigError(f"ShieldConfig.retreat_speed must be in (0, 1], got "
                               f"{self.retreat_speed!r}")

@@ -1,0 +1,3 @@
+# usage: run.sh NAME EVALDATA -- train args...
+name=$1; evaldata=$2; shift 3
+MUJOCO_GL=egl .venv/bin/chico-hrc forecaster train --arch dctmlp --out runs/oos/$name --stride 2 --source-stride procedural=6 --student-epochs 60 --time-budget 600 --seed 0 --no-progress "$@" > runs/oos/$name.log 2>&1 && MUJOCO_GL=egl .venv/bin/chico-hrc forecaster eval --checkpoint runs/oos/$name/student.pt --data $evaldata --split val --json runs/oos/${name}_eval.json > runs/oos/${name}_eval.log 2>&1
