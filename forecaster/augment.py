@@ -17,6 +17,9 @@ per window, seeded by run seed and epoch, so a run and its resume see the same d
    heading estimate off by that much (other sensors' hips and shoulders), not a new pose. A
    world-frame rotation would change nothing, since the body frame removes it.
 
+5. **joint offsets** (``AugmentConfig.joint_offset``): one constant offset per joint but the
+   pelvis, the same over the window: another sensor's joint conventions.
+
 Left/right mirroring (:func:`mirror_poses`) stays per batch in the training loop
 (``TrainConfig.mirror``).
 """
@@ -51,6 +54,10 @@ class AugmentConfig:
     """Speed factors (low, high) of the resampled windows; (1, 1): off."""
     bone_scale: float = 0.0
     """Largest relative change of a bone's length (0.05: +-5 %); 0: off."""
+    joint_offset: float = 0.0
+    """Standard deviation (m) of a constant offset added to every joint but the pelvis, drawn
+    per window and axis: where another sensor puts its joints (a neck or hip a few centimetres
+    elsewhere); 0: off."""
 
     def __post_init__(self) -> None:
         lo, hi = (float(v) for v in self.time_scale)
@@ -58,12 +65,15 @@ class AugmentConfig:
             raise ForecasterError(f"time_scale must be 0 < low <= high, got {self.time_scale}")
         if not (0.0 <= self.bone_scale < 0.5):
             raise ForecasterError(f"bone_scale must be in [0, 0.5), got {self.bone_scale}")
+        if not (math.isfinite(self.joint_offset) and 0.0 <= self.joint_offset <= 0.2):
+            raise ForecasterError(f"joint_offset must be in [0, 0.2] m, got {self.joint_offset}")
         if not (0.0 <= self.rotate_deg <= 180.0):
             raise ForecasterError(f"rotate_deg must be in [0, 180], got {self.rotate_deg}")
 
     @property
     def active(self) -> bool:
-        return self.rotate_deg > 0 or tuple(self.time_scale) != (1.0, 1.0) or self.bone_scale > 0
+        return (self.rotate_deg > 0 or tuple(self.time_scale) != (1.0, 1.0)
+                or self.bone_scale > 0 or self.joint_offset > 0)
 
 
 def extra_frames(config: AugmentConfig, layout: PoseLayout = CHICO_LAYOUT) -> int:
@@ -204,4 +214,8 @@ def augment_windows(past: np.ndarray, future: np.ndarray, mask: np.ndarray,
     if angles is not None:  # turning the body-frame result = one more factor on the rotation
         rot = rot @ np.swapaxes(_z_rotations(angles), 1, 2)
     body = to_body(seq, origin.astype(np.float32), rot.astype(np.float32)).astype(np.float32)
+    if config.joint_offset > 0:  # drawn last, so the other draws stay those of runs without it
+        offsets = rng.normal(0.0, config.joint_offset, (n, 1, body.shape[2], 3))
+        offsets[:, :, 0] = 0.0  # the pelvis stays: the body frame's origin
+        body = body + offsets.astype(np.float32)
     return body[:, :t_in], body[:, t_in:], valid[:, t_in:]

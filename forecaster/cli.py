@@ -72,6 +72,7 @@ def _train(args) -> int:
         time_budget_s=args.time_budget, teacher_share=args.teacher_share, distill=args.distill,
         progress=not args.no_progress, rotate_deg=args.rotate,
         time_scale=tuple(sorted(args.time_scale)), bone_scale=args.bone_scale,
+        joint_offset=args.joint_offset,
         init_student=args.init_student, distill_from=args.distill_from,
     )
     config.model_config()  # a bad --hidden / --dct-coefficients fails before the clips load
@@ -223,6 +224,9 @@ def register(groups) -> None:
     p.add_argument("--bone-scale", type=float, default=defaults.bone_scale, metavar="FRACTION",
                    help="augmentation: scale each bone (left and right alike) by up to "
                         "+-FRACTION (0: off; e.g. 0.05)")
+    p.add_argument("--joint-offset", type=float, default=defaults.joint_offset, metavar="M",
+                   help="augmentation: offset every joint but the pelvis by a constant drawn "
+                        "per window with this std, m (0: off; e.g. 0.03)")
     p.add_argument("--no-adjacency-decay", nargs="?", const="both", default=None,
                    choices=("teacher", "student", "both"), metavar="PHASE",
                    help="no weight decay on the graph matrices A and T in PHASE (teacher, "

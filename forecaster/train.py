@@ -107,6 +107,9 @@ class TrainConfig:
     resampling it; (1, 1): off."""
     bone_scale: float = AugmentConfig.bone_scale
     """Augmentation: scale each bone (left and right alike) by up to +-this fraction; 0: off."""
+    joint_offset: float = AugmentConfig.joint_offset
+    """Augmentation: std (m) of a per-window constant offset of each joint but the pelvis
+    (other sensors' joint conventions); 0: off."""
     distill: float = 0.0
     """Weight ``w`` of the teacher's forecast as a second target of the student:
     ``(1 - w) MPJPE(truth) + w MPJPE(teacher)``. 0 is the official recipe, where the teacher
@@ -165,7 +168,8 @@ class TrainConfig:
     @property
     def augment(self) -> AugmentConfig:
         """The augmentation ranges of this run."""
-        return AugmentConfig(self.rotate_deg, tuple(self.time_scale), self.bone_scale)
+        return AugmentConfig(self.rotate_deg, tuple(self.time_scale), self.bone_scale,
+                             self.joint_offset)
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -178,11 +178,30 @@ def test_cli_augmentation_options_reach_the_config(tmp_path):
     rc = main(["forecaster", "train", "--data", "procedural:hammer:0", "--val",
                "procedural:polish:2", "--out", str(tmp_path), "--teacher-epochs", "1",
                "--student-epochs", "1", "--stride", "25", "--no-progress", "--rotate", "12",
-               "--time-scale", "1.2", "0.8", "--bone-scale", "0.04"])
+               "--time-scale", "1.2", "0.8", "--bone-scale", "0.04", "--joint-offset", "0.02"])
     assert rc == 0
     config = json.loads((tmp_path / "config.json").read_text())
-    assert (config["rotate_deg"], config["time_scale"], config["bone_scale"]) == (
-        12.0, [0.8, 1.2], 0.04)
+    assert (config["rotate_deg"], config["time_scale"], config["bone_scale"],
+            config["joint_offset"]) == (12.0, [0.8, 1.2], 0.04, 0.02)
+
+
+def test_joint_offsets_move_each_joint_by_one_constant_and_keep_the_pelvis():
+    """Each window's joints but the pelvis move by one offset over all its frames, with about
+    the configured spread; the draws before it are those of a run without offsets."""
+    poses = _body(n=400, frames=35)
+    mask = np.ones((400, 25, 15), bool)
+    base = AugmentConfig(rotate_deg=10, bone_scale=0.05)
+    plain = augment_windows(poses[:, :10], poses[:, 10:], mask, base, np.random.default_rng(2))
+    moved = augment_windows(poses[:, :10], poses[:, 10:], mask,
+                            AugmentConfig(rotate_deg=10, bone_scale=0.05, joint_offset=0.04),
+                            np.random.default_rng(2))
+    delta = np.concatenate([moved[0] - plain[0], moved[1] - plain[1]], axis=1)
+    np.testing.assert_allclose(delta[:, :, 0], 0.0, atol=1e-6)
+    np.testing.assert_allclose(delta, np.broadcast_to(delta[:, :1], delta.shape), atol=1e-5)
+    assert np.std(delta[:, 0, 1:]) == pytest.approx(0.04, rel=0.05)
+    with pytest.raises(ForecasterError, match="joint_offset"):
+        AugmentConfig(joint_offset=-0.01)
+    assert AugmentConfig(joint_offset=0.01).active
 
 
 def test_benchmark_clips_split_by_number_with_walking_everywhere():
