@@ -226,7 +226,7 @@ def register(groups) -> None:
                         "+-FRACTION (0: off; e.g. 0.05)")
     p.add_argument("--joint-offset", type=float, default=defaults.joint_offset, metavar="M",
                    help="augmentation: offset every joint but the pelvis by a constant drawn "
-                        "per window with this std, m (0: off; e.g. 0.03)")
+                        "per window with this std, m (0: off; e.g. 0.1)")
     p.add_argument("--no-adjacency-decay", nargs="?", const="both", default=None,
                    choices=("teacher", "student", "both"), metavar="PHASE",
                    help="no weight decay on the graph matrices A and T in PHASE (teacher, "
