@@ -215,7 +215,7 @@ def augment_windows(past: np.ndarray, future: np.ndarray, mask: np.ndarray,
         rot = rot @ np.swapaxes(_z_rotations(angles), 1, 2)
     body = to_body(seq, origin.astype(np.float32), rot.astype(np.float32)).astype(np.float32)
     if config.joint_offset > 0:  # drawn last, so the other draws stay those of runs without it
-        offsets = rng.normal(0.0, config.joint_offset, (n, 1, body.shape[2], 3))
+        offsets = rng.normal(0.0, config.joint_offset, (n, 1, body.shape[2], 3)).astype(np.float32)
         offsets[:, :, 0] = 0.0  # the pelvis stays: the body frame's origin
-        body = body + offsets.astype(np.float32)
+        body += offsets
     return body[:, :t_in], body[:, t_in:], valid[:, t_in:]

@@ -168,8 +168,8 @@ class TrainConfig:
     @property
     def augment(self) -> AugmentConfig:
         """The augmentation ranges of this run."""
-        return AugmentConfig(self.rotate_deg, tuple(self.time_scale), self.bone_scale,
-                             self.joint_offset)
+        return AugmentConfig(rotate_deg=self.rotate_deg, time_scale=tuple(self.time_scale),
+                             bone_scale=self.bone_scale, joint_offset=self.joint_offset)
 
     def to_dict(self) -> dict:
         d = asdict(self)
