@@ -53,10 +53,11 @@ def _train(args) -> int:
     base = TrainConfig.for_arch(args.arch)
     milestones = None if args.milestones is None else tuple(sorted(args.milestones))
     mlp = {k: v for k, v in (("mlp_hidden", args.hidden), ("mlp_blocks", args.blocks),
-                             ("dct_coefficients", args.dct_coefficients)) if v is not None}
+                             ("dct_coefficients", args.dct_coefficients),
+                             ("mlp_pose_weight", args.pose_weight)) if v is not None}
     if mlp and not base.is_mlp:
-        raise ForecasterError(f"--hidden, --blocks and --dct-coefficients are options of "
-                              f"--arch dctmlp, not {args.arch}")
+        raise ForecasterError(f"--hidden, --blocks, --dct-coefficients and --pose-weight are "
+                              f"options of --arch dctmlp, not {args.arch}")
     config = TrainConfig(
         **mlp, arch=args.arch, predict_offsets=not args.absolute,
         displacement_input=not args.pose_input, mirror=not args.no_mirror,
@@ -196,6 +197,10 @@ def register(groups) -> None:
                    help="dctmlp: residual blocks (default 3)")
     p.add_argument("--dct-coefficients", type=int, default=None, metavar="K",
                    help="dctmlp: forecast DCT coefficients per coordinate, 1-25 (default 12)")
+    p.add_argument("--pose-weight", type=float, default=None, metavar="W",
+                   help="dctmlp: weight of the last observed pose among the inputs; 0 gives the "
+                        "net only the motion, which no sensor's joint placement changes "
+                        "(default 1)")
     p.add_argument("--teacher-epochs", type=int, default=None,
                    help="epochs of the dense teacher (default 25)")
     p.add_argument("--student-epochs", type=int, default=None,

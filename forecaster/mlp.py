@@ -45,6 +45,10 @@ class MLPConfig:
     """Dropout inside each block (training only)."""
     input_scale: float = 10.0
     """The network sees body-frame coordinates times this (10: decimetres, values near 1)."""
+    pose_weight: float = 1.0
+    """Weight of the last observed pose among the inputs (the earlier frames enter as
+    displacements from it). 0 leaves only the motion, which a sensor's own joint placement
+    (where it puts the nose or the hips) does not change."""
     layout: PoseLayout = field(default_factory=lambda: CHICO_LAYOUT)
     """Window sizes and joint roles."""
 
@@ -54,6 +58,8 @@ class MLPConfig:
         if self.hidden < 1 or self.blocks < 0:
             raise ForecasterError(f"hidden must be >= 1 and blocks >= 0, got {self.hidden}, "
                                   f"{self.blocks}")
+        if not (math.isfinite(self.pose_weight) and self.pose_weight >= 0):
+            raise ForecasterError(f"pose_weight must be finite and >= 0, got {self.pose_weight}")
         if not 1 <= self.dct_coefficients <= self.layout.output_frames:
             raise ForecasterError(f"dct_coefficients must be in [1, {self.layout.output_frames}]"
                                   f", got {self.dct_coefficients}")
@@ -104,7 +110,7 @@ class DCTMLPNet(nn.Module):
 
     def features(self, past: torch.Tensor) -> torch.Tensor:
         """``(N, T_in V 3)``: earlier frames minus the last, the last pose, times the scale."""
-        x = torch.cat([past[:, :-1] - past[:, -1:], past[:, -1:]], dim=1)
+        x = torch.cat([past[:, :-1] - past[:, -1:], past[:, -1:] * self.config.pose_weight], dim=1)
         return x.reshape(past.shape[0], -1) * self.config.input_scale
 
     def forward(self, past: torch.Tensor) -> torch.Tensor:
@@ -138,7 +144,8 @@ class FoldedMLP:
 
     layout: PoseLayout
     first: np.ndarray
-    """``(F, H + K V 3)``: input layer and skip together."""
+    """``(F, H + K V 3)``: input layer and skip together (the pose weight folded into the last
+    frame's rows)."""
     first_bias: np.ndarray
     blocks: tuple[tuple[np.ndarray, ...], ...]
     """Per block: LayerNorm weight, bias, then ``(H, H)`` matrix and bias twice."""
@@ -229,6 +236,8 @@ def fold(net: DCTMLPNet) -> FoldedMLP:
     """Fold a (trained) DCT-MLP into the arrays of :class:`FoldedMLP`."""
     s = float(net.config.input_scale)
     first = np.concatenate([_np(net.inp.weight).T, _np(net.skip.weight).T], axis=1) * s
+    pose_rows = net.config.layout.num_joints * 3  # the last frame's features come last
+    first[-pose_rows:] *= net.config.pose_weight
     first_bias = np.concatenate([_np(net.inp.bias), _np(net.skip.bias)])
     blocks = tuple((_np(ln.weight), _np(ln.bias), _np(l1.weight).T.copy(), _np(l1.bias),
                     _np(l2.weight).T.copy(), _np(l2.bias))

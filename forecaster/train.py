@@ -145,6 +145,8 @@ class TrainConfig:
     """DCT-MLP only: residual blocks."""
     dct_coefficients: int = MLPConfig.dct_coefficients
     """DCT-MLP only: forecast DCT coefficients per coordinate."""
+    mlp_pose_weight: float = MLPConfig.pose_weight
+    """DCT-MLP only: weight of the last observed pose among the inputs."""
 
     @classmethod
     def for_arch(cls, arch: str, **overrides) -> "TrainConfig":
@@ -161,7 +163,8 @@ class TrainConfig:
         """The network configuration this run trains."""
         if self.is_mlp:
             return MLPConfig(hidden=self.mlp_hidden, blocks=self.mlp_blocks,
-                             dct_coefficients=self.dct_coefficients)
+                             dct_coefficients=self.dct_coefficients,
+                             pose_weight=self.mlp_pose_weight)
         return GCNConfig.for_arch(self.arch, predict_offsets=self.predict_offsets,
                                   displacement_input=self.displacement_input)
 

@@ -7,6 +7,7 @@ import json
 import pytest
 import torch
 
+from forecaster import checkpoint
 from hrc_env.cli import main
 
 torch.set_num_threads(1)
@@ -110,12 +111,15 @@ def test_eval_can_add_a_fitted_linear_baseline(trained, tmp_path, capsys):
 def test_dctmlp_trains_from_the_cli_and_evaluates_beside_the_student(trained, tmp_path, capsys):
     out = tmp_path / "mlp"
     rc = main(["forecaster", "train", "--arch", "dctmlp", "--hidden", "32", "--blocks", "1",
-               "--dct-coefficients", "8", "--data", "procedural:hammer:0", "--val",
+               "--dct-coefficients", "8", "--pose-weight", "0.5", "--data", "procedural:hammer:0",
+               "--val",
                "procedural:polish:2", "--out", str(out), "--student-epochs", "1", "--stride",
                "25", "--no-progress"])
     assert rc == 0
     config = json.loads((out / "config.json").read_text())
     assert (config["arch"], config["mlp_hidden"], config["dct_coefficients"]) == ("dctmlp", 32, 8)
+    assert config["mlp_pose_weight"] == 0.5
+    assert checkpoint.load_net(out / "student.pt").config.pose_weight == 0.5
     assert config["student"]["lr"] == 1e-3  # the MLP's own default, not the graph nets' 0.1
     assert not (out / "teacher.pt").exists()
     capsys.readouterr()

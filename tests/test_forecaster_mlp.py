@@ -67,6 +67,30 @@ def test_fast_paths_match_eager_in_the_world_frame(backend):
     np.testing.assert_allclose(fast.predict(past @ rot.T), eager @ rot.T, atol=2e-5)
 
 
+@pytest.mark.parametrize("weight", [0.0, 0.3])
+def test_a_pose_weight_is_folded_into_the_fast_paths(weight):
+    net = _random_net(pose_weight=weight)
+    past = _past()
+    eager = GraphForecaster(net).predict(past)
+    np.testing.assert_allclose(FastForecaster(fold(net), backend="numpy").predict(past), eager,
+                               atol=2e-5)
+    assert np.abs(eager - GraphForecaster(_random_net()).predict(past)).max() > 1e-3
+
+
+def test_without_the_pose_a_constant_joint_offset_moves_the_forecast_with_it():
+    """With ``pose_weight=0`` the net sees only motion: a sensor that puts each joint a fixed
+    distance elsewhere (in the body frame) gets the same forecast, moved by the same offsets."""
+    past = torch.tensor(_past() - _past()[:, -1:, :1], dtype=torch.float32)  # body-frame-like
+    offset = torch.tensor(np.random.default_rng(1).normal(scale=0.1, size=(1, 1, 15, 3)),
+                          dtype=torch.float32)
+    with torch.no_grad():
+        motion_only = _random_net(pose_weight=0.0)
+        np.testing.assert_allclose(motion_only(past + offset), motion_only(past) + offset,
+                                   atol=1e-5)
+        with_pose = _random_net()
+        assert (with_pose(past + offset) - with_pose(past) - offset).abs().max() > 1e-2
+
+
 def test_fold_counts_parameters_like_torch():
     net = _random_net()
     assert fold(net).parameters == sum(p.numel() for p in net.parameters())
@@ -77,6 +101,9 @@ def test_bad_configurations_are_refused_with_the_field_named():
         MLPConfig(dct_coefficients=30)
     with pytest.raises(ForecasterError, match="hidden"):
         MLPConfig(hidden=0)
+    for bad in (-0.5, float("nan"), float("inf")):
+        with pytest.raises(ForecasterError, match="pose_weight"):
+            MLPConfig(pose_weight=bad)
 
 
 def test_checkpoint_round_trip_and_a_malformed_config(tmp_path):
@@ -154,7 +181,13 @@ def test_mlp_runs_refuse_distillation_and_graph_models_refuse_mlp_options(tmp_pa
     assert main(["forecaster", "train", "--arch", "dctmlp", "--data", "procedural:hammer:0",
                  "--out", str(tmp_path / "y"), "--dct-coefficients", "40"]) == 2
     assert "dct_coefficients must be in [1, 25]" in capsys.readouterr().err
-    assert not (tmp_path / "x" / "log.csv").exists() and not (tmp_path / "y" / "log.csv").exists()
+    assert main(["forecaster", "train", "--data", "procedural:hammer:0", "--out",
+                 str(tmp_path / "z"), "--pose-weight", "0"]) == 2
+    assert "--pose-weight" in capsys.readouterr().err
+    assert main(["forecaster", "train", "--arch", "dctmlp", "--data", "procedural:hammer:0",
+                 "--out", str(tmp_path / "w"), "--pose-weight", "-1"]) == 2
+    assert "pose_weight must be finite and >= 0" in capsys.readouterr().err
+    assert not any((tmp_path / d / "log.csv").exists() for d in "xyzw")
 
 
 def test_make_builds_an_untrained_mlp_with_the_predict_interface():
