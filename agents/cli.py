@@ -31,7 +31,7 @@ def _controller_list(text: str) -> tuple[str, ...]:
     return tuple(specs)
 
 
-def _shield_fields(items) -> dict | None:
+def _shield_fields(items, option: str = "--shield-config") -> dict | None:
     """``FIELD=VALUE`` words -> a dict (values that parse as numbers become floats)."""
     from hrc_env.errors import ConfigError
 
@@ -41,7 +41,7 @@ def _shield_fields(items) -> dict | None:
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key:
-            raise ConfigError(f"--shield-config wants FIELD=VALUE, got {item!r}")
+            raise ConfigError(f"{option} wants FIELD=VALUE, got {item!r}")
         try:
             out[key] = float(value)
         except ValueError:
@@ -146,6 +146,7 @@ def _eval_curves(args: argparse.Namespace) -> int:
         policies=tuple(args.policy or ()), seconds=args.seconds, workers=args.workers,
         seed=args.seed, forecaster=args.forecaster, progress=not args.no_progress,
         split=args.split, ray=args.ray, retries=args.retries, turn_taking=args.turn_taking,
+        sensor=tuple((_shield_fields(args.sensor, "--sensor") or {}).items()),
     )
     try:
         out = run_curves(cfg)
@@ -309,6 +310,10 @@ def register(groups) -> None:
                    help="operators wait for the robot they see (reactive, the default) or "
                         "pace their bay picks to its nominal cycle (scripted: the benchmark "
                         "before reactive operators)")
+    p.add_argument("--sensor", nargs="+", metavar="FIELD=VALUE",
+                   help="what the robot sees of the operator, fields of hrc_env.sensor."
+                        "SensorConfig: latency_s, noise_m, dropout, offset_m (e.g. --sensor "
+                        "latency_s=0.08 noise_m=0.01; default: an exact sensor)")
     p.add_argument("--replot", action="store_true",
                    help="only redo curves.csv and curves.png from DIR/episodes.csv")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -90,6 +90,9 @@ class CurveConfig:
     """How the operators take turns with the robot (``OperatorConfig.turn_taking``):
     ``"reactive"`` (they wait for the robot they see) or ``"scripted"`` (paced to the robot's
     nominal cycle: the benchmark before reactive operators)."""
+    sensor: tuple[tuple[str, float], ...] = ()
+    """``(field, value)`` pairs of :class:`hrc_env.sensor.SensorConfig` for every episode env
+    (latency, noise, lost frames, joint offsets of what the robot sees); empty: exact."""
     progress: bool = True
     """Show a tqdm progress bar."""
     ray: str | None = None
@@ -113,6 +116,7 @@ class CurveConfig:
         if self.turn_taking not in TURN_TAKING:
             raise ConfigError(f"turn_taking must be one of {TURN_TAKING}, got "
                               f"{self.turn_taking!r}")
+        sensor_config(self.sensor)  # unknown fields and bad values fail before any episode
         if self.ray is not None and self.ray not in SPECIAL_ADDRESSES:
             parse_address(self.ray)  # a malformed address fails here, before any episode
 
@@ -133,6 +137,7 @@ class EpisodeTask:
     seed: int
     seconds: float
     turn_taking: str = "reactive"
+    sensor: tuple[tuple[str, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -190,8 +195,22 @@ def tasks(cfg: CurveConfig) -> list[EpisodeTask]:
 
     motions = [split_motion(cfg.split, cfg.seed + i) for i in range(cfg.episodes)]
     motions += [spec for m in cfg.motions for spec in expand(m)]
-    return [EpisodeTask(curve, point, motion, cfg.seed + i, cfg.seconds, cfg.turn_taking)
+    sensor = tuple((str(k), float(v)) for k, v in cfg.sensor)
+    return [EpisodeTask(curve, point, motion, cfg.seed + i, cfg.seconds, cfg.turn_taking, sensor)
             for curve, point in points(cfg) for i, motion in enumerate(motions)]
+
+
+def sensor_config(pairs) -> "SensorConfig":
+    """The :class:`hrc_env.sensor.SensorConfig` of ``(field, value)`` pairs; an unknown field
+    or a bad value is a ConfigError naming it."""
+    from hrc_env.sensor import SensorConfig
+
+    names = {f.name for f in fields(SensorConfig)}
+    given = dict(pairs)
+    unknown = sorted(set(given) - names)
+    if unknown:
+        raise ConfigError(f"unknown sensor field(s) {unknown}; valid: {sorted(names)}")
+    return SensorConfig(**given)
 
 
 def episode_steps(seconds: float, env_kwargs: dict[str, Any]) -> int:
@@ -223,16 +242,18 @@ def _worker_init() -> None:
     torch.set_num_threads(1)
 
 
-def _env_for(point: str, seconds: float, turn_taking: str = "reactive"):
+def _env_for(point: str, seconds: float, turn_taking: str = "reactive", sensor=()):
     """The (controller, env) for a point, built once per worker and kept in a small cache."""
     import gymnasium as gym
 
     from hrc_env import ENV_ID
 
-    key = (point, seconds, turn_taking)
+    key = (point, seconds, turn_taking, sensor)
     if key not in _WORKER_ENVS:
         controller = from_spec(point)
         kwargs = with_turn_taking(controller.env_kwargs(), turn_taking)
+        if sensor:
+            kwargs["sensor"] = asdict(sensor_config(sensor))
         env = gym.make(ENV_ID, max_episode_steps=episode_steps(seconds, kwargs), **kwargs)
         controller.check_env(env)
         _WORKER_ENVS[key] = (controller, env)
@@ -244,7 +265,7 @@ def _env_for(point: str, seconds: float, turn_taking: str = "reactive"):
 
 def run_episode(task: EpisodeTask) -> EpisodeResult:
     """Play one episode and measure it (called in worker processes)."""
-    controller, env = _env_for(task.point, task.seconds, task.turn_taking)
+    controller, env = _env_for(task.point, task.seconds, task.turn_taking, task.sensor)
     obs, info = env.reset(seed=task.seed, options={"motion": task.motion})
     totals, step_time = EpisodeTotals(), 0.0
     totals.reset(info)
@@ -372,6 +393,7 @@ def finished_episodes(cfg: CurveConfig, todo: list[EpisodeTask]) -> dict:
     mine = _identity(cfg)
     if isinstance(stored, dict):
         stored.setdefault("turn_taking", "scripted")  # sweeps from before reactive operators
+        stored.setdefault("sensor", [])  # and before the sensor model
     changed = [k for k in mine if stored.get(k) != mine[k]] if isinstance(stored, dict) \
         else list(mine)
     if changed:

@@ -162,6 +162,7 @@ NESTED_CONFIGS: dict[str, tuple[str, str]] = {
     "pfl": ("hrc_env.safety.pfl", "PFLConfig"),
     "contact": ("hrc_env.contact", "ContactConfig"),
     "operator": ("hrc_env.operator", "OperatorConfig"),
+    "sensor": ("hrc_env.sensor", "SensorConfig"),
 }
 
 
@@ -247,7 +248,7 @@ class EnvConfig:
     """Reward and cost terms (a :class:`RewardConfig` or a dict of its fields)."""
     scene: Any = None
     """:class:`hrc_env.scene.SceneConfig` (or a dict of its fields), None for its defaults.
-    The same holds for the seven nested configs below."""
+    The same holds for the nested configs below."""
     task: Any = None
     """:class:`hrc_env.task.TaskConfig` or None for its defaults."""
     planner: Any = None
@@ -267,6 +268,9 @@ class EnvConfig:
     operator: Any = None
     """:class:`hrc_env.operator.OperatorConfig` (how the operator's clip plays: reactive or
     scripted turn-taking) or None for its defaults."""
+    sensor: Any = None
+    """:class:`hrc_env.sensor.SensorConfig` (latency, noise, lost frames and joint offsets of
+    what the robot sees of the operator) or None for an exact sensor."""
 
     def __post_init__(self) -> None:
         """Check every field's type, finiteness and range; dicts for ``workcell``, ``reward``

@@ -28,6 +28,7 @@ from hrc_env.geometry import (
 from hrc_env.operator import OperatorPlayback
 from hrc_env.profiling import StageClock
 from hrc_env.robot import JOINT_RANGE, MAX_VELOCITY, Iiwa14
+from hrc_env.sensor import Sensor, SensorConfig
 from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, NUM_JOINTS, limb_segments
 
 #: Joint speed (rad/s) above which the robot counts as moving at a collision.
@@ -81,7 +82,7 @@ class ChicoHRCEnv(gym.Env):
     | 14:16 | task_phase | sin, cos of 2 pi x cycle progress | - |
     | 16:17 | speed_scale | speed scale the robot executed last step (negative: backing off; 0 in ``action_mode="forward"``) | - |
     | 17:18 | protective_stop | seconds left in the protective stop | s |
-    | 18:468 | operator_history | last 10 operator frames x 15 joints x xyz, oldest first, in the robot base frame | m |
+    | 18:468 | operator_history | last 10 operator frames x 15 joints x xyz, oldest first, in the robot base frame, as the sensor delivers them (see Sensor) | m |
     | 468:469 | min_separation | current minimum human-robot capsule distance (negative: overlap) | m |
     | 469:1594 | forecast | (forecast only) next 25 frames x 15 joints x xyz, robot base frame | m |
     | 1594:1595 | time_to_collision | (forecast only) forecast time to collision against the plan in force, -1 if none within 1 s | s |
@@ -127,6 +128,15 @@ class ChicoHRCEnv(gym.Env):
     is waited for. ``"scripted"`` plays the clips as generated, paced to the robot's nominal
     cycle (the benchmark before reactive operators). Recorded clips play unchanged.
 
+    ## Sensor
+    ``sensor={"latency_s": ..., "noise_m": ..., "dropout": ..., "offset_m": ...}``
+    (:class:`hrc_env.sensor.SensorConfig`, default exact) puts a model of the operator sensor
+    between the played frames and the robot: the newest frame it has is ``ceil(latency_s /
+    frame_dt)`` frames old, each joint of each frame carries Gaussian noise, a lost frame
+    repeats the last delivered one, and each joint carries one offset per episode. The
+    observed ``operator_history``, the forecast and every safety layer see the sensed frames;
+    contacts, separations, costs and the oracle's future use the true body.
+
     ## Info
     | key | meaning |
     |---|---|
@@ -162,7 +172,7 @@ class ChicoHRCEnv(gym.Env):
     ("sesgcn" | "sts" | "zero_velocity" | "const_velocity" | "oracle" or an object with
     ``predict``), ``frame_dt``, ``substeps``, ``history``, ``horizon``, ``protective_stop_s``,
     ``workcell``, ``reward`` and the nested ``scene``, ``task``, ``planner``, ``detector``,
-    ``shield``, ``ssm``, ``pfl``, ``contact``, ``operator`` configs; plus ``render_mode``
+    ``shield``, ``ssm``, ``pfl``, ``contact``, ``operator``, ``sensor`` configs; plus ``render_mode``
     ("rgb_array" | "human").
 
     ## Version History
@@ -192,6 +202,7 @@ class ChicoHRCEnv(gym.Env):
         self.safety = _make_safety(cfg, self.robot, self.program, self.robot_dynamics)
         self._signed = cfg.action_mode == "reverse"
         self.operator = OperatorPlayback(cfg.operator, cfg.frame_dt)
+        self.sensor = Sensor(cfg.sensor or SensorConfig(), cfg.frame_dt, cfg.history)
         bay = self.program.task.waypoints["bay"].position
         self._bay = (np.asarray(bay[:2], dtype=float), cfg.workcell.table_top)
         self._build_spaces()
@@ -253,6 +264,9 @@ class ChicoHRCEnv(gym.Env):
         if self.motion.num_frames < self.config.min_motion_frames:
             raise _too_short(self.motion, self.config.history)
         self.operator.reset(self.motion, self.config.history - 1)
+        if not self.sensor.exact:  # its own stream, so an exact sensor changes no other draw
+            rng = np.random.default_rng(int(self.np_random.integers(2**63)))
+            self.sensor.reset(self.operator.past(self.config.history), rng)
         self.program.reset()
         self.scene.reset(self.program.q)
         self._inp = self._safety_input()
@@ -320,6 +334,8 @@ class ChicoHRCEnv(gym.Env):
         self.scene.follow(reference.q, reference.qd)  # one servo target per 2 ms substep
         clock.lap("physics")
         self.operator.advance(self.robot_in_bay)
+        if not self.sensor.exact:
+            self.sensor.record(self.operator.now())
 
     def finish_step(self, speed_command: float, invalid: bool):
         """Contact bookkeeping, reward, observation and info of the step (after ``observe``)."""
@@ -400,8 +416,11 @@ class ChicoHRCEnv(gym.Env):
         return SafetyInput(past, q, qd, None, future)
 
     def operator_past(self) -> np.ndarray:
-        """``(history, 15, 3)`` operator frames up to now (world frame, m)."""
-        return self.operator.past(self.config.history)
+        """``(history, 15, 3)`` operator frames up to now as the robot sees them, through the
+        sensor (world frame, m)."""
+        if self.sensor.exact:
+            return self.operator.past(self.config.history)
+        return self.sensor.past(self.config.history)
 
     def operator_now(self) -> np.ndarray:
         """``(15, 3)`` the operator's current frame (world frame, m)."""

@@ -111,6 +111,25 @@ def test_turn_taking_reaches_every_episode_env():
         CurveConfig(out="x", turn_taking="polite")
 
 
+def test_the_sensor_reaches_every_episode_env_and_bad_fields_are_refused(tmp_path, capsys):
+    cfg = CurveConfig(out="x", episodes=2, controllers=("full_speed",),
+                      sensor=(("latency_s", 0.08), ("noise_m", 0.01)))
+    assert {t.sensor for t in tasks(cfg)} == {(("latency_s", 0.08), ("noise_m", 0.01))}
+    _, env = _env_for("full_speed", 2.0, "reactive", tasks(cfg)[0].sensor)
+    assert env.unwrapped.sensor.lag == 2 and env.unwrapped.config.sensor.noise_m == 0.01
+    _, env = _env_for("full_speed", 2.0)
+    assert env.unwrapped.sensor.exact
+    with pytest.raises(ConfigError, match="unknown sensor field.*'lag'"):
+        CurveConfig(out="x", sensor=(("lag", 2.0),))
+    with pytest.raises(ConfigError, match="SensorConfig.dropout"):
+        CurveConfig(out="x", sensor=(("dropout", 1.5),))
+    out = tmp_path / "curves"
+    assert main(["eval", "curves", "--out", str(out), "--controllers", "full_speed",
+                 "--sensor", "latency_s"]) == 2
+    assert "--sensor wants FIELD=VALUE" in capsys.readouterr().err
+    assert not (out / "episodes.csv").exists()
+
+
 def test_bad_curve_configs():
     with pytest.raises(ConfigError, match="unknown controller 'nope'"):
         points(CurveConfig(out="x", controllers=("nope",)))

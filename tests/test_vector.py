@@ -36,17 +36,23 @@ def _same(a, b) -> bool:
     return bool(a == b)
 
 
-@pytest.mark.parametrize("safety, shield_forecaster", [("forecast", None), ("none", None),
-                                                      ("forecast", "const_velocity"),
-                                                      ("forecast", "zero_velocity+const_velocity")])
-def test_same_episodes_as_single_envs(safety, shield_forecaster):
+SENSOR = {"latency_s": 0.08, "noise_m": 0.01, "dropout": 0.2, "offset_m": 0.02}
+
+
+@pytest.mark.parametrize("safety, shield_forecaster, sensor", [
+    ("forecast", None, None), ("none", None, None), ("forecast", "const_velocity", None),
+    ("forecast", "zero_velocity+const_velocity", None), ("forecast", None, SENSOR)])
+def test_same_episodes_as_single_envs(safety, shield_forecaster, sensor):
     """Observations, rewards, ends and every info value of each env equal those of a single
     env reset with seed + i and given the same actions, across a next-step autoreset (also
-    with a shield forecaster of its own: two batched forecasts per step)."""
+    with a shield forecaster of its own: two batched forecasts per step; and through a noisy,
+    late sensor)."""
     from hrc_env.safety.shield import ShieldConfig
 
     kw = {} if shield_forecaster is None else {"shield": ShieldConfig(
         forecaster=shield_forecaster, margins="clearance", alpha=0.05)}
+    if sensor is not None:
+        kw["sensor"] = sensor
     venv = _make_vec(safety, **kw)
     singles = _singles(safety, **kw)
     obs, info = venv.reset(seed=11)
@@ -72,7 +78,7 @@ def test_same_episodes_as_single_envs(safety, shield_forecaster):
             modes.add(inf["safety_mode"])
         resetting = terminated | truncated
     assert resets >= N  # every env went through an autoreset
-    if safety == "forecast":
+    if safety == "forecast" and sensor is None:
         assert modes - {"nominal"}  # the shield acted, so its second check round ran batched
 
 

@@ -1,0 +1,115 @@
+"""What the robot sees of the operator: the played frames through a model of the sensor.
+
+The recorded clips are clean motion capture, replayed without delay. A camera or depth-sensor
+skeleton in a real cell is late, noisy, loses frames and puts the joints where its own model
+puts them. :class:`SensorConfig` models those four effects, so a shield tuned on clean data can
+be checked against a sensor the project does not have:
+
+- ``latency_s``: the newest frame the robot has is the one taken ``ceil(latency_s /
+  frame_dt)`` frames ago (frames arrive whole, so a 60 ms latency at 40 ms frames is two
+  frames);
+- ``noise_m``: independent Gaussian noise on every joint of every frame (std per axis);
+- ``dropout``: the probability that a frame is lost; the sensor then repeats the last frame it
+  delivered (the forecaster sees the operator stall);
+- ``offset_m``: one constant offset per joint, drawn per episode (std per axis): the sensor's
+  own joint placement.
+
+Only what the robot decides on goes through the sensor: the observed history, the forecast
+made from it, and every safety layer's input. Contacts, separations, costs and the oracle's
+true future use the real body. With the defaults the sensor is exact and draws nothing, so
+episodes are those of an env without it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hrc_env.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """The operator sensor (SI units); the defaults are an exact, instant sensor."""
+
+    latency_s: float = 0.0
+    """Age of the newest frame the robot has (s), rounded up to whole frames."""
+    noise_m: float = 0.0
+    """Std per axis of the independent noise on each joint of each frame (m)."""
+    dropout: float = 0.0
+    """Probability that a frame is lost (the previous delivered frame repeats), in [0, 1)."""
+    offset_m: float = 0.0
+    """Std per axis of one constant offset per joint, drawn per episode (m)."""
+
+    def __post_init__(self) -> None:
+        for name in ("latency_s", "noise_m", "dropout", "offset_m"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) \
+                    or not math.isfinite(value) or value < 0:
+                raise ConfigError(f"SensorConfig.{name} must be a finite number >= 0, got "
+                                  f"{value!r}")
+        if self.dropout >= 1:
+            raise ConfigError(f"SensorConfig.dropout must be below 1 (a sensor that delivers "
+                              f"frames), got {self.dropout!r}")
+
+    @property
+    def exact(self) -> bool:
+        """True for the defaults: the robot sees the played frames themselves."""
+        return not (self.latency_s or self.noise_m or self.dropout or self.offset_m)
+
+    def lag_frames(self, frame_dt: float) -> int:
+        """Frames between the newest delivered frame and now."""
+        return int(math.ceil(self.latency_s / frame_dt - 1e-9))
+
+
+class Sensor:
+    """The frames the sensor has delivered, in a ring of the last ``history + lag`` ones.
+
+    ``reset`` takes the episode's starting history, ``record`` each new played frame, and
+    ``past`` returns what the robot has at this step: ``history`` frames ending ``lag`` frames
+    ago (before the first recorded frame, the first one repeats)."""
+
+    def __init__(self, config: SensorConfig, frame_dt: float, history: int) -> None:
+        self.config = config
+        self.lag = config.lag_frames(frame_dt)
+        self.history = history
+        self._ring = np.zeros((history + self.lag, 15, 3))
+        self._count = 0
+        self._offset = np.zeros((15, 3))
+        self._rng: np.random.Generator | None = None
+
+    @property
+    def exact(self) -> bool:
+        return self.config.exact
+
+    def reset(self, frames: np.ndarray, rng: np.random.Generator) -> None:
+        """Start an episode from its ``(T, 15, 3)`` starting frames, drawing from ``rng``."""
+        cfg = self.config
+        self._rng = rng
+        self._count = 0
+        self._offset = rng.normal(scale=cfg.offset_m, size=(15, 3)) if cfg.offset_m else 0.0
+        for frame in frames:
+            self.record(frame)
+
+    def record(self, frame: np.ndarray) -> None:
+        """Take the ``(15, 3)`` frame just played."""
+        cfg, n = self.config, len(self._ring)
+        lost = cfg.dropout and self._rng.random() < cfg.dropout  # drawn every frame: repeatable
+        if lost and self._count:
+            self._ring[self._count % n] = self._ring[(self._count - 1) % n]
+        else:
+            seen = frame + self._offset
+            if cfg.noise_m:
+                seen = seen + self._rng.normal(scale=cfg.noise_m, size=frame.shape)
+            self._ring[self._count % n] = seen
+        self._count += 1
+
+    def past(self, history: int) -> np.ndarray:
+        """``(history, 15, 3)`` the delivered frames the robot has now, oldest first."""
+        if history > self.history:
+            raise ValueError(f"the sensor keeps {self.history} frames, asked for {history}")
+        end = self._count - self.lag
+        idx = np.maximum(np.arange(end - history, end), 0) % len(self._ring)
+        return self._ring[idx]

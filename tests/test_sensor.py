@@ -1,0 +1,134 @@
+"""The operator sensor (hrc_env.sensor): latency, noise, lost frames and joint offsets on what
+the robot sees, and nothing else."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import hrc_env
+from hrc_env.errors import ConfigError
+from hrc_env.sensor import Sensor, SensorConfig
+
+
+def _env(sensor=None, safety="none", **kw):
+    kw = dict(kw, sensor=sensor) if sensor is not None else kw
+    return gym.make(hrc_env.ENV_ID, safety=safety, disable_env_checker=True, **kw).unwrapped
+
+
+def _run(env, steps: int, seed: int = 4, action: float = 1.0):
+    """(sensed histories, true played frames, infos) over ``steps`` steps."""
+    env.reset(seed=seed)
+    seen, infos = [env.operator_past().copy()], []
+    for _ in range(steps):
+        infos.append(env.step(np.array([action], np.float32))[4])
+        seen.append(env.operator_past().copy())
+    return seen, env.operator.trajectory(), infos
+
+
+@pytest.mark.parametrize("field, bad", [("latency_s", -0.1), ("noise_m", float("nan")),
+                                        ("dropout", 1.0), ("offset_m", True),
+                                        ("noise_m", "a lot")])
+def test_bad_sensor_settings_are_refused_with_the_field_named(field, bad):
+    with pytest.raises(ConfigError, match=f"SensorConfig.{field}"):
+        SensorConfig(**{field: bad})
+    with pytest.raises(ConfigError, match=f"sensor.{field}|SensorConfig.{field}"):
+        _env(sensor={field: bad})
+
+
+def test_latency_is_whole_frames_rounded_up():
+    assert [SensorConfig(latency_s=s).lag_frames(0.04) for s in (0, 0.04, 0.06, 0.08, 0.081)] \
+        == [0, 1, 2, 2, 3]
+
+
+def test_an_exact_sensor_changes_nothing():
+    """The defaults draw nothing and hand the played frames through: the same episode."""
+    a, b = _env(), _env(sensor={})
+    a.reset(seed=2)
+    b.reset(seed=2)
+    for _ in range(15):
+        oa, ra, *_ = a.step(np.array([1.0], np.float32))
+        ob, rb, *_ = b.step(np.array([1.0], np.float32))
+        assert np.array_equal(oa, ob) and ra == rb
+    assert a.np_random.random() == b.np_random.random()
+
+
+def test_a_late_sensor_delivers_the_frames_of_two_steps_ago():
+    env = _env(sensor={"latency_s": 0.06})  # two frames at 25 fps
+    seen, truth, _ = _run(env, 12)
+    history = env.config.history
+    # at reset the two newest frames are not in yet: the first frame repeats at the start
+    for k in range(13):
+        np.testing.assert_array_equal(seen[k], truth[np.maximum(np.arange(history) + k - 2, 0)])
+    # and the observation carries the sensed history (robot base frame)
+    obs = env._observation()[env.observation_structure["operator_history"]]
+    base = np.linalg.inv(env._base)
+    expected = seen[-1] @ base[:3, :3].T + base[:3, 3]
+    np.testing.assert_allclose(obs.reshape(history, 15, 3), expected, atol=1e-5)
+
+
+def test_noise_is_drawn_once_per_frame_with_its_spread():
+    env = _env(sensor={"noise_m": 0.02})
+    seen, truth, _ = _run(env, 60)
+    # a frame keeps its noise from one step's history to the next
+    np.testing.assert_array_equal(seen[5][1:], seen[6][:-1])
+    err = np.stack([s[-1] for s in seen]) - truth[env.config.history - 1:]
+    assert 0.018 < err.std() < 0.022 and abs(err.mean()) < 0.003
+    # and the same seed gives the same noise
+    again, _, _ = _run(_env(sensor={"noise_m": 0.02}), 60)
+    np.testing.assert_array_equal(np.stack(again), np.stack(seen))
+
+
+def test_a_lost_frame_repeats_the_last_delivered_one():
+    env = _env(sensor={"dropout": 0.5})
+    seen, truth, _ = _run(env, 200)
+    newest = np.stack([s[-1] for s in seen])
+    true_now = truth[env.config.history - 1:]
+    delivered = np.all(newest == true_now, axis=(1, 2))
+    held = np.all(newest[1:] == newest[:-1], axis=(1, 2))
+    moving = np.any(true_now[1:] != true_now[:-1], axis=(1, 2))
+    assert 0.35 < 1 - delivered[1:][moving].mean() < 0.65  # about half the moving frames lost
+    assert np.all(delivered[1:] | held)  # a frame is either the true one or the previous one
+
+
+def test_a_joint_offset_is_constant_over_an_episode_and_redrawn_at_reset():
+    env = _env(sensor={"offset_m": 0.05})
+    seen, truth, _ = _run(env, 30)
+    diff = np.stack([s[-1] for s in seen]) - truth[env.config.history - 1:]
+    np.testing.assert_allclose(diff, np.broadcast_to(diff[:1], diff.shape), atol=1e-12)
+    assert 0.02 < diff[0].std() < 0.08
+    seen2, truth2, _ = _run(env, 1, seed=5)
+    assert np.abs((seen2[0] - truth2[:env.config.history]) - diff[0]).max() > 1e-3
+
+
+def test_contacts_and_separations_use_the_true_body():
+    """With ``safety="none"`` the robot's motion ignores the operator, so a badly placed
+    sensor changes what is observed but not one separation, contact or cost."""
+    names = ("min_separation_m", "collisions", "moving_collisions", "cost")
+    _, _, exact = _run(_env(), 80)
+    seen, truth, off = _run(_env(sensor={"offset_m": 0.3, "latency_s": 0.2}), 80)
+    assert [[i[k] for k in names] for i in exact] == [[i[k] for k in names] for i in off]
+    assert np.abs(seen[-1] - truth[-10:]).max() > 0.1
+
+
+def test_the_shield_decides_on_what_the_sensor_sees():
+    """The forecast shield checks its plans against the forecast from the sensed frames: a
+    late sensor changes the clearance it verifies on the same operator and robot motion."""
+    _, _, exact = _run(_env(safety="forecast"), 40, seed=7)
+    _, _, late = _run(_env(sensor={"latency_s": 0.2}, safety="forecast"), 40, seed=7)
+    assert all(i["safety_mode"] == "nominal" for i in exact + late)  # the same robot motion
+    a, b = (np.array([i["safety_clearance_m"] for i in r]) for r in (exact, late))
+    finite = np.isfinite(a) & np.isfinite(b)  # inf: nothing near the plan
+    assert finite.sum() > 10 and np.abs(a - b)[finite].max() > 0.01
+
+
+def test_the_ring_keeps_only_what_it_needs():
+    sensor = Sensor(SensorConfig(latency_s=0.04), 0.04, history=3)
+    frames = np.arange(5 * 45, dtype=float).reshape(5, 15, 3)
+    sensor.reset(frames[:1], np.random.default_rng(0))
+    for f in frames[1:]:
+        sensor.record(f)
+    np.testing.assert_array_equal(sensor.past(3), frames[1:4])
+    with pytest.raises(ValueError, match="keeps 3 frames"):
+        sensor.past(4)
