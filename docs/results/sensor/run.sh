@@ -1,0 +1,23 @@
+# The default forecast shield through modelled operator sensors, 40 validation operators.
+# usage: bash docs/results/sensor/run.sh   (runs/sensor/NAME/episodes.csv per setting)
+set -e
+run() {  # NAME SENSOR-FIELDS...
+    name=$1; shift
+    MUJOCO_GL=egl .venv/bin/chico-hrc eval curves --out runs/sensor/$name --split validation \
+        --episodes 40 --workers 2 --no-progress --controllers "${CONTROLLERS:-forecast_yield}" \
+        ${1:+--sensor "$@"} > runs/sensor/$name.log 2>&1
+}
+mkdir -p runs/sensor
+CONTROLLERS=full_speed,forecast_yield run exact
+run lat040 latency_s=0.04
+run lat080 latency_s=0.08
+run lat120 latency_s=0.12
+run lat200 latency_s=0.2
+run noise10 noise_m=0.01
+run noise20 noise_m=0.02
+run noise40 noise_m=0.04
+run drop10 dropout=0.1
+run drop30 dropout=0.3
+run off03 offset_m=0.03
+run off06 offset_m=0.06
+run camera latency_s=0.08 noise_m=0.02 dropout=0.05 offset_m=0.03
