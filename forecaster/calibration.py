@@ -208,6 +208,8 @@ class Calibration:
         clearance_m: ``(len(alphas), horizon)`` clearance radii (m, :mod:`forecaster.clearance`:
             how much closer than forecast the operator truly comes to the robot), or None.
         clearance_near_m: forecast distance under which windows scored for ``clearance_m``.
+        clearance_sensor: the :class:`hrc_env.sensor.SensorConfig` fields the clearance
+            rollouts saw the operator through (``calibrate --sensor``), None: an exact sensor.
     """
 
     alphas: tuple[float, ...]
@@ -223,6 +225,7 @@ class Calibration:
     scale_quantiles: np.ndarray | None = None
     clearance_m: np.ndarray | None = None
     clearance_near_m: float | None = None
+    clearance_sensor: dict[str, float] | None = None
     _joint_group: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -256,6 +259,7 @@ class Calibration:
             and (self.scale_quantiles is None
                  or np.array_equal(self.scale_quantiles, other.scale_quantiles)) \
             and self.clearance_near_m == other.clearance_near_m \
+            and self.clearance_sensor == other.clearance_sensor \
             and (self.clearance_m is None) == (other.clearance_m is None) \
             and (self.clearance_m is None or np.array_equal(self.clearance_m, other.clearance_m))
 
@@ -338,7 +342,8 @@ class Calibration:
         }) | ({} if self.clearance_m is None else {
             "clearance_near_m": self.clearance_near_m,
             "clearance_m": (np.ceil(self.clearance_m * 1e6 - 1e-6) / 1e6 + 0.0).tolist(),
-        })
+        }) | ({} if self.clearance_sensor is None else {
+            "clearance_sensor": dict(self.clearance_sensor)})
 
     def save(self, path: str | Path, overwrite: bool = False) -> Path:
         """Write JSON atomically (temp file + ``os.replace``); an existing file is kept unless
@@ -425,6 +430,27 @@ def _check(cal: Calibration, where: str) -> None:
             raise bad("clearance_near_m", f"must be a distance > 0 m, got {near!r}")
         check_table("clearance_m", cal.clearance_m, "radii", " m",
                     (len(cal.alphas), cal.horizon), "alphas, horizon")
+    if cal.clearance_sensor is not None:
+        if cal.clearance_m is None:
+            raise bad("clearance_sensor", "needs 'clearance_m' (it says what those rollouts saw)")
+        _check_sensor(cal.clearance_sensor, bad)
+
+
+def _check_sensor(sensor, bad) -> None:
+    """``clearance_sensor`` must be an object of :class:`hrc_env.sensor.SensorConfig` fields."""
+    from dataclasses import fields
+
+    from hrc_env.errors import ConfigError
+    from hrc_env.sensor import SensorConfig
+
+    names = {f.name for f in fields(SensorConfig)}
+    if not isinstance(sensor, dict) or not set(sensor) <= names:
+        raise bad("clearance_sensor", f"must be an object with fields among {sorted(names)}, "
+                                      f"got {sensor!r}")
+    try:
+        SensorConfig(**sensor)
+    except ConfigError as exc:
+        raise bad("clearance_sensor", f"is not a valid sensor: {exc}") from None
 
 
 def _is_int(value, low: int) -> bool:
@@ -525,7 +551,8 @@ def load(path: str | Path, horizon: int | None = None, dt: float | None = None) 
     clearance, near = _parse_clearance(data, where)
     try:
         return Calibration(tuple(alphas), file_horizon, float(file_dt), groups, radii, n_windows,
-                           tuple(sources), name, sha, scale, quantiles, clearance, near)
+                           tuple(sources), name, sha, scale, quantiles, clearance, near,
+                           data.get("clearance_sensor"))
     except CalibrationError as exc:  # name the file instead of "<Calibration>"
         raise CalibrationError(str(exc).replace("<Calibration>", where, 1)) from None
 

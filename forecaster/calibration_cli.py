@@ -70,6 +70,36 @@ def _scale(args) -> Scale | None:
                                                 "option '--scale-", 1)) from None
 
 
+def _sensor(args) -> dict[str, float] | None:
+    """``--sensor FIELD=VALUE...`` as checked :class:`hrc_env.sensor.SensorConfig` fields (None
+    when not given); it needs ``--clearance`` (only the rollouts see the operator through it)."""
+    if not args.sensor:
+        return None
+    if not args.clearance:
+        raise CalibrationError("--sensor applies to the clearance rollouts; add --clearance")
+    from dataclasses import fields
+
+    from hrc_env.errors import ConfigError
+    from hrc_env.sensor import SensorConfig
+
+    names = sorted(f.name for f in fields(SensorConfig))
+    out = {}
+    for item in args.sensor:
+        key, sep, value = item.partition("=")
+        try:
+            out[key] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep or key not in names:
+            raise CalibrationError(f"--sensor wants FIELD=NUMBER with FIELD among {names}, got "
+                                   f"{item!r}")
+    try:
+        SensorConfig(**out)
+    except ConfigError as exc:
+        raise CalibrationError(f"--sensor: {exc}") from None
+    return out
+
+
 def _log(message: str) -> None:
     import sys
 
@@ -94,6 +124,7 @@ def calibrate_command(args: argparse.Namespace) -> int:
     if out.exists() and not args.overwrite:  # fail before the long part
         raise CalibrationError(f"{str(out)!r} exists; pass --overwrite to replace it")
     scale = _scale(args)
+    sensor = _sensor(args)
     keep = ("val", "train") if args.allow_train else ("val",)
     specs = _select(expand_data(args.data), keep, _log)
     if not specs:
@@ -112,10 +143,10 @@ def calibrate_command(args: argparse.Namespace) -> int:
         from forecaster import clearance
 
         scores = clearance.rollout_scores(model, specs, args.clearance_stride,
-                                          progress=not args.no_progress)
+                                          progress=not args.no_progress, sensor=sensor)
         cal = dataclasses.replace(
             cal, clearance_m=clearance.clearance_radii(scores, cal.alphas, args.clearance_near),
-            clearance_near_m=args.clearance_near)
+            clearance_near_m=args.clearance_near, clearance_sensor=sensor)
     cal.save(out, overwrite=args.overwrite)
     counts: dict[str, int] = {}
     for c in windows.clip:
@@ -141,7 +172,9 @@ def calibrate_command(args: argparse.Namespace) -> int:
     print(json.dumps({"out": str(out), "forecaster": label, "windows": cal.n_windows,
                       "clips": len(windows.clips), "windows_per_source": counts,
                       "alphas": list(cal.alphas),
-                      f"radii_m_at_alpha_{DEFAULT_ALPHA:g}": radii or None}, indent=2))
+                      f"radii_m_at_alpha_{DEFAULT_ALPHA:g}": radii or None}
+                     | ({"clearance_sensor": cal.clearance_sensor} if cal.clearance_sensor else {}),
+                     indent=2))
     return 0
 
 
@@ -164,6 +197,7 @@ def coverage_command(args: argparse.Namespace) -> int:
     if args.clearance and args.leave_one_clip_out:
         raise CalibrationError("--clearance measures the file's own clearance radii; it does not "
                                "combine with --leave-one-clip-out (which recalibrates)")
+    _sensor(args)  # a bad --sensor fails before the long part
     cal = load(cal_path, horizon=25)
     if args.fixed and cal.scale is not None:  # the same file's unconditional radii
         import dataclasses
@@ -211,7 +245,7 @@ def _clearance_coverage(cal, model, specs: list[str], args) -> dict:
                                "'clearance_m'); recalibrate with `forecaster calibrate "
                                "--clearance`")
     scores = clearance.rollout_scores(model, specs, args.clearance_stride,
-                                      progress=not args.no_progress)
+                                      progress=not args.no_progress, sensor=_sensor(args))
     return clearance.clearance_coverage(scores, cal.clearance_m, cal.alphas,
                                         cal.clearance_near_m)
 
@@ -244,6 +278,10 @@ def _clearance_args(p: argparse.ArgumentParser, near: bool) -> None:
         p.add_argument("--clearance-near", type=float, default=DEFAULT_NEAR_M, metavar="M",
                        help="only frames forecast within M metres of the robot score (default "
                             f"{DEFAULT_NEAR_M})")
+    p.add_argument("--sensor", nargs="+", metavar="FIELD=VALUE",
+                   help="forecast from the history as this sensor delivers it in the clearance "
+                        "rollouts (hrc_env.sensor.SensorConfig: latency_s, noise_m, dropout, "
+                        "offset_m), scored against the true future; default: an exact sensor")
 
 
 def _normalise(spec: str) -> str:

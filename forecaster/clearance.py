@@ -24,7 +24,7 @@ non-decreasing in look-ahead and floored at 0. The shield inflates every limb by
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,11 +74,16 @@ class ClearanceScores:
 
 
 def rollout_scores(model, specs: Sequence[str], stride: int = DEFAULT_STRIDE,
-                   seconds: float = 60.0, progress: bool = False) -> ClearanceScores:
+                   seconds: float = 60.0, progress: bool = False,
+                   sensor: Mapping[str, float] | None = None) -> ClearanceScores:
     """Clearance scores of ``model`` on each clip of ``specs``: one full-speed rollout per clip
     (the env's default cell), windows every ``stride`` steps, all forecast in one batch per clip.
     The operators play as scripted (``OperatorConfig(turn_taking="scripted")``), as when the
     shipped calibration files were made, so the same command gives the same file.
+
+    ``sensor`` (:class:`hrc_env.sensor.SensorConfig` fields): the model forecasts from the
+    history as that sensor delivers it (late, noisy), scored against the true future, so the
+    radii cover what the sensor adds to the forecast's error.
     """
     import gymnasium as gym
 
@@ -102,13 +107,16 @@ def rollout_scores(model, specs: Sequence[str], stride: int = DEFAULT_STRIDE,
     for i, spec in enumerate(items):
         if env is None:
             env = gym.make("hrc_env:CHICO-HRC-v0", safety="none", motion=spec,
-                           operator={"turn_taking": "scripted"}).unwrapped
+                           operator={"turn_taking": "scripted"},
+                           sensor=dict(sensor or {})).unwrapped
             horizon, history = env.config.horizon, env.config.history
         env.reset(seed=i, options={"motion": spec})
         caps = [env.scene.robot_capsules().copy()]
+        seen = [env.operator_past()]  # the history the robot has at each step
         for _ in range(int(round(seconds / env.config.frame_dt))):
             _, _, terminated, truncated, _ = env.step(full)
             caps.append(env.scene.robot_capsules().copy())
+            seen.append(env.operator_past())
             if terminated or truncated:
                 break
         starts = np.arange(0, len(caps) - horizon, stride)
@@ -116,7 +124,7 @@ def rollout_scores(model, specs: Sequence[str], stride: int = DEFAULT_STRIDE,
             continue
         pos = env.operator.trajectory()  # the frames as played, step by step
         t = starts + history - 1
-        past = pos[t[:, None] + np.arange(1 - history, 1)]
+        past = np.stack([seen[s] for s in starts])
         true = pos[t[:, None] + np.arange(1, horizon + 1)]
         robot = np.asarray(caps)[starts[:, None] + np.arange(1, horizon + 1)]
         pred = np.asarray(model.predict(past), dtype=np.float64)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -82,6 +83,25 @@ def test_rollout_scores_are_zero_for_a_still_operator_and_zero_velocity():
     assert np.abs(s2.scores).max() > 0.005 and set(s2.kind) == {"procedural"}
 
 
+def test_rollout_scores_through_a_late_sensor_score_the_lag():
+    """Through a sensor two frames late, zero velocity forecasts a still operator exactly once
+    the lag has passed, and a moving one worse than with the exact sensor."""
+    from hrc_env.motion import Motion
+    from hrc_env.motion import procedural
+
+    moving = procedural.generate("hammer", 3)
+    still = Motion(np.repeat(moving.positions[:1], 80, axis=0),
+                   np.ones((80, 15), bool), fps=25.0, source="still")
+    late = {"latency_s": 0.08}
+    s = clearance.rollout_scores(ZeroVelocity(), [still], stride=5, seconds=2.0, sensor=late)
+    np.testing.assert_allclose(s.scores, 0.0, atol=1e-9)
+    exact = clearance.rollout_scores(ZeroVelocity(), [moving], stride=5, seconds=6.0)
+    lagged = clearance.rollout_scores(ZeroVelocity(), [moving], stride=5, seconds=6.0,
+                                      sensor=late)
+    np.testing.assert_array_equal(exact.true, lagged.true)  # the same robot, the same truth
+    assert np.abs(lagged.scores).mean() > np.abs(exact.scores).mean() + 1e-3
+
+
 # -- files and the shield ----------------------------------------------------------------------
 
 def _cal(clearance_m=None, near=None, alphas=(0.1, 0.5)):
@@ -102,6 +122,9 @@ def test_file_round_trip_and_margins_per_limb(tmp_path):
     np.testing.assert_allclose(m, np.repeat(table[0][:, None], 17, axis=1), atol=1e-6)
     with pytest.raises(C.CalibrationError, match="no clearance radii.*--clearance"):
         _cal().clearance_margins(0.1)
+    sensed = dataclasses.replace(cal, clearance_sensor={"latency_s": 0.08})
+    back = C.load(sensed.save(tmp_path / "s.json"), horizon=25)
+    assert back == sensed and back != cal and back.clearance_sensor == {"latency_s": 0.08}
     old = _cal().to_json() | {"version": 2}  # a file from before clearance radii still loads
     (tmp_path / "v2.json").write_text(json.dumps(old))
     assert C.load(tmp_path / "v2.json").clearance_m is None
@@ -122,6 +145,9 @@ def _bad(tmp_path, edit):
     (lambda d: d.pop("clearance_near_m"), "clearance_near_m"),
     (lambda d: d.__setitem__("clearance_near_m", -1.0), "clearance_near_m"),
     (lambda d: d.__setitem__("version", 2), "clearance_m"),
+    (lambda d: d.__setitem__("clearance_sensor", {"lag": 2}), "clearance_sensor"),
+    (lambda d: d.__setitem__("clearance_sensor", {"noise_m": -0.01}), "clearance_sensor"),
+    (lambda d: d.__setitem__("clearance_sensor", [0.08]), "clearance_sensor"),
 ])
 def test_bad_clearance_fields_name_the_file_and_field(tmp_path, edit, field):
     path = _bad(tmp_path, edit)
@@ -207,6 +233,22 @@ def test_cli_calibrate_clearance_then_coverage(tmp_path, capsys):
     rc = main(["forecaster", "calibrate", "--checkpoint", "zero_velocity", *data, "--clearance",
                "--clearance-near", "-1", "--out", str(tmp_path / "x.json"), "--no-progress"])
     assert rc == 2 and "near_m" in capsys.readouterr().err and not (tmp_path / "x.json").exists()
+    # calibrated through a late sensor: larger radii, and the file says which sensor
+    late = tmp_path / "late.json"
+    rc = main(["forecaster", "calibrate", "--checkpoint", "zero_velocity", *data, "--alpha",
+               "0.1", "0.5", "--clearance", "--clearance-stride", "4", "--sensor",
+               "latency_s=0.12", "--out", str(late), "--no-progress"])
+    assert rc == 0 and json.loads(capsys.readouterr().out)["clearance_sensor"] == {
+        "latency_s": 0.12}
+    lagged = C.load(late, horizon=25)
+    assert lagged.clearance_sensor == {"latency_s": 0.12}
+    assert lagged.clearance_m[0, -1] > cal.clearance_m[0, -1]
+    for bad, why in ((["--sensor", "latency_s=0.1"], "add --clearance"),
+                     (["--clearance", "--sensor", "lag=2"], "FIELD=NUMBER"),
+                     (["--clearance", "--sensor", "dropout=2"], "dropout")):
+        rc = main(["forecaster", "calibrate", "--checkpoint", "zero_velocity", *data, *bad,
+                   "--out", str(tmp_path / "y.json"), "--no-progress"])
+        assert rc == 2 and why in capsys.readouterr().err and not (tmp_path / "y.json").exists()
 
 
 @pytest.mark.parametrize("name", ["sesgcn", "dctmlp", "sts", "zero_velocity", "const_velocity"])
