@@ -207,6 +207,9 @@ class ForecastYield(Controller):
     ``nominal`` or ``protective`` (the protective-stop limits; ``PlannerConfig.stop_limits``);
     "": the env's choice (protective under the verified shield, nominal under the threshold
     shield). The rows measured before 2026-12-24 used ``nominal``."""
+    latency_s: float = 0.0
+    """Sensor latency the shield compensates, s: forecast and margins read that much further
+    ahead (``ShieldConfig.latency_s``; pair it with the env's ``--sensor latency_s``)."""
     name: ClassVar[str] = "forecast_yield"
     SWEEP: ClassVar = tuple({"alpha": a} for a in (0.3, 0.1, 0.07, 0.02)) + tuple(
         {"shield": "threshold", "threshold": t, "slowdown": 0.3} for t in (0.05, 0.13, 0.25))
@@ -231,6 +234,7 @@ class ForecastYield(Controller):
         _check_range("forecast_yield slowdown", self.slowdown, 0.0, 1.0)
         _check_range("forecast_yield margin_rate", self.margin_rate, 0.0, 1.0)
         _check_range("forecast_yield pfl_fraction", self.pfl_fraction, 1e-6, 1.0)
+        _check_range("forecast_yield latency_s", self.latency_s, 0.0, 1.0)
         from hrc_env.safety.shield import CONTACT_MODES
 
         if self.contact not in CONTACT_MODES:
@@ -274,7 +278,8 @@ class ForecastYield(Controller):
                                        settle_s=self.settle_s, slow_cap=self.slowdown,
                                        margins=self.margins, calibration=self.calibration or None,
                                        contact=self.contact, pfl_fraction=self.pfl_fraction,
-                                       forecaster=self.shield_forecaster or None)}
+                                       forecaster=self.shield_forecaster or None,
+                                       latency_s=self.latency_s)}
 
 
 @dataclass(frozen=True)

@@ -120,7 +120,7 @@ def test_the_shield_decides_on_what_the_sensor_sees():
     assert all(i["safety_mode"] == "nominal" for i in exact + late)  # the same robot motion
     a, b = (np.array([i["safety_clearance_m"] for i in r]) for r in (exact, late))
     finite = np.isfinite(a) & np.isfinite(b)  # inf: nothing near the plan
-    assert finite.sum() > 10 and np.abs(a - b)[finite].max() > 0.01
+    assert finite.sum() > 10 and np.abs(a[finite] - b[finite]).max() > 0.01
 
 
 def test_the_ring_keeps_only_what_it_needs():
@@ -132,3 +132,46 @@ def test_the_ring_keeps_only_what_it_needs():
     np.testing.assert_array_equal(sensor.past(3), frames[1:4])
     with pytest.raises(ValueError, match="keeps 3 frames"):
         sensor.past(4)
+
+
+# -- the shield told the sensor's latency (ShieldConfig.latency_s) ----------------------------
+
+def test_latency_compensation_reads_forecast_and_margins_ahead():
+    """Told a 60 ms latency (two frames), the shield's forecast frame k is the model's frame
+    k + 2 (the last two hold the horizon's end), and so are its calibrated margins."""
+    import copy
+
+    from hrc_env.safety.layer import LatencyAligned
+
+    plain = _env(safety="forecast", forecaster="const_velocity")
+    told = _env(safety="forecast", forecaster="const_velocity", shield={"latency_s": 0.06})
+    assert isinstance(told.safety.forecaster, LatencyAligned) and told.safety.forecaster.lag == 2
+    idx = np.r_[2:25, 24, 24]
+    for env in (plain, told):
+        env.reset(seed=3)
+        for _ in range(6):
+            env.step(np.array([1.0], np.float32))
+    np.testing.assert_allclose(told.safety.last_forecast, plain.safety.last_forecast[idx])
+    np.testing.assert_array_equal(told.safety.failsafe._limb_radii,
+                                  plain.safety.failsafe._limb_radii[:, idx])  # moving, parked
+    assert copy.deepcopy(told.safety.forecaster).lag == 2  # envs are copied and pickled
+
+
+def test_latency_compensation_leaves_the_oracle_and_refuses_adaptive_margins():
+    oracle = _env(safety="forecast", forecaster="oracle", shield={"latency_s": 0.08})
+    assert type(oracle.safety.forecaster).__name__ != "LatencyAligned"
+    with pytest.raises(ConfigError, match="adaptive"):
+        _env(safety="forecast", forecaster="dctmlp",
+             shield={"latency_s": 0.08, "margins": "adaptive"})
+    for bad in (-0.04, float("nan"), 2.0, True):
+        with pytest.raises(ConfigError, match="latency_s"):
+            _env(safety="forecast", shield={"latency_s": bad})
+
+
+def test_the_forecast_yield_controller_passes_the_latency_on():
+    from agents.controllers import from_spec
+
+    controller = from_spec("forecast_yield:latency_s=0.08")
+    assert controller.env_kwargs()["shield"].latency_s == 0.08
+    with pytest.raises(ConfigError, match="latency_s"):
+        from_spec("forecast_yield:latency_s=-1")

@@ -256,6 +256,30 @@ class UnionForecaster:
         return np.concatenate(outs, axis=2)
 
 
+class LatencyAligned:
+    """A forecaster read ``lag`` frames further ahead (``ShieldConfig.latency_s``): from a
+    history that ends ``lag`` frames ago, its frame ``k + lag`` is the operator ``k`` frames
+    from now. The last ``lag`` frames repeat the horizon's end."""
+
+    def __init__(self, model, lag: int, horizon: int) -> None:
+        self.model, self.lag = model, int(lag)
+        self.index = ahead(horizon, lag)
+        self.bodies = getattr(model, "bodies", 1)
+
+    def __getattr__(self, name: str):  # layout, name, ...: those of the model
+        if name == "model":  # not set yet (unpickling)
+            raise AttributeError(name)
+        return getattr(self.model, name)
+
+    def predict(self, past: np.ndarray) -> np.ndarray:
+        return np.asarray(self.model.predict(past))[:, self.index]
+
+
+def ahead(horizon: int, lag: int) -> np.ndarray:
+    """Look-ahead frame indices ``k + lag``, held at the horizon's last frame."""
+    return np.minimum(np.arange(horizon) + lag, horizon - 1)
+
+
 class ForecastSafety(NoSafety):
     """``safety="forecast"``: forecast once per step, then the verified (failsafe) shield or
     the paper's threshold shield decides the next step's command.
@@ -528,26 +552,42 @@ def make_safety_layer(cfg, robot, program, dynamics=None):
     # The "chico" geometry preset (8 cm capsules, the paper's model) builds its own robot.
     detector = ForecastCollisionDetector(
         det_cfg, robot=robot if det_cfg.geometry == "robot" else None, workcell=cfg.workcell)
-    forecaster = _layer_forecaster(cfg.forecaster, cfg)
+    lag = int(math.ceil(shield_cfg.latency_s / cfg.frame_dt - 1e-9))
+    forecaster = _aligned(_layer_forecaster(cfg.forecaster, cfg), lag, cfg.horizon)
     # The forecaster the shield decides on, and whose calibration gives its margins.
     shield_spec = cfg.forecaster if shield_cfg.forecaster is None else shield_cfg.forecaster
     members = union_members(shield_spec)
     if len(members) > 1:
         _check_union(shield_cfg, shield_spec)
-        own = UnionForecaster([_layer_forecaster(m, cfg) for m in members], members)
+        own = UnionForecaster([_aligned(_layer_forecaster(m, cfg), lag, cfg.horizon)
+                               for m in members], members)
     else:
-        own = None if shield_cfg.forecaster is None else _layer_forecaster(shield_spec, cfg)
+        own = None if shield_cfg.forecaster is None else _aligned(
+            _layer_forecaster(shield_spec, cfg), lag, cfg.horizon)
+    if lag and shield_cfg.margins == "adaptive":
+        raise ConfigError("ShieldConfig(latency_s > 0) reads fixed or clearance margins further "
+                          "ahead; margins='adaptive' scales them per step and is not shifted")
     failsafe = model = None
     if shield_cfg.kind == "verified":
         from hrc_env.safety.failsafe import FailsafeShield
 
-        # One (moving, parked) margin pair per forecast body, side by side.
-        per_body = [shield_margins(shield_cfg, m, cfg.horizon, cfg.frame_dt) for m in members]
+        # One (moving, parked) margin pair per forecast body, side by side, read as far ahead
+        # as the forecasts (the oracle's margins are zero).
+        per_body = [tuple(m[ahead(cfg.horizon, lag)] for m in shield_margins(
+            shield_cfg, name, cfg.horizon, cfg.frame_dt)) for name in members]
         margins, parked = (np.concatenate([p[k] for p in per_body], axis=1) for k in (0, 1))
         failsafe = FailsafeShield(shield_cfg, robot, det_cfg.times, margins, parked,
                                   workcell=cfg.workcell)
         model = shield_margin_model(shield_cfg, shield_spec, cfg.horizon, cfg.frame_dt)
     return ForecastSafety(forecaster, detector, shield, program, failsafe, model, own)
+
+
+def _aligned(model, lag: int, horizon: int):
+    """``model`` read ``lag`` frames ahead (:class:`LatencyAligned`); unchanged for ``lag`` 0
+    and for the oracle, whose future starts now."""
+    if lag == 0 or getattr(model, "needs_future", False):
+        return model
+    return LatencyAligned(model, lag, horizon)
 
 
 def _check_union(shield_cfg: ShieldConfig, spec: str) -> None:

@@ -105,6 +105,13 @@ class ShieldConfig:
     ``"const_velocity"`` with ``margins="clearance"`` (docs/results/clearance.md). Names joined
     by ``+`` (``"sesgcn+const_velocity"``) make the verified shield check every one of those
     forecasts, each with its own calibration (:class:`hrc_env.safety.layer.UnionForecaster`)."""
+    latency_s: float = 0.0
+    """Age of the operator frames the forecast starts from (s; the cell's sensor latency, as
+    measured), rounded up to whole frames like :class:`hrc_env.sensor.SensorConfig`. The
+    forecast, and with the verified shield its margins, are then read that many frames further
+    ahead, so that frame k of both is the operator k frames from *now*, not from the sensor's
+    newest frame; the last frames hold the horizon's end. The oracle's future starts now and
+    is not shifted. 0: the frames are current."""
     margins: str = "clearance"
     """Verified: ``"clearance"`` (default: every limb inflated by the quantile of how much
     closer than forecast the operator truly comes to the robot, :mod:`forecaster.clearance`;
@@ -147,6 +154,11 @@ class ShieldConfig:
         if self.slow_ttc < self.stop_ttc:
             raise ConfigError(f"ShieldConfig.slow_ttc ({self.slow_ttc}) must be >= stop_ttc "
                               f"({self.stop_ttc})")
+        if isinstance(self.latency_s, bool) or not (
+                isinstance(self.latency_s, (int, float)) and np.isfinite(self.latency_s)
+                and 0.0 <= self.latency_s <= 1.0):
+            raise ConfigError(f"ShieldConfig.latency_s must be in [0, 1] s, got "
+                              f"{self.latency_s!r}")
         if not (np.isfinite(self.step_time) and self.step_time > 0):
             raise ConfigError(f"ShieldConfig.step_time must be > 0 s, got {self.step_time!r}")
 

@@ -4,11 +4,11 @@ set -e
 run() {  # NAME SENSOR-FIELDS...
     name=$1; shift
     MUJOCO_GL=egl .venv/bin/chico-hrc eval curves --out runs/sensor/$name --split validation \
-        --episodes 40 --workers 2 --no-progress --controllers "${CONTROLLERS:-forecast_yield}" \
+        --episodes 40 --workers 2 --no-progress --controllers "${CONTROLLERS:-forecast_yield:alpha=0.07}" \
         ${1:+--sensor "$@"} > runs/sensor/$name.log 2>&1
 }
 mkdir -p runs/sensor
-CONTROLLERS=full_speed,forecast_yield run exact
+CONTROLLERS=full_speed,forecast_yield:alpha=0.07 run exact
 run lat040 latency_s=0.04
 run lat080 latency_s=0.08
 run lat120 latency_s=0.12
@@ -21,3 +21,9 @@ run drop30 dropout=0.3
 run off03 offset_m=0.03
 run off06 offset_m=0.06
 run camera latency_s=0.08 noise_m=0.02 dropout=0.05 offset_m=0.03
+# the shield told the sensor's latency (ShieldConfig.latency_s): forecast and margins read ahead
+CONTROLLERS=forecast_yield:alpha=0.07,latency_s=0.04 run lat040_comp latency_s=0.04
+CONTROLLERS=forecast_yield:alpha=0.07,latency_s=0.08 run lat080_comp latency_s=0.08
+CONTROLLERS=forecast_yield:alpha=0.07,latency_s=0.12 run lat120_comp latency_s=0.12
+CONTROLLERS=forecast_yield:alpha=0.07,latency_s=0.2 run lat200_comp latency_s=0.2
+CONTROLLERS=forecast_yield:alpha=0.07,latency_s=0.08 run camera_comp latency_s=0.08 noise_m=0.02 dropout=0.05 offset_m=0.03
