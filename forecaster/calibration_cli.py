@@ -72,7 +72,8 @@ def _scale(args) -> Scale | None:
 
 def _sensor(args) -> dict[str, float] | None:
     """``--sensor FIELD=VALUE...`` as checked :class:`hrc_env.sensor.SensorConfig` fields (None
-    when not given); it needs ``--clearance`` (only the rollouts see the operator through it)."""
+    when not given); it needs ``--clearance`` (only the rollouts see the operator through it).
+    Latency is refused: the shield compensates it (``ShieldConfig.latency_s``)."""
     if not args.sensor:
         return None
     if not args.clearance:
@@ -97,6 +98,11 @@ def _sensor(args) -> dict[str, float] | None:
         SensorConfig(**out)
     except ConfigError as exc:
         raise CalibrationError(f"--sensor: {exc}") from None
+    if out.get("latency_s"):
+        raise CalibrationError("--sensor latency_s: the margins count look-ahead from the "
+                               "sensor's newest frame; tell the shield the latency instead "
+                               "(ShieldConfig(latency_s=...), forecast_yield:latency_s=...), "
+                               "which reads forecast and margins that much further ahead")
     return out
 
 
@@ -280,8 +286,9 @@ def _clearance_args(p: argparse.ArgumentParser, near: bool) -> None:
                             f"{DEFAULT_NEAR_M})")
     p.add_argument("--sensor", nargs="+", metavar="FIELD=VALUE",
                    help="forecast from the history as this sensor delivers it in the clearance "
-                        "rollouts (hrc_env.sensor.SensorConfig: latency_s, noise_m, dropout, "
-                        "offset_m), scored against the true future; default: an exact sensor")
+                        "rollouts (hrc_env.sensor.SensorConfig: noise_m, dropout, offset_m; "
+                        "latency is the shield's ShieldConfig.latency_s), scored against the "
+                        "true future; default: an exact sensor")
 
 
 def _normalise(spec: str) -> str:

@@ -122,9 +122,9 @@ def test_file_round_trip_and_margins_per_limb(tmp_path):
     np.testing.assert_allclose(m, np.repeat(table[0][:, None], 17, axis=1), atol=1e-6)
     with pytest.raises(C.CalibrationError, match="no clearance radii.*--clearance"):
         _cal().clearance_margins(0.1)
-    sensed = dataclasses.replace(cal, clearance_sensor={"latency_s": 0.08})
+    sensed = dataclasses.replace(cal, clearance_sensor={"noise_m": 0.02})
     back = C.load(sensed.save(tmp_path / "s.json"), horizon=25)
-    assert back == sensed and back != cal and back.clearance_sensor == {"latency_s": 0.08}
+    assert back == sensed and back != cal and back.clearance_sensor == {"noise_m": 0.02}
     old = _cal().to_json() | {"version": 2}  # a file from before clearance radii still loads
     (tmp_path / "v2.json").write_text(json.dumps(old))
     assert C.load(tmp_path / "v2.json").clearance_m is None
@@ -233,19 +233,20 @@ def test_cli_calibrate_clearance_then_coverage(tmp_path, capsys):
     rc = main(["forecaster", "calibrate", "--checkpoint", "zero_velocity", *data, "--clearance",
                "--clearance-near", "-1", "--out", str(tmp_path / "x.json"), "--no-progress"])
     assert rc == 2 and "near_m" in capsys.readouterr().err and not (tmp_path / "x.json").exists()
-    # calibrated through a late sensor: larger radii, and the file says which sensor
-    late = tmp_path / "late.json"
+    # calibrated through a noisy sensor: larger radii, and the file says which sensor
+    noisy = tmp_path / "noisy.json"
     rc = main(["forecaster", "calibrate", "--checkpoint", "zero_velocity", *data, "--alpha",
                "0.1", "0.5", "--clearance", "--clearance-stride", "4", "--sensor",
-               "latency_s=0.12", "--out", str(late), "--no-progress"])
+               "noise_m=0.05", "--out", str(noisy), "--no-progress"])
     assert rc == 0 and json.loads(capsys.readouterr().out)["clearance_sensor"] == {
-        "latency_s": 0.12}
-    lagged = C.load(late, horizon=25)
-    assert lagged.clearance_sensor == {"latency_s": 0.12}
-    assert lagged.clearance_m[0, -1] > cal.clearance_m[0, -1]
-    for bad, why in ((["--sensor", "latency_s=0.1"], "add --clearance"),
+        "noise_m": 0.05}
+    sensed = C.load(noisy, horizon=25)
+    assert sensed.clearance_sensor == {"noise_m": 0.05}
+    assert sensed.clearance_m[0, 0] > cal.clearance_m[0, 0] + 0.01
+    for bad, why in ((["--sensor", "noise_m=0.1"], "add --clearance"),
                      (["--clearance", "--sensor", "lag=2"], "FIELD=NUMBER"),
-                     (["--clearance", "--sensor", "dropout=2"], "dropout")):
+                     (["--clearance", "--sensor", "dropout=2"], "dropout"),
+                     (["--clearance", "--sensor", "latency_s=0.08"], "ShieldConfig(latency_s")):
         rc = main(["forecaster", "calibrate", "--checkpoint", "zero_velocity", *data, *bad,
                    "--out", str(tmp_path / "y.json"), "--no-progress"])
         assert rc == 2 and why in capsys.readouterr().err and not (tmp_path / "y.json").exists()
