@@ -203,14 +203,10 @@ def tasks(cfg: CurveConfig) -> list[EpisodeTask]:
 def sensor_config(pairs) -> "SensorConfig":
     """The :class:`hrc_env.sensor.SensorConfig` of ``(field, value)`` pairs; an unknown field
     or a bad value is a ConfigError naming it."""
+    from hrc_env.config import as_config
     from hrc_env.sensor import SensorConfig
 
-    names = {f.name for f in fields(SensorConfig)}
-    given = dict(pairs)
-    unknown = sorted(set(given) - names)
-    if unknown:
-        raise ConfigError(f"unknown sensor field(s) {unknown}; valid: {sorted(names)}")
-    return SensorConfig(**given)
+    return as_config(SensorConfig, dict(pairs), "--sensor")
 
 
 def episode_steps(seconds: float, env_kwargs: dict[str, Any]) -> int:

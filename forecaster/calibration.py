@@ -438,19 +438,14 @@ def _check(cal: Calibration, where: str) -> None:
 
 def _check_sensor(sensor, bad) -> None:
     """``clearance_sensor`` must be an object of :class:`hrc_env.sensor.SensorConfig` fields."""
-    from dataclasses import fields
-
+    from hrc_env.config import as_config
     from hrc_env.errors import ConfigError
     from hrc_env.sensor import SensorConfig
 
-    names = {f.name for f in fields(SensorConfig)}
-    if not isinstance(sensor, dict) or not set(sensor) <= names:
-        raise bad("clearance_sensor", f"must be an object with fields among {sorted(names)}, "
-                                      f"got {sensor!r}")
     try:
-        SensorConfig(**sensor)
+        as_config(SensorConfig, sensor, "clearance_sensor")
     except ConfigError as exc:
-        raise bad("clearance_sensor", f"is not a valid sensor: {exc}") from None
+        raise bad("clearance_sensor", f"is not a sensor's fields: {exc}") from None
 
 
 def _is_int(value, low: int) -> bool:

@@ -78,12 +78,10 @@ def _sensor(args) -> dict[str, float] | None:
         return None
     if not args.clearance:
         raise CalibrationError("--sensor applies to the clearance rollouts; add --clearance")
-    from dataclasses import fields
-
+    from hrc_env.config import as_config
     from hrc_env.errors import ConfigError
     from hrc_env.sensor import SensorConfig
 
-    names = sorted(f.name for f in fields(SensorConfig))
     out = {}
     for item in args.sensor:
         key, sep, value = item.partition("=")
@@ -91,13 +89,12 @@ def _sensor(args) -> dict[str, float] | None:
             out[key] = float(value)
         except ValueError:
             sep = ""
-        if not sep or key not in names:
-            raise CalibrationError(f"--sensor wants FIELD=NUMBER with FIELD among {names}, got "
-                                   f"{item!r}")
+        if not sep:
+            raise CalibrationError(f"--sensor wants FIELD=NUMBER, got {item!r}")
     try:
-        SensorConfig(**out)
+        as_config(SensorConfig, out, "--sensor")
     except ConfigError as exc:
-        raise CalibrationError(f"--sensor: {exc}") from None
+        raise CalibrationError(str(exc)) from None
     if out.get("latency_s"):
         raise CalibrationError("--sensor latency_s: the margins count look-ahead from the "
                                "sensor's newest frame; tell the shield the latency instead "

@@ -23,10 +23,11 @@ episodes are those of an env without it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
+from hrc_env.config import check_fields
 from hrc_env.errors import ConfigError
 
 
@@ -44,12 +45,11 @@ class SensorConfig:
     """Std per axis of one constant offset per joint, drawn per episode (m)."""
 
     def __post_init__(self) -> None:
-        for name in ("latency_s", "noise_m", "dropout", "offset_m"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) \
-                    or not math.isfinite(value) or value < 0:
-                raise ConfigError(f"SensorConfig.{name} must be a finite number >= 0, got "
-                                  f"{value!r}")
+        check_fields(self)  # finite real numbers
+        for f in fields(self):
+            if getattr(self, f.name) < 0:
+                raise ConfigError(f"SensorConfig.{f.name} must be >= 0, got "
+                                  f"{getattr(self, f.name)!r}")
         if self.dropout >= 1:
             raise ConfigError(f"SensorConfig.dropout must be below 1 (a sensor that delivers "
                               f"frames), got {self.dropout!r}")

@@ -119,7 +119,7 @@ def test_the_sensor_reaches_every_episode_env_and_bad_fields_are_refused(tmp_pat
     assert env.unwrapped.sensor.lag == 2 and env.unwrapped.config.sensor.noise_m == 0.01
     _, env = _env_for("full_speed", 2.0)
     assert env.unwrapped.sensor.exact
-    with pytest.raises(ConfigError, match="unknown sensor field.*'lag'"):
+    with pytest.raises(ConfigError, match="unknown SensorConfig field.*'lag'"):
         CurveConfig(out="x", sensor=(("lag", 2.0),))
     with pytest.raises(ConfigError, match="SensorConfig.dropout"):
         CurveConfig(out="x", sensor=(("dropout", 1.5),))

@@ -244,7 +244,8 @@ def test_cli_calibrate_clearance_then_coverage(tmp_path, capsys):
     assert sensed.clearance_sensor == {"noise_m": 0.05}
     assert sensed.clearance_m[0, 0] > cal.clearance_m[0, 0] + 0.01
     for bad, why in ((["--sensor", "noise_m=0.1"], "add --clearance"),
-                     (["--clearance", "--sensor", "lag=2"], "FIELD=NUMBER"),
+                     (["--clearance", "--sensor", "lag=2"], "unknown SensorConfig field"),
+                     (["--clearance", "--sensor", "noise_m"], "FIELD=NUMBER"),
                      (["--clearance", "--sensor", "dropout=2"], "dropout"),
                      (["--clearance", "--sensor", "latency_s=0.08"], "ShieldConfig(latency_s")):
         rc = main(["forecaster", "calibrate", "--checkpoint", "zero_velocity", *data, *bad,

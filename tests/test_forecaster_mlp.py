@@ -175,18 +175,16 @@ def test_mlp_runs_refuse_distillation_and_graph_models_refuse_mlp_options(tmp_pa
                                                           progress=False))
     from hrc_env.cli import main
 
-    assert main(["forecaster", "train", "--data", "procedural:hammer:0", "--out",
-                 str(tmp_path / "x"), "--hidden", "64"]) == 2
-    assert "--hidden" in capsys.readouterr().err
-    assert main(["forecaster", "train", "--arch", "dctmlp", "--data", "procedural:hammer:0",
-                 "--out", str(tmp_path / "y"), "--dct-coefficients", "40"]) == 2
-    assert "dct_coefficients must be in [1, 25]" in capsys.readouterr().err
-    assert main(["forecaster", "train", "--data", "procedural:hammer:0", "--out",
-                 str(tmp_path / "z"), "--pose-weight", "0"]) == 2
-    assert "--pose-weight" in capsys.readouterr().err
-    assert main(["forecaster", "train", "--arch", "dctmlp", "--data", "procedural:hammer:0",
-                 "--out", str(tmp_path / "w"), "--pose-weight", "-1"]) == 2
-    assert "pose_weight must be finite and >= 0" in capsys.readouterr().err
+    for out, args, message in (
+            ("x", ["--hidden", "64"], "--hidden"),  # graph models refuse MLP options
+            ("y", ["--arch", "dctmlp", "--dct-coefficients", "40"],
+             "dct_coefficients must be in [1, 25]"),
+            ("z", ["--pose-weight", "0"], "--pose-weight"),
+            ("w", ["--arch", "dctmlp", "--pose-weight", "-1"],
+             "pose_weight must be finite and >= 0")):
+        assert main(["forecaster", "train", "--data", "procedural:hammer:0", "--out",
+                     str(tmp_path / out), *args]) == 2
+        assert message in capsys.readouterr().err
     assert not any((tmp_path / d / "log.csv").exists() for d in "xyzw")
 
 
