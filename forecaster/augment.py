@@ -19,6 +19,11 @@ per window, seeded by run seed and epoch, so a run and its resume see the same d
 
 5. **joint offsets** (``AugmentConfig.joint_offset``): one constant offset per joint but the
    pelvis, the same over the window: another sensor's joint conventions.
+6. **sensor corruption of the observed frames** (``input_noise``, ``input_dropout``): Gaussian
+   noise on every observed joint, and observed frames lost (the previous one repeats), as
+   :mod:`hrc_env.sensor` delivers them; applied in the world frame before the body frame is
+   taken (as at inference, where the body frame comes from the sensed frames). The forecast
+   target stays the true future, so the net learns to forecast the real body from a noisy view.
 
 Left/right mirroring (:func:`mirror_poses`) stays per batch in the training loop
 (``TrainConfig.mirror``).
@@ -59,7 +64,18 @@ class AugmentConfig:
     per window and axis: where another sensor puts its joints (a neck or hip a few centimetres
     elsewhere); 0: off."""
 
+    input_noise: float = 0.0
+    """Standard deviation (m) of the noise on each observed joint of each observed frame (per
+    axis); the future is left clean; 0: off."""
+    input_dropout: float = 0.0
+    """Probability that an observed frame (not the first) is lost and the previous one repeats;
+    0: off."""
+
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.input_noise) and 0.0 <= self.input_noise <= 0.2):
+            raise ForecasterError(f"input_noise must be in [0, 0.2] m, got {self.input_noise}")
+        if not (math.isfinite(self.input_dropout) and 0.0 <= self.input_dropout < 1.0):
+            raise ForecasterError(f"input_dropout must be in [0, 1), got {self.input_dropout}")
         lo, hi = (float(v) for v in self.time_scale)
         if not (0.0 < lo <= hi) or not math.isfinite(hi):
             raise ForecasterError(f"time_scale must be 0 < low <= high, got {self.time_scale}")
@@ -73,7 +89,8 @@ class AugmentConfig:
     @property
     def active(self) -> bool:
         return (self.rotate_deg > 0 or tuple(self.time_scale) != (1.0, 1.0)
-                or self.bone_scale > 0 or self.joint_offset > 0)
+                or self.bone_scale > 0 or self.joint_offset > 0 or self.input_noise > 0
+                or self.input_dropout > 0)
 
 
 def extra_frames(config: AugmentConfig, layout: PoseLayout = CHICO_LAYOUT) -> int:
@@ -182,6 +199,20 @@ def mirror_poses(poses, swap):
     return out
 
 
+def _corrupt(past: np.ndarray, config: AugmentConfig, rng: np.random.Generator) -> np.ndarray:
+    """World-frame ``(N, T, V, 3)`` observed frames as a noisy sensor that loses frames would
+    deliver them (a new float32 array)."""
+    n, t = past.shape[:2]
+    if config.input_dropout > 0:
+        kept = rng.random((n, t)) >= config.input_dropout
+        kept[:, 0] = True
+        last = np.maximum.accumulate(np.where(kept, np.arange(t), 0), axis=1)
+        past = np.take_along_axis(past, last[:, :, None, None], axis=1)
+    if config.input_noise > 0:
+        past = past + rng.normal(0.0, config.input_noise, past.shape).astype(np.float32)
+    return past.astype(np.float32, copy=False)
+
+
 def augment_windows(past: np.ndarray, future: np.ndarray, mask: np.ndarray,
                     config: AugmentConfig, rng: np.random.Generator,
                     layout: PoseLayout = CHICO_LAYOUT) -> tuple[np.ndarray, ...]:
@@ -210,6 +241,8 @@ def augment_windows(past: np.ndarray, future: np.ndarray, mask: np.ndarray,
         seq, valid = seq[:, :frames], valid[:, :frames]
         if factors is not None:
             seq = scale_bones(seq, factors)
+    if config.input_noise > 0 or config.input_dropout > 0:
+        seq = np.concatenate([_corrupt(seq[:, :t_in], config, rng), seq[:, t_in:]], axis=1)
     origin, rot = body_frame(seq[:, :t_in], layout)
     if angles is not None:  # turning the body-frame result = one more factor on the rotation
         rot = rot @ np.swapaxes(_z_rotations(angles), 1, 2)

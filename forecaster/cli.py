@@ -73,7 +73,8 @@ def _train(args) -> int:
         time_budget_s=args.time_budget, teacher_share=args.teacher_share, distill=args.distill,
         progress=not args.no_progress, rotate_deg=args.rotate,
         time_scale=tuple(sorted(args.time_scale)), bone_scale=args.bone_scale,
-        joint_offset=args.joint_offset,
+        joint_offset=args.joint_offset, input_noise=args.input_noise,
+        input_dropout=args.input_dropout,
         init_student=args.init_student, distill_from=args.distill_from,
     )
     config.model_config()  # a bad --hidden / --dct-coefficients fails before the clips load
@@ -232,6 +233,12 @@ def register(groups) -> None:
     p.add_argument("--joint-offset", type=float, default=defaults.joint_offset, metavar="M",
                    help="augmentation: offset every joint but the pelvis by a constant drawn "
                         "per window with this std, m (0: off; e.g. 0.1)")
+    p.add_argument("--input-noise", type=float, default=defaults.input_noise, metavar="M",
+                   help="augmentation: noise of this std (m) on every observed joint, the "
+                        "target left clean: a noisy sensor (0: off; e.g. 0.02)")
+    p.add_argument("--input-dropout", type=float, default=defaults.input_dropout, metavar="P",
+                   help="augmentation: each observed frame lost (the previous one repeats) "
+                        "with probability P (0: off; e.g. 0.05)")
     p.add_argument("--no-adjacency-decay", nargs="?", const="both", default=None,
                    choices=("teacher", "student", "both"), metavar="PHASE",
                    help="no weight decay on the graph matrices A and T in PHASE (teacher, "

@@ -110,6 +110,10 @@ class TrainConfig:
     joint_offset: float = AugmentConfig.joint_offset
     """Augmentation: std (m) of a per-window constant offset of each joint but the pelvis
     (other sensors' joint conventions); 0: off."""
+    input_noise: float = AugmentConfig.input_noise
+    """Augmentation: std (m) of noise on the observed joints (a noisy sensor); 0: off."""
+    input_dropout: float = AugmentConfig.input_dropout
+    """Augmentation: probability that an observed frame is lost (repeats); 0: off."""
     distill: float = 0.0
     """Weight ``w`` of the teacher's forecast as a second target of the student:
     ``(1 - w) MPJPE(truth) + w MPJPE(teacher)``. 0 is the official recipe, where the teacher
@@ -172,7 +176,8 @@ class TrainConfig:
     def augment(self) -> AugmentConfig:
         """The augmentation ranges of this run."""
         return AugmentConfig(rotate_deg=self.rotate_deg, time_scale=tuple(self.time_scale),
-                             bone_scale=self.bone_scale, joint_offset=self.joint_offset)
+                             bone_scale=self.bone_scale, joint_offset=self.joint_offset,
+                             input_noise=self.input_noise, input_dropout=self.input_dropout)
 
     def to_dict(self) -> dict:
         d = asdict(self)

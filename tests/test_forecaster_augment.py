@@ -178,11 +178,13 @@ def test_cli_augmentation_options_reach_the_config(tmp_path):
     rc = main(["forecaster", "train", "--data", "procedural:hammer:0", "--val",
                "procedural:polish:2", "--out", str(tmp_path), "--teacher-epochs", "1",
                "--student-epochs", "1", "--stride", "25", "--no-progress", "--rotate", "12",
-               "--time-scale", "1.2", "0.8", "--bone-scale", "0.04", "--joint-offset", "0.02"])
+               "--time-scale", "1.2", "0.8", "--bone-scale", "0.04", "--joint-offset", "0.02",
+               "--input-noise", "0.01", "--input-dropout", "0.05"])
     assert rc == 0
     config = json.loads((tmp_path / "config.json").read_text())
     assert (config["rotate_deg"], config["time_scale"], config["bone_scale"],
-            config["joint_offset"]) == (12.0, [0.8, 1.2], 0.04, 0.02)
+            config["joint_offset"], config["input_noise"], config["input_dropout"]) == (
+                12.0, [0.8, 1.2], 0.04, 0.02, 0.01, 0.05)
 
 
 def test_joint_offsets_move_each_joint_by_one_constant_and_keep_the_pelvis():
@@ -202,6 +204,36 @@ def test_joint_offsets_move_each_joint_by_one_constant_and_keep_the_pelvis():
     with pytest.raises(ForecasterError, match="joint_offset"):
         AugmentConfig(joint_offset=-0.01)
     assert AugmentConfig(joint_offset=0.01).active
+
+
+def test_sensor_corruption_loses_frames_and_adds_noise_to_the_observed_frames_only():
+    from forecaster.augment import _corrupt
+
+    poses = _body(n=400, frames=35).astype(np.float32)
+    lossy = _corrupt(poses[:, :10], AugmentConfig(input_dropout=0.3), np.random.default_rng(0))
+    same = np.all(lossy == poses[:, :10], axis=(2, 3))
+    held = np.all(lossy[:, 1:] == lossy[:, :-1], axis=(2, 3))
+    assert same[:, 0].all() and np.all(same[:, 1:] | held)
+    assert 1 - same[:, 1:].mean() == pytest.approx(0.3, abs=0.03)
+    noisy = _corrupt(poses[:, :10], AugmentConfig(input_noise=0.02), np.random.default_rng(0))
+    assert np.std(noisy - poses[:, :10]) == pytest.approx(0.02, rel=0.05)
+    # in a training draw the future keeps its shape (only the body frame moves it): the
+    # distances between its joints are those of the clean draw; the observed ones are not
+    mask = np.ones((400, 25, 15), bool)
+    plain = augment_windows(poses[:, :10], poses[:, 10:], mask, AugmentConfig(),
+                            np.random.default_rng(2))
+    cfg = AugmentConfig(input_noise=0.02, input_dropout=0.1)
+    seen = augment_windows(poses[:, :10], poses[:, 10:], mask, cfg, np.random.default_rng(2))
+
+    def spans(x):
+        return np.linalg.norm(x[:, :, :, None] - x[:, :, None], axis=-1)
+
+    np.testing.assert_allclose(spans(seen[1]), spans(plain[1]), atol=1e-4)
+    assert np.abs(spans(seen[0]) - spans(plain[0])).max() > 0.01
+    assert cfg.active
+    for bad in ({"input_noise": -0.01}, {"input_noise": 0.5}, {"input_dropout": 1.0}):
+        with pytest.raises(ForecasterError, match=next(iter(bad))):
+            AugmentConfig(**bad)
 
 
 def test_benchmark_clips_split_by_number_with_walking_everywhere():
