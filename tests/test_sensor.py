@@ -155,6 +155,13 @@ def test_latency_compensation_reads_forecast_and_margins_ahead():
     np.testing.assert_array_equal(told.safety.failsafe._limb_radii,
                                   plain.safety.failsafe._limb_radii[:, idx])  # moving, parked
     assert copy.deepcopy(told.safety.forecaster).lag == 2  # envs are copied and pickled
+    import pickle
+
+    learnt = _env(safety="forecast", shield={"latency_s": 0.06}).safety.forecaster  # SeS-GCN
+    for clone in (copy.deepcopy(learnt), pickle.loads(pickle.dumps(learnt))):
+        assert isinstance(clone, LatencyAligned) and clone.lag == 2
+        past = np.random.default_rng(0).normal(size=(2, 10, 15, 3))
+        np.testing.assert_allclose(clone.predict(past), learnt.predict(past))
 
 
 def test_latency_compensation_leaves_the_oracle_and_refuses_adaptive_margins():

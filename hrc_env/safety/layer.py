@@ -267,7 +267,7 @@ class LatencyAligned:
         self.bodies = getattr(model, "bodies", 1)
 
     def __getattr__(self, name: str):  # layout, name, ...: those of the model
-        if name == "model":  # not set yet (unpickling)
+        if name == "model" or name.startswith("__"):  # not set yet (unpickling); copy hooks
             raise AttributeError(name)
         return getattr(self.model, name)
 
