@@ -23,3 +23,10 @@ $C eval curves --out runs/noisy/${name}_exact --split validation --episodes 40 -
 $C eval curves --out runs/noisy/${name}_camera --split validation --episodes 40 --workers 2 \
     --no-progress --sensor $CAMERA --controllers "$F,alpha=0.07,latency_s=0.08,calibration=runs/noisy/${name}_camera.calibration.json,$F,alpha=0.02,latency_s=0.08,calibration=runs/noisy/${name}_camera.calibration.json" \
     > runs/noisy/${name}_camera.log 2>&1
+# (run once by hand after the validation runs above, for all four models at alpha 0.02:)
+# CAM="latency_s=0.08 noise_m=0.02 dropout=0.05 offset_m=0.03"; Y=forecast_yield:alpha=0.02,latency_s=0.08
+# chico-hrc eval curves --out runs/noisy/test_camera --split test --episodes 40 --workers 2 \
+#   --sensor $CAM --controllers "$Y,forecaster=assets/dctmlp.pt,calibration=runs/noisy/dctmlp_camera.calibration.json,\
+# $Y,forecaster=runs/noisy/mlp/student.pt,calibration=runs/noisy/mlp_camera.calibration.json,\
+# $Y,calibration=runs/sensor/sesgcn_camera.calibration.json,\
+# $Y,forecaster=runs/noisy/sg_ft/student.pt,calibration=runs/noisy/sg_ft_camera.calibration.json"
