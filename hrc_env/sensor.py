@@ -29,6 +29,7 @@ import numpy as np
 
 from hrc_env.config import check_fields
 from hrc_env.errors import ConfigError
+from hrc_env.skeleton import NUM_JOINTS
 
 
 @dataclass(frozen=True)
@@ -61,7 +62,13 @@ class SensorConfig:
 
     def lag_frames(self, frame_dt: float) -> int:
         """Frames between the newest delivered frame and now."""
-        return int(math.ceil(self.latency_s / frame_dt - 1e-9))
+        return lag_frames(self.latency_s, frame_dt)
+
+
+def lag_frames(latency_s: float, frame_dt: float) -> int:
+    """A latency in whole frames, rounded up (frames arrive whole); also the shield's
+    ``ShieldConfig.latency_s``."""
+    return int(math.ceil(latency_s / frame_dt - 1e-9))
 
 
 class Sensor:
@@ -73,23 +80,21 @@ class Sensor:
 
     def __init__(self, config: SensorConfig, frame_dt: float, history: int) -> None:
         self.config = config
+        self.exact = config.exact  # read every step: the frozen config's answer, once
         self.lag = config.lag_frames(frame_dt)
         self.history = history
-        self._ring = np.zeros((history + self.lag, 15, 3))
+        self._ring = np.zeros((history + self.lag, NUM_JOINTS, 3))
         self._count = 0
-        self._offset = np.zeros((15, 3))
+        self._offset = np.zeros((NUM_JOINTS, 3))
         self._rng: np.random.Generator | None = None
-
-    @property
-    def exact(self) -> bool:
-        return self.config.exact
 
     def reset(self, frames: np.ndarray, rng: np.random.Generator) -> None:
         """Start an episode from its ``(T, 15, 3)`` starting frames, drawing from ``rng``."""
         cfg = self.config
         self._rng = rng
         self._count = 0
-        self._offset = rng.normal(scale=cfg.offset_m, size=(15, 3)) if cfg.offset_m else 0.0
+        self._offset = rng.normal(scale=cfg.offset_m, size=(NUM_JOINTS, 3)) if cfg.offset_m \
+            else 0.0
         for frame in frames:
             self.record(frame)
 

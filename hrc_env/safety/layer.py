@@ -552,7 +552,9 @@ def make_safety_layer(cfg, robot, program, dynamics=None):
     # The "chico" geometry preset (8 cm capsules, the paper's model) builds its own robot.
     detector = ForecastCollisionDetector(
         det_cfg, robot=robot if det_cfg.geometry == "robot" else None, workcell=cfg.workcell)
-    lag = int(math.ceil(shield_cfg.latency_s / cfg.frame_dt - 1e-9))
+    from hrc_env.sensor import lag_frames
+
+    lag = lag_frames(shield_cfg.latency_s, cfg.frame_dt)
     forecaster = _aligned(_layer_forecaster(cfg.forecaster, cfg), lag, cfg.horizon)
     # The forecaster the shield decides on, and whose calibration gives its margins.
     shield_spec = cfg.forecaster if shield_cfg.forecaster is None else shield_cfg.forecaster
