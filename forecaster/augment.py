@@ -24,6 +24,8 @@ per window, seeded by run seed and epoch, so a run and its resume see the same d
    :mod:`hrc_env.sensor` delivers them; applied in the world frame before the body frame is
    taken (as at inference, where the body frame comes from the sensed frames). The forecast
    target stays the true future, so the net learns to forecast the real body from a noisy view.
+   With ``sensor_spread`` each window draws its own noise level and loss rate up to those
+   given, so one net sees sensors from exact to the noisiest.
 
 Left/right mirroring (:func:`mirror_poses`) stays per batch in the training loop
 (``TrainConfig.mirror``).
@@ -70,12 +72,19 @@ class AugmentConfig:
     input_dropout: float = 0.0
     """Probability that an observed frame (not the first) is lost and the previous one repeats;
     0: off."""
+    sensor_spread: bool = False
+    """Draw each window's noise std and frame-loss probability uniformly in ``[0,
+    input_noise]`` and ``[0, input_dropout]`` instead of using those for every window: one net
+    for a range of sensors, exact motion capture included."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.input_noise) and 0.0 <= self.input_noise <= 0.2):
             raise ForecasterError(f"input_noise must be in [0, 0.2] m, got {self.input_noise}")
         if not (math.isfinite(self.input_dropout) and 0.0 <= self.input_dropout < 1.0):
             raise ForecasterError(f"input_dropout must be in [0, 1), got {self.input_dropout}")
+        if self.sensor_spread and self.input_noise == 0 and self.input_dropout == 0:
+            raise ForecasterError("sensor_spread draws up to input_noise and input_dropout; "
+                                  "set at least one of them above 0")
         lo, hi = (float(v) for v in self.time_scale)
         if not (0.0 < lo <= hi) or not math.isfinite(hi):
             raise ForecasterError(f"time_scale must be 0 < low <= high, got {self.time_scale}")
@@ -204,12 +213,16 @@ def _corrupt(past: np.ndarray, config: AugmentConfig, rng: np.random.Generator) 
     deliver them (a new float32 array)."""
     n, t = past.shape[:2]
     if config.input_dropout > 0:
-        kept = rng.random((n, t)) >= config.input_dropout
+        rate = (rng.uniform(0.0, config.input_dropout, (n, 1)) if config.sensor_spread
+                else config.input_dropout)
+        kept = rng.random((n, t)) >= rate
         kept[:, 0] = True
         last = np.maximum.accumulate(np.where(kept, np.arange(t), 0), axis=1)
         past = np.take_along_axis(past, last[:, :, None, None], axis=1)
     if config.input_noise > 0:
-        past = past + rng.normal(0.0, config.input_noise, past.shape).astype(np.float32)
+        std = (rng.uniform(0.0, config.input_noise, (n, 1, 1, 1)) if config.sensor_spread
+               else config.input_noise)
+        past = past + (std * rng.normal(0.0, 1.0, past.shape)).astype(np.float32)
     return past.astype(np.float32, copy=False)
 
 

@@ -74,7 +74,7 @@ def _train(args) -> int:
         progress=not args.no_progress, rotate_deg=args.rotate,
         time_scale=tuple(sorted(args.time_scale)), bone_scale=args.bone_scale,
         joint_offset=args.joint_offset, input_noise=args.input_noise,
-        input_dropout=args.input_dropout,
+        input_dropout=args.input_dropout, sensor_spread=args.sensor_spread,
         init_student=args.init_student, distill_from=args.distill_from,
     )
     config.model_config()  # a bad --hidden / --dct-coefficients fails before the clips load
@@ -239,6 +239,10 @@ def register(groups) -> None:
     p.add_argument("--input-dropout", type=float, default=defaults.input_dropout, metavar="P",
                    help="augmentation: each observed frame lost (the previous one repeats) "
                         "with probability P (0: off; e.g. 0.05)")
+    p.add_argument("--sensor-spread", action="store_true",
+                   help="augmentation: each training window draws its own noise std and loss "
+                        "probability, uniform up to --input-noise and --input-dropout: one "
+                        "net for a range of sensors, exact ones included")
     p.add_argument("--no-adjacency-decay", nargs="?", const="both", default=None,
                    choices=("teacher", "student", "both"), metavar="PHASE",
                    help="no weight decay on the graph matrices A and T in PHASE (teacher, "

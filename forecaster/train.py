@@ -114,6 +114,9 @@ class TrainConfig:
     """Augmentation: std (m) of noise on the observed joints (a noisy sensor); 0: off."""
     input_dropout: float = AugmentConfig.input_dropout
     """Augmentation: probability that an observed frame is lost (repeats); 0: off."""
+    sensor_spread: bool = AugmentConfig.sensor_spread
+    """Augmentation: each window draws its noise std and loss probability up to the two above
+    (a range of sensors, exact included) instead of using them for every window."""
     distill: float = 0.0
     """Weight ``w`` of the teacher's forecast as a second target of the student:
     ``(1 - w) MPJPE(truth) + w MPJPE(teacher)``. 0 is the official recipe, where the teacher
@@ -177,7 +180,8 @@ class TrainConfig:
         """The augmentation ranges of this run."""
         return AugmentConfig(rotate_deg=self.rotate_deg, time_scale=tuple(self.time_scale),
                              bone_scale=self.bone_scale, joint_offset=self.joint_offset,
-                             input_noise=self.input_noise, input_dropout=self.input_dropout)
+                             input_noise=self.input_noise, input_dropout=self.input_dropout,
+                             sensor_spread=self.sensor_spread)
 
     def to_dict(self) -> dict:
         d = asdict(self)

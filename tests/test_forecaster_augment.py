@@ -179,12 +179,12 @@ def test_cli_augmentation_options_reach_the_config(tmp_path):
                "procedural:polish:2", "--out", str(tmp_path), "--teacher-epochs", "1",
                "--student-epochs", "1", "--stride", "25", "--no-progress", "--rotate", "12",
                "--time-scale", "1.2", "0.8", "--bone-scale", "0.04", "--joint-offset", "0.02",
-               "--input-noise", "0.01", "--input-dropout", "0.05"])
+               "--input-noise", "0.01", "--input-dropout", "0.05", "--sensor-spread"])
     assert rc == 0
     config = json.loads((tmp_path / "config.json").read_text())
     assert (config["rotate_deg"], config["time_scale"], config["bone_scale"],
-            config["joint_offset"], config["input_noise"], config["input_dropout"]) == (
-                12.0, [0.8, 1.2], 0.04, 0.02, 0.01, 0.05)
+            config["joint_offset"], config["input_noise"], config["input_dropout"],
+            config["sensor_spread"]) == (12.0, [0.8, 1.2], 0.04, 0.02, 0.01, 0.05, True)
 
 
 def test_joint_offsets_move_each_joint_by_one_constant_and_keep_the_pelvis():
@@ -234,6 +234,28 @@ def test_sensor_corruption_loses_frames_and_adds_noise_to_the_observed_frames_on
     for bad in ({"input_noise": -0.01}, {"input_noise": 0.5}, {"input_dropout": 1.0}):
         with pytest.raises(ForecasterError, match=next(iter(bad))):
             AugmentConfig(**bad)
+
+
+def test_sensor_spread_draws_one_noise_level_and_loss_rate_per_window():
+    """With ``sensor_spread`` each window's noise std is uniform in [0, input_noise] (so some
+    windows stay nearly exact and none is noisier than the bound), and its loss rate uniform in
+    [0, input_dropout]; without it every window gets the full level."""
+    from forecaster.augment import _corrupt
+
+    poses = _body(n=2000, frames=35).astype(np.float32)[:, :10]
+    spread = AugmentConfig(input_noise=0.04, sensor_spread=True)
+    per_window = np.std(_corrupt(poses, spread, np.random.default_rng(0)) - poses, axis=(1, 2, 3))
+    assert per_window.max() < 0.04 * 1.1 and np.quantile(per_window, 0.1) < 0.006
+    assert np.mean(per_window) == pytest.approx(0.02, rel=0.05)
+    flat = np.std(_corrupt(poses, AugmentConfig(input_noise=0.04), np.random.default_rng(0))
+                  - poses, axis=(1, 2, 3))
+    assert flat.min() > 0.04 * 0.85
+    lossy = _corrupt(poses, AugmentConfig(input_dropout=0.4, sensor_spread=True),
+                     np.random.default_rng(1))
+    lost = 1 - np.all(lossy[:, 1:] == poses[:, 1:], axis=(2, 3)).mean(axis=1)
+    assert lost.mean() == pytest.approx(0.2, abs=0.02) and np.quantile(lost, 0.2) < 0.1
+    with pytest.raises(ForecasterError, match="sensor_spread"):
+        AugmentConfig(sensor_spread=True)
 
 
 def test_benchmark_clips_split_by_number_with_walking_everywhere():
