@@ -208,22 +208,40 @@ def mirror_poses(poses, swap):
     return out
 
 
-def _corrupt(past: np.ndarray, config: AugmentConfig, rng: np.random.Generator) -> np.ndarray:
-    """World-frame ``(N, T, V, 3)`` observed frames as a noisy sensor that loses frames would
-    deliver them (a new float32 array)."""
+def corrupt_windows(past: np.ndarray, rng: np.random.Generator, noise_m: float = 0.0,
+                    dropout: float = 0.0, offset_m: float = 0.0,
+                    spread: bool = False) -> np.ndarray:
+    """World-frame ``(N, T, V, 3)`` observed frames as a sensor would deliver them (a new
+    float32 array), vectorised over windows; the effects of :class:`hrc_env.sensor.SensorConfig`
+    but latency:
+
+    - ``dropout``: each frame but the first is lost with this probability and the previous one
+      repeats;
+    - ``noise_m``: Gaussian noise of this std on every joint and axis;
+    - ``offset_m``: one constant offset of this std per joint and axis, per window.
+
+    With ``spread`` each window draws its own loss rate and noise std uniformly up to the given
+    ones. Draws come in that order (rates, losses, stds, noise, offsets), each only where used.
+    """
     n, t = past.shape[:2]
-    if config.input_dropout > 0:
-        rate = (rng.uniform(0.0, config.input_dropout, (n, 1)) if config.sensor_spread
-                else config.input_dropout)
+    if dropout > 0:
+        rate = rng.uniform(0.0, dropout, (n, 1)) if spread else dropout
         kept = rng.random((n, t)) >= rate
         kept[:, 0] = True
         last = np.maximum.accumulate(np.where(kept, np.arange(t), 0), axis=1)
         past = np.take_along_axis(past, last[:, :, None, None], axis=1)
-    if config.input_noise > 0:
-        std = (rng.uniform(0.0, config.input_noise, (n, 1, 1, 1)) if config.sensor_spread
-               else config.input_noise)
+    if noise_m > 0:
+        std = rng.uniform(0.0, noise_m, (n, 1, 1, 1)) if spread else noise_m
         past = past + (std * rng.normal(0.0, 1.0, past.shape)).astype(np.float32)
+    if offset_m > 0:
+        past = past + rng.normal(0.0, offset_m, (n, 1) + past.shape[2:]).astype(np.float32)
     return past.astype(np.float32, copy=False)
+
+
+def _corrupt(past: np.ndarray, config: AugmentConfig, rng: np.random.Generator) -> np.ndarray:
+    """The training draw of :func:`corrupt_windows` for ``config``'s noise and lost frames."""
+    return corrupt_windows(past, rng, config.input_noise, config.input_dropout,
+                           spread=config.sensor_spread)
 
 
 def augment_windows(past: np.ndarray, future: np.ndarray, mask: np.ndarray,

@@ -71,19 +71,25 @@ def _scale(args) -> Scale | None:
 
 
 def _sensor(args) -> dict[str, float] | None:
-    """``--sensor FIELD=VALUE...`` as checked :class:`hrc_env.sensor.SensorConfig` fields (None
-    when not given); it needs ``--clearance`` (only the rollouts see the operator through it).
-    Latency is refused: the shield compensates it (``ShieldConfig.latency_s``)."""
+    """``--sensor FIELD=VALUE...`` of ``calibrate`` / ``eval coverage`` (None when not given);
+    it needs ``--clearance`` (only the rollouts see the operator through it)."""
     if not args.sensor:
         return None
     if not args.clearance:
         raise CalibrationError("--sensor applies to the clearance rollouts; add --clearance")
+    return sensor_fields(args.sensor)
+
+
+def sensor_fields(items: list[str]) -> dict[str, float]:
+    """``--sensor FIELD=VALUE...`` as checked :class:`hrc_env.sensor.SensorConfig` fields.
+    Latency is refused: the shield compensates it (``ShieldConfig.latency_s``), so forecasts
+    and margins count look-ahead from the sensor's newest frame."""
     from hrc_env.config import as_config
     from hrc_env.errors import ConfigError
     from hrc_env.sensor import SensorConfig
 
     out = {}
-    for item in args.sensor:
+    for item in items:
         key, sep, value = item.partition("=")
         try:
             out[key] = float(value)

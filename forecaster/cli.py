@@ -126,8 +126,22 @@ def _eval(args) -> int:
                                   f"{args.fit_linear or args.data}")
         linear = LinearRegression(ridge=args.ridge).fit(
             make_windows(load_motions(fit_specs), stride=2))
+    sensor = None
+    if args.sensor:  # a bad --sensor fails before the clips load
+        from forecaster.calibration_cli import sensor_fields
+
+        sensor = {k: v for k, v in sensor_fields(args.sensor).items() if k != "latency_s"}
     learnt = _learnt_models(args.checkpoint, fast=not args.eager)  # bad files fail before loading
     windows = make_windows(load_motions(specs), stride=args.stride)
+    if sensor and any(sensor.values()):
+        import dataclasses
+
+        import numpy as np
+
+        from forecaster.augment import corrupt_windows
+
+        seen = corrupt_windows(windows.past, np.random.default_rng(args.seed), **sensor)
+        windows = dataclasses.replace(windows, past=seen.astype(np.float64))
     models = {**learnt, **{name: forecaster.make(name) for name in registry.BASELINES}}
     if linear is not None:
         models["linear"] = linear
@@ -320,6 +334,12 @@ def register(groups) -> None:
     p.add_argument("--json", default=None, help="write results JSON here (default: none)")
     p.add_argument("--plot", default=None, help="per-joint PNG (default: next to --json)")
     p.add_argument("--eager", action="store_true", help="evaluate the eager torch model")
+    p.add_argument("--sensor", nargs="+", metavar="FIELD=VALUE",
+                   help="forecast from the observed frames as this sensor delivers them "
+                        "(hrc_env.sensor.SensorConfig: noise_m, dropout, offset_m, the offset "
+                        "drawn per window), scored against the true future; default: exact")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the --sensor draws (default 0)")
     p.add_argument("--fit-linear", nargs="*", default=None, metavar="SPEC",
                    help="also report a ridge-regression baseline fitted on the training-split "
                         "clips of these specs (none given: of --data), windows every 2 frames")

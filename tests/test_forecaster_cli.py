@@ -143,3 +143,32 @@ def test_anchor_command_writes_an_anchored_copy(trained, tmp_path, capsys):
     rc = main(["forecaster", "anchor", "--checkpoint", str(trained / "student.pt"),
                "--seconds", "0.1", "--out", str(out)])
     assert rc == 2 and "exists; pass --overwrite" in capsys.readouterr().err
+
+
+def test_eval_through_a_sensor_scores_noisy_input_against_the_true_future(tmp_path, capsys):
+    """``--sensor`` corrupts only the observed frames: zero velocity's error grows by about the
+    noise, an all-zero sensor changes nothing, the draws repeat for a seed, and latency is
+    refused before any clip loads."""
+    pytest.importorskip("hrc_env.motion.procedural")
+
+    def zero_velocity(*sensor, seed="0"):
+        out = tmp_path / f"eval_{len(list(tmp_path.iterdir()))}.json"
+        args = ["forecaster", "eval", "--data", "procedural:polish:2", "--stride", "10",
+                "--json", str(out), "--plot", str(out.with_suffix(".png")), "--seed", seed]
+        assert main(args + (["--sensor", *sensor] if sensor else [])) == 0
+        rows = json.loads(out.read_text())["results"]
+        return next(r["mpjpe_400ms"] for r in rows
+                    if r["model"] == "zero_velocity" and r["clip"] == "ALL")
+
+    exact = zero_velocity()
+    assert zero_velocity("noise_m=0", "dropout=0") == exact
+    noisy = zero_velocity("noise_m=0.05")
+    assert noisy == zero_velocity("noise_m=0.05") != zero_velocity("noise_m=0.05", seed="1")
+    assert noisy > exact + 20  # 5 cm per axis on the last observed pose
+    capsys.readouterr()
+    assert main(["forecaster", "eval", "--data", "procedural:polish:2", "--sensor",
+                 "latency_s=0.08"]) == 2
+    assert "latency_s" in capsys.readouterr().err
+    assert main(["forecaster", "eval", "--data", "procedural:polish:2", "--sensor",
+                 "noise=0.02"]) == 2
+    assert "noise" in capsys.readouterr().err
