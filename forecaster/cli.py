@@ -162,13 +162,18 @@ def _eval(args) -> int:
 def _learnt_models(checkpoints: list[str] | None, fast: bool) -> dict:
     """Model label -> forecaster for ``forecaster eval``: the shipped student without
     checkpoints, else each checkpoint labelled by its architecture (``sesgcn``, ``dctmlp``),
-    with its folder name added where two share one."""
+    with its folder name added where two share one. A learnt registered name (``sesgcn``,
+    ``dctmlp``, ``sts``) stands for its shipped weights, as in the env's ``forecaster=``."""
     import forecaster
     from pathlib import Path
 
     if not checkpoints:
         return {"sesgcn": forecaster.load_pretrained(fast=fast)}
-    loaded = [(c, forecaster.load(c, fast=fast)) for c in checkpoints]
+    paths = [registry.weights_path(c) or c for c in checkpoints]
+    for name, path in zip(checkpoints, paths):
+        if path != name and not Path(path).is_file():
+            raise ForecasterError(f"--checkpoint {name}: no shipped weights at {str(path)!r}")
+    loaded = [(str(c), forecaster.load(c, fast=fast)) for c in paths]
     archs = [m.name.rsplit("_", 1)[0] for _, m in loaded]
     out = {}
     for (path, model), arch in zip(loaded, archs):
@@ -321,8 +326,9 @@ def register(groups) -> None:
         description="MPJPE per clip (or action) and per source for the model, zero velocity and "
                     "constant velocity; prints a table, writes JSON and a per-joint plot.")
     p.add_argument("--checkpoint", nargs="+", default=None, metavar="CHECKPOINT",
-                   help="checkpoints to evaluate side by side, labelled by architecture "
-                        "(default: the shipped student)")
+                   help="checkpoints (or learnt names: sesgcn, dctmlp, sts, for their shipped "
+                        "weights) to evaluate side by side, labelled by architecture (default: "
+                        "the shipped student)")
     p.add_argument("--data", nargs="+", required=True, metavar="SPEC",
                    help="motion specs, files or folders to evaluate on")
     p.add_argument("--split", default="all", choices=["all", "train", "val", "test"],

@@ -172,3 +172,18 @@ def test_eval_through_a_sensor_scores_noisy_input_against_the_true_future(tmp_pa
     assert main(["forecaster", "eval", "--data", "procedural:polish:2", "--sensor",
                  "noise=0.02"]) == 2
     assert "noise" in capsys.readouterr().err
+
+
+def test_eval_takes_learnt_names_for_their_shipped_weights(tmp_path, capsys):
+    """``--checkpoint sesgcn dctmlp`` evaluates the shipped weights, labelled by architecture, as
+    the env's ``forecaster=`` names do; a baseline name is not a checkpoint and is refused."""
+    pytest.importorskip("hrc_env.motion.procedural")
+    out = tmp_path / "eval.json"
+    assert main(["forecaster", "eval", "--checkpoint", "sesgcn", "dctmlp", "--data",
+                 "procedural:polish:2", "--stride", "25", "--json", str(out)]) == 0
+    models = {r["model"] for r in json.loads(out.read_text())["results"]}
+    assert {"sesgcn", "dctmlp", "zero_velocity"} <= models
+    capsys.readouterr()
+    assert main(["forecaster", "eval", "--checkpoint", "zero_velocity", "--data",
+                 "procedural:polish:2"]) == 2
+    assert "zero_velocity" in capsys.readouterr().err
