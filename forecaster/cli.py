@@ -132,16 +132,8 @@ def _eval(args) -> int:
 
         sensor = {k: v for k, v in sensor_fields(args.sensor).items() if k != "latency_s"}
     learnt = _learnt_models(args.checkpoint, fast=not args.eager)  # bad files fail before loading
-    windows = make_windows(load_motions(specs), stride=args.stride)
-    if sensor and any(sensor.values()):
-        import dataclasses
-
-        import numpy as np
-
-        from forecaster.augment import corrupt_windows
-
-        seen = corrupt_windows(windows.past, np.random.default_rng(args.seed), **sensor)
-        windows = dataclasses.replace(windows, past=seen.astype(np.float64))
+    windows = _through_sensor(make_windows(load_motions(specs), stride=args.stride), sensor,
+                              args.seed)
     models = {**learnt, **{name: forecaster.make(name) for name in registry.BASELINES}}
     if linear is not None:
         models["linear"] = linear
@@ -157,6 +149,22 @@ def _eval(args) -> int:
         plot_per_joint(report, plot, JOINT_NAMES)
         print(f"wrote {plot}")
     return 0
+
+
+def _through_sensor(windows, sensor: dict[str, float] | None, seed: int):
+    """``windows`` with their observed frames as ``sensor`` (noise_m, dropout, offset_m)
+    delivers them, drawn with ``seed``; the future stays true. Unchanged for no sensor or an
+    all-zero one."""
+    if not sensor or not any(sensor.values()):
+        return windows
+    import dataclasses
+
+    import numpy as np
+
+    from forecaster.augment import corrupt_windows
+
+    seen = corrupt_windows(windows.past, np.random.default_rng(seed), **sensor)
+    return dataclasses.replace(windows, past=seen.astype(np.float64))
 
 
 def _learnt_models(checkpoints: list[str] | None, fast: bool) -> dict:
