@@ -170,8 +170,9 @@ def _through_sensor(windows, sensor: dict[str, float] | None, seed: int):
 def _learnt_models(checkpoints: list[str] | None, fast: bool) -> dict:
     """Model label -> forecaster for ``forecaster eval``: the shipped student without
     checkpoints, else each checkpoint labelled by its architecture (``sesgcn``, ``dctmlp``),
-    with its folder name added where two share one. A learnt registered name (``sesgcn``,
-    ``dctmlp``, ``sts``) stands for its shipped weights, as in the env's ``forecaster=``."""
+    with its folder name (``shipped`` for a name) added where two share one. A learnt registered
+    name (``sesgcn``, ``dctmlp``, ``sts``) stands for its shipped weights, as in the env's
+    ``forecaster=``."""
     import forecaster
     from pathlib import Path
 
@@ -183,9 +184,10 @@ def _learnt_models(checkpoints: list[str] | None, fast: bool) -> dict:
             raise ForecasterError(f"--checkpoint {name}: no shipped weights at {str(path)!r}")
     loaded = [(str(c), forecaster.load(c, fast=fast)) for c in paths]
     archs = [m.name.rsplit("_", 1)[0] for _, m in loaded]
+    tags = ["shipped" if p != n else Path(p).parent.name for n, p in zip(checkpoints, paths)]
     out = {}
-    for (path, model), arch in zip(loaded, archs):
-        label = arch if archs.count(arch) == 1 else f"{arch}:{Path(path).parent.name}"
+    for (path, model), arch, tag in zip(loaded, archs, tags):
+        label = arch if archs.count(arch) == 1 else f"{arch}:{tag}"
         if label in out:
             label = f"{arch}:{path}"
         out[label] = model

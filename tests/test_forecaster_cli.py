@@ -176,13 +176,19 @@ def test_eval_through_a_sensor_scores_noisy_input_against_the_true_future(tmp_pa
 
 def test_eval_takes_learnt_names_for_their_shipped_weights(tmp_path, capsys):
     """``--checkpoint sesgcn dctmlp`` evaluates the shipped weights, labelled by architecture, as
-    the env's ``forecaster=`` names do; a baseline name is not a checkpoint and is refused."""
+    the env's ``forecaster=`` names do (a name beside a file of its architecture is labelled
+    ``shipped``); a baseline name is not a checkpoint and is refused."""
     pytest.importorskip("hrc_env.motion.procedural")
-    out = tmp_path / "eval.json"
-    assert main(["forecaster", "eval", "--checkpoint", "sesgcn", "dctmlp", "--data",
-                 "procedural:polish:2", "--stride", "25", "--json", str(out)]) == 0
-    models = {r["model"] for r in json.loads(out.read_text())["results"]}
-    assert {"sesgcn", "dctmlp", "zero_velocity"} <= models
+    from forecaster.registry import weights_path
+
+    def labels(*checkpoints):
+        out = tmp_path / "eval.json"
+        assert main(["forecaster", "eval", "--checkpoint", *checkpoints, "--data",
+                     "procedural:polish:2", "--stride", "25", "--json", str(out)]) == 0
+        return {r["model"] for r in json.loads(out.read_text())["results"]}
+
+    assert {"sesgcn", "dctmlp", "zero_velocity"} <= labels("sesgcn", "dctmlp")
+    assert {"sesgcn:shipped", "sesgcn:assets"} <= labels("sesgcn", str(weights_path("sesgcn")))
     capsys.readouterr()
     assert main(["forecaster", "eval", "--checkpoint", "zero_velocity", "--data",
                  "procedural:polish:2"]) == 2
