@@ -611,3 +611,75 @@ def test_no_clear_plan_cost_charges_the_steps_on_which_the_shield_finds_nothing_
     assert all(i["cost_no_clear"] == 0.0 and i["cost"] == 0.0 for i in calm)
     with pytest.raises(ConfigError, match="no_clear_plan_cost"):
         RewardConfig(no_clear_plan_cost=-1.0)
+
+
+# ------------------------------------------------------- the decision rule, verdict by verdict
+def scripted_decision(program, requested, *answers):
+    """Drive :meth:`FailsafeShield.decide_steps` with the given ``(clearance, parked, settle)``
+    answers, one per check it asks for; returns the command and the candidate counts asked."""
+    from hrc_env.safety.failsafe import Verdict
+
+    shield, *_ = shield_and_program()
+    steps = shield.decide_steps(cluster([5.0, 5.0, 5.0]), requested, program)
+    asked = []
+    try:
+        request = next(steps)
+        for clearance, parked, settle in answers:
+            asked.append(len(request[2]))
+            n = len(request[2])
+            verdict = Verdict(*(np.broadcast_to(np.asarray(a, float), (n,)).copy()
+                                for a in (clearance, parked, settle)),
+                              limb=("hand",) * n, link=("link7",) * n)
+            request = steps.send(verdict)
+        raise AssertionError(f"the decision asked for more checks than the {len(answers)} given")
+    except StopIteration as done:
+        return done.value, asked
+
+
+def moved_program(seconds=2.0):
+    """A robot program run at full speed for ``seconds``, one 40 ms step at a time (the path
+    memory records each step's configuration)."""
+    _, program, _ = shield_and_program()
+    for _ in range(int(round(seconds / 0.04))):
+        program.advance(1.0, 20)
+    return program
+
+
+def test_the_fastest_clear_slowed_request_runs():
+    """Request not clear; of the slowed requests (0.75, 0.5, 0.25) the two slower are clear:
+    the shield runs the faster of those two, 0.5, not any slower one."""
+    no, yes = -0.1, 0.1
+    command, asked = scripted_decision(moved_program(), 1.0, (no, yes, yes),
+                                       ([no, yes, yes, yes], yes, yes))
+    assert asked == [1, 4]
+    assert command.mode == "slow" and command.speed_cap == pytest.approx(0.5)
+
+
+def test_an_agent_back_off_runs_only_if_its_rest_is_clear_too():
+    """An agent's back-off (negative request) whose motion is clear but whose first moments at
+    rest are not is not run as requested: the shield decides as for a stop request."""
+    no, yes = -0.1, 0.1
+    program = moved_program()
+    command, asked = scripted_decision(program, -1.0, (yes, yes, no), (yes, yes, yes))
+    assert asked == [1, 1]  # the back-off, then braking (no slowed candidates at speed 0)
+    assert command.speed_cap == 0.0 and command.retreat_q is None
+    command, _ = scripted_decision(moved_program(), -1.0, (yes, yes, yes))
+    assert command.mode == "nominal" and command.speed_cap == 1.0
+
+
+def test_a_chosen_back_off_shortens_the_path_memory_to_its_target():
+    """Nothing slowed is clear and braking leaves the resting arm in the forecast's way: the
+    nearest clear back-off is chosen, and the path memory forgets what lies beyond it, so the
+    next back-off starts from there (not from where the robot turned)."""
+    no, yes = -0.1, 0.1
+    program = moved_program(3.0)
+    before = len(program.path)
+    targets, index = program.path.targets(ShieldConfig().retreat_distances)
+    assert len(targets) >= 2
+    answers = [(no, yes, yes), ([no, no, no, yes], [yes, yes, yes, no], yes),
+               ([no] + [yes] * (len(targets) - 1), yes, yes)]
+    command, asked = scripted_decision(program, 1.0, *answers)
+    assert asked == [1, 4, len(targets)]
+    assert command.mode == "retreat"
+    np.testing.assert_array_equal(command.retreat_q, targets[1])
+    assert len(program.path) < before and len(program.path) == int(index[1]) + 1

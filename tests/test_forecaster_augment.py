@@ -258,6 +258,21 @@ def test_sensor_spread_draws_one_noise_level_and_loss_rate_per_window():
         AugmentConfig(sensor_spread=True)
 
 
+def test_sensor_offsets_are_one_constant_per_joint_and_window():
+    """``corrupt_windows(offset_m=...)`` moves each joint of a window by one offset, the same in
+    every observed frame (a sensor's body model, not noise), drawn anew for each window and
+    joint with the given std; with noise off nothing else changes."""
+    from forecaster.augment import corrupt_windows
+
+    poses = _body(n=400, frames=10).astype(np.float32)
+    shift = corrupt_windows(poses, np.random.default_rng(0), offset_m=0.03) - poses
+    np.testing.assert_allclose(shift, np.broadcast_to(shift[:, :1], shift.shape), atol=1e-5)
+    per_joint = shift[:, 0]                                   # (windows, joints, 3)
+    assert np.std(per_joint) == pytest.approx(0.03, rel=0.05)
+    assert np.abs(np.corrcoef(per_joint[:, 3, 0], per_joint[:, 4, 0])[0, 1]) < 0.15
+    assert not np.allclose(per_joint[0], per_joint[1])
+
+
 def test_benchmark_clips_split_by_number_with_walking_everywhere():
     roles = {n: split_role(f"expmap:/m/cmu-mocap-expmap/walking_extra/walking_{n}.txt")
              for n in list(range(1, 6)) + list(range(13, 53))}
