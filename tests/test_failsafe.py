@@ -335,6 +335,46 @@ def test_touching_the_fixed_base_is_not_a_moving_collision():
     assert at_tool["collisions"] == 1 and at_tool["moving_collisions"] == 1
 
 
+def test_a_contact_moves_only_if_a_joint_between_the_base_and_its_link_turns(monkeypatch):
+    """A touched link counts as moving only when a joint between the base and it turns: with
+    only the wrist turning, a touch of the upper arm is contact with a stopped robot part, and
+    a touch of the tool is a moving collision."""
+    from types import SimpleNamespace
+
+    env = ChicoHRCEnv(motion=still_motion(pose_at(FAR), 40))
+    env.reset(seed=0)
+    frames = [c.frame for c in env.robot.capsules]
+    upper, tool = frames.index(2), len(frames) - 1
+    qd = np.zeros(7)
+    monkeypatch.setattr(type(env.scene), "robot_qd", property(lambda self: qd))
+    qd[5] = 0.5  # the wrist alone turns
+    env._separation = SimpleNamespace(index_b=upper, distance=0.0)
+    assert not env._contact_moving()
+    env._separation = SimpleNamespace(index_b=tool, distance=0.0)
+    assert env._contact_moving()
+    qd[1] = 0.5  # and the shoulder
+    env._separation = SimpleNamespace(index_b=upper, distance=0.0)
+    assert env._contact_moving()
+
+
+@pytest.mark.parametrize("away_frames, events", [(10, 1), (40, 2)])
+def test_touches_within_the_protective_stop_hold_are_one_collision(away_frames, events):
+    """An operator touching the parked tool for 0.2 s, away for ``away_frames``, then back:
+    back within the protective stop's hold (1 s) it is the same collision event, later a new
+    one; resting on the arm is one event, not one per frame."""
+    probe = ChicoHRCEnv(motion=still_motion(pose_at(FAR), 40))
+    probe.reset(seed=0)
+    tool = probe.robot.link_capsules(probe.program.q)[-1].mean(axis=0)
+    far = np.broadcast_to(FAR, (10, NUM_JOINTS, 3))
+    near = np.broadcast_to(tool, (5, NUM_JOINTS, 3))
+    positions = np.concatenate([far, near, np.broadcast_to(FAR, (away_frames, NUM_JOINTS, 3)),
+                                near, far, far])
+    motion = Motion(positions, np.ones((len(positions), NUM_JOINTS), bool), source="touches")
+    env, _, infos = agent_episode([0.0] * (len(positions) - 12), motion)
+    assert sum(i["min_separation_m"] <= 0.0 for i in infos) >= 8  # both touches happened
+    assert infos[-1]["collisions"] == events and infos[-1]["moving_collisions"] == 0
+
+
 # ---------------------------------------------------------------------- the agent backs off
 FAR = np.array([0.3, -3.0, 1.0])  # an operator well away from the robot
 
