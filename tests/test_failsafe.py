@@ -375,6 +375,44 @@ def test_touches_within_the_protective_stop_hold_are_one_collision(away_frames, 
     assert infos[-1]["collisions"] == events and infos[-1]["moving_collisions"] == 0
 
 
+def test_the_cost_charges_contact_and_near_misses_and_with_moving_only_spares_a_parked_arm():
+    """The operator touches the parked tool: each touching step costs 1 (contact, not also a
+    near miss), each step within ``near_contact_distance`` but apart costs
+    ``near_contact_cost``; with ``cost_moving_only`` a parked arm costs nothing, while a touch of
+    the moving tool still costs 1."""
+    probe = ChicoHRCEnv(motion=still_motion(pose_at(FAR), 40))
+    probe.reset(seed=0)
+    tool = probe.robot.link_capsules(probe.program.q)[-1].mean(axis=0)
+    start = tool + np.array([0.0, -0.5, 0.0])  # half a metre off, then a 1.2 s approach
+    path = start + np.linspace(0.0, 1.0, 30)[:, None] * (tool - start)
+    approach = np.repeat(path[:, None], NUM_JOINTS, axis=1)
+    far = np.broadcast_to(FAR, (10, NUM_JOINTS, 3))
+    positions = np.concatenate([far, approach, approach[-1:].repeat(5, axis=0), far, far])
+    motion = Motion(positions, np.ones((len(positions), NUM_JOINTS), bool), source="touch")
+    reward = {"near_contact_cost": 0.25}
+    steps = len(positions) - 12
+    _, _, infos = agent_episode([0.0] * steps, motion, reward=reward)
+    touching = [i for i in infos if i["min_separation_m"] <= 0.0]
+    close = [i for i in infos if 0.0 < i["min_separation_m"] < 0.10]
+    assert touching and all(i["cost"] == 1.0 and i["cost_near"] == 0.0 for i in touching)
+    assert close and all(i["cost"] == 0.25 and i["cost_near"] == 1.0 for i in close)
+    _, _, spared = agent_episode([0.0] * steps, motion,
+                                 reward={**reward, "cost_moving_only": True})
+    assert sum(i["cost_contact"] for i in spared) == len(touching)
+    assert all(i["cost"] == 0.0 for i in spared)
+
+    probe = ChicoHRCEnv(motion=still_motion(pose_at(FAR), 60))
+    probe.reset(seed=0)
+    for _ in range(30):
+        probe.step(FULL)
+    moving_tool = probe.robot.link_capsules(probe.program.q)[-1].mean(axis=0)
+    positions = np.concatenate([np.broadcast_to(FAR, (40, NUM_JOINTS, 3)),
+                                np.broadcast_to(moving_tool, (20, NUM_JOINTS, 3))])
+    _, _, hit = agent_episode([1.0] * 31, Motion(positions, np.ones((60, NUM_JOINTS), bool),
+                                                 source="x"), reward={"cost_moving_only": True})
+    assert hit[-1]["moving_collisions"] == 1 and hit[-1]["cost"] == 1.0
+
+
 # ---------------------------------------------------------------------- the agent backs off
 FAR = np.array([0.3, -3.0, 1.0])  # an operator well away from the robot
 
