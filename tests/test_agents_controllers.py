@@ -170,9 +170,10 @@ def test_cost_penalty_equals_reward_config_cost_weight():
         a.set_cost_weight(-1.0)
 
 
-def test_procedural_split_keeps_seeds_in_range():
-    env = ProceduralSplit(gym.make("CHICO-HRC-v0"), split="train")
-    low, high = SEED_SPLITS["train"]
+@pytest.mark.parametrize("split", ["train", "validation", "test"])
+def test_procedural_split_keeps_seeds_in_range(split):
+    env = ProceduralSplit(gym.make("CHICO-HRC-v0"), split=split)
+    low, high = SEED_SPLITS[split]
     seen = []
     for seed in range(3):
         _, info = env.reset(seed=seed)
@@ -181,6 +182,8 @@ def test_procedural_split_keeps_seeds_in_range():
         seen.append(info["motion"])
     assert len(set(seen)) == 3
     assert env.reset(seed=0)[1]["motion"] == seen[0]  # seeded: repeatable
+    if split != "train":
+        return
     test_low, _ = SEED_SPLITS["test"]
     assert int(split_motion("test", 0).rsplit(":", 1)[1]) >= test_low
     with pytest.raises(ConfigError, match="'test', 'train', 'validation'"):
