@@ -155,6 +155,24 @@ def test_observation_space_mismatch_is_a_clear_error(trained):
         from_spec(f"ppo:{trained.out}").check_env(env)
 
 
+def test_observation_layout_mismatch_of_the_same_shape_is_refused(trained, tmp_path):
+    """A policy folder whose observation slices differ from the env's (here: two slices of the
+    stored layout swapped, same total size) is refused, naming the differing slices."""
+    dst = _copy(trained, tmp_path)
+    meta = json.loads((dst / "policy.json").read_text())
+    layout = meta["observation_structure"]
+    ordered = sorted(layout.items(), key=lambda kv: kv[1][0])
+    (a, sa), (b, sb) = next((p, q) for p, q in zip(ordered, ordered[1:])
+                            if p[1][1] - p[1][0] != q[1][1] - q[1][0])  # adjacent, sizes differ
+    cut = sa[0] + sb[1] - sb[0]
+    layout[a], layout[b] = [sa[0], cut], [cut, sb[1]]
+    (dst / "policy.json").write_text(json.dumps(meta))
+    env = gym.make("CHICO-HRC-v0", **load_policy(trained.out).env_kwargs())
+    with pytest.raises(PolicyError, match="observation layout mismatch"):
+        load_policy(dst, env)
+    load_policy(trained.out, env)  # the untouched folder loads
+
+
 def test_missing_folder_or_model(tmp_path):
     with pytest.raises(PolicyError, match="does not exist"):
         load_policy(tmp_path / "nope")
