@@ -198,8 +198,12 @@ def test_the_default_shield_finds_its_margins_in_every_shipped_file(name):
         moving, parked = shield_margins(cfg, name, 25, 0.04)
     np.testing.assert_allclose(moving, found.clearance_margins(0.07))
     np.testing.assert_allclose(parked, found.clearance_margins(cfg.parked_alpha))
-    whole, _ = shield_margins(ShieldConfig(margins="fixed"), name, 25, 0.04)
+    fixed = ShieldConfig(margins="fixed", alpha=0.1)
+    whole, whole_parked = shield_margins(fixed, name, 25, 0.04)
     assert np.all(moving[-1] < whole[-1])
+    np.testing.assert_allclose(whole, found.limb_margins(0.1))
+    np.testing.assert_allclose(whole_parked, found.limb_margins(fixed.parked_alpha))
+    assert fixed.parked_alpha != fixed.alpha and not np.allclose(whole_parked, whole)
 
 
 def test_cli_calibrate_clearance_then_coverage(tmp_path, capsys):
