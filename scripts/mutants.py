@@ -1,0 +1,302 @@
+"""Mutation check of the safety-critical code: apply one small bug at a time, run the tests that
+should catch it, and report whether they did (KILLED) or stayed green (SURVIVED).
+
+    python scripts/mutants.py            # every mutant, JSON lines; about 10 min on one core
+    python scripts/mutants.py 3 7        # only these
+    python scripts/mutants.py --list
+
+Each mutant is a one-place text replacement in a source file; the file is restored afterwards
+(also on Ctrl-C). A mutant that survives marks behaviour no test asserts: add the test, then
+watch this mutant go red. ``docs/results/mutants.md`` has the last run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SHIELD = "tests/test_failsafe.py tests/test_shield.py tests/test_env.py tests/test_vector.py"
+ENV = "tests/test_failsafe.py tests/test_env.py tests/test_contact.py"
+AGENTS = "tests/test_agents_controllers.py tests/test_agents_curves.py tests/test_agents_sweeps.py"
+MARGINS = "tests/test_clearance.py tests/test_failsafe.py tests/test_forecaster_calibration.py"
+
+
+@dataclass(frozen=True)
+class Mutant:
+    path: str
+    old: str
+    new: str
+    tests: str
+    what: str
+
+
+MUTANTS = [
+    Mutant(
+        'hrc_env/safety/failsafe.py',
+        'if first.clearance[0] > 0.0 and first.settle[0] > 0.0:',
+        'if first.clearance[0] > 0.0:',
+        SHIELD,
+        'the request runs without its settle check'),
+    Mutant(
+        'hrc_env/safety/failsafe.py',
+        'for i in range(ns):  # fastest slowed request first',
+        'for i in reversed(range(ns)):  # fastest slowed request first',
+        SHIELD,
+        'the slowest clear slowed request runs'),
+    Mutant(
+        'hrc_env/safety/failsafe.py',
+        'if braking_clear and verdict.parked[ns] > 0.0:',
+        'if braking_clear:',
+        SHIELD,
+        'braking is chosen though its rest is touched'),
+    Mutant(
+        'hrc_env/safety/failsafe.py',
+        '                k = int(good[0])',
+        '                k = int(good[-1])',
+        SHIELD,
+        'the farthest clear back-off is chosen'),
+    Mutant(
+        'hrc_env/safety/failsafe.py',
+        'if back.clearance[0] > 0.0 and back.settle[0] > 0.0:',
+        'if back.clearance[0] > 0.0:',
+        SHIELD,
+        'an agent back-off runs without its settle check'),
+    Mutant(
+        'hrc_env/sensor.py',
+        'return int(math.ceil(latency_s / frame_dt - 1e-9))',
+        'return int(math.floor(latency_s / frame_dt + 1e-9))',
+        'tests/test_sensor.py',
+        'latency rounded down'),
+    Mutant(
+        'forecaster/augment.py',
+        'past = past + rng.normal(0.0, offset_m, (n, 1) + past.shape[2:]).astype(np.float32)',
+        'past = past + rng.normal(0.0, offset_m, past.shape).astype(np.float32)',
+        'tests/test_forecaster_augment.py tests/test_forecaster_cli.py',
+        'joint offsets drawn per frame'),
+    Mutant(
+        'hrc_env/safety/failsafe.py',
+        '        if index[k] >= 0:\n            program.path.truncate(int(index[k]))\n',
+        '',
+        SHIELD,
+        'a chosen back-off leaves the path memory whole'),
+    Mutant(
+        'hrc_env/env.py',
+        'return frame > 0 and bool(np.max(np.abs(self.scene.robot_qd[:frame])) > _MOVING_SPEED)',
+        'return frame > 0 and bool(np.max(np.abs(self.scene.robot_qd)) > _MOVING_SPEED)',
+        ENV,
+        "any joint's speed makes a contact moving"),
+    Mutant(
+        'hrc_env/env.py',
+        '            if self._time_since_contact > cfg.protective_stop_s:',
+        '            if self._time_since_contact >= 0.0:',
+        ENV,
+        'every contact frame is a new collision event'),
+    Mutant(
+        'forecaster/calibration.py',
+        '    return int(math.ceil((n + 1) * (1.0 - alpha) - 1e-9))',
+        '    return int(math.ceil(n * (1.0 - alpha) - 1e-9))',
+        'tests/test_forecaster_calibration.py tests/test_clearance.py',
+        'the conformal rank without the +1'),
+    Mutant(
+        'forecaster/calibration.py',
+        '        if (table < 0).any():',
+        '        if False:',
+        'tests/test_forecaster_calibration.py tests/test_hostile_inputs.py',
+        'negative radii accepted'),
+    Mutant(
+        'hrc_env/safety/detector.py',
+        '        frame = int(below[0]) if alarm else int(per_frame.argmin())',
+        '        frame = int(per_frame.argmin())',
+        'tests/test_detector.py tests/test_eval_collisions.py tests/test_failsafe.py',
+        'the alarm frame is the closest frame, not the first below threshold'),
+    Mutant(
+        'hrc_env/safety/detector.py',
+        '            time_to_collision=(frame + 1) * cfg.dt if alarm else float("inf"),',
+        '            time_to_collision=frame * cfg.dt if alarm else float("inf"),',
+        'tests/test_detector.py tests/test_eval_collisions.py tests/test_failsafe.py',
+        'time to collision one frame early'),
+    Mutant(
+        'hrc_env/sensor.py',
+        '        idx = np.maximum(np.arange(end - history, end), 0) % len(self._ring)',
+        '        idx = np.maximum(np.arange(end - history + 1, end + 1), 0) % len(self._ring)',
+        'tests/test_sensor.py tests/test_env.py',
+        'the sensor delivers one frame too new'),
+    Mutant(
+        'hrc_env/env.py',
+        '        if rc.cost_moving_only and not self._robot_moving():',
+        '        if rc.cost_moving_only and self._robot_moving():',
+        ENV,
+        'cost_moving_only inverted'),
+    Mutant(
+        'hrc_env/env.py',
+        ('        cost_near = float((not contact) and self._separation.distance < rc.near_contac'
+         't_distance)'),
+        '        cost_near = float(self._separation.distance < rc.near_contact_distance)',
+        ENV,
+        'a contact is also a near miss'),
+    Mutant(
+        'agents/wrappers.py',
+        ('            options["motion"] = f"procedural:{action}:{int(self._rng.integers(*self.sp'
+         'lit_range))}"'),
+        '            options["motion"] = f"procedural:{action}:{int(self._rng.integers(0, 100))}"',
+        AGENTS,
+        'ProceduralSplit draws seeds outside its split'),
+    Mutant(
+        'agents/wrappers.py',
+        ('    return f"procedural:{actions[int(rng.integers(len(actions)))]}:{int(rng.integers(l'
+         'ow, high))}"'),
+        ('    return f"procedural:{actions[int(rng.integers(len(actions)))]}:{int(rng.integers(0'
+         ', high))}"'),
+        AGENTS,
+        'split_motion draws from 0'),
+    Mutant(
+        'hrc_env/safety/layer.py',
+        '    return np.minimum(np.arange(horizon) + lag, horizon - 1)',
+        '    return np.minimum(np.arange(horizon), horizon - 1)',
+        MARGINS + ' tests/test_sensor.py',
+        'no latency shift of the forecast'),
+    Mutant(
+        'hrc_env/safety/layer.py',
+        '            shield_cfg, name, cfg.horizon, cfg.frame_dt)) for name in members]',
+        '            shield_cfg, name, cfg.horizon, cfg.frame_dt)[::-1]) for name in members]',
+        MARGINS + ' tests/test_sensor.py',
+        'moving and parked margins swapped'),
+    Mutant(
+        'agents/policy.py',
+        '        if structure != self.metadata.observation_structure:',
+        '        if False:',
+        'tests/test_agents_ppo.py tests/test_hostile_inputs.py',
+        'no observation-layout check'),
+    Mutant(
+        'agents/policy.py',
+        '        if mode is not None and mode != expected:',
+        '        if False:',
+        'tests/test_agents_ppo.py tests/test_hostile_inputs.py',
+        'no action-mode check'),
+    Mutant(
+        'agents/policy.py',
+        '        with np.load(file, allow_pickle=False) as archive:',
+        '        with np.load(file, allow_pickle=True) as archive:',
+        'tests/test_agents_ppo.py tests/test_hostile_inputs.py',
+        'policy statistics unpickled'),
+    Mutant(
+        'hrc_env/motion/chico.py',
+        'MM = 1e-3',
+        'MM = 1e-2',
+        'tests/test_motion_chico.py',
+        'CHICO in centimetres'),
+    Mutant(
+        'hrc_env/motion/chico.py',
+        ('    return Motion(place.apply(human), valid, CHICO_FPS, f"chico:{path}", action,\n    '
+         '              place.apply(robot), metadata)'),
+        ('    return Motion(place.apply(human), valid, CHICO_FPS, f"chico:{path}", action,\n    '
+         '              robot, metadata)'),
+        'tests/test_motion_chico.py tests/test_eval_collisions.py',
+        'CHICO robot points left unplaced'),
+    Mutant(
+        'agents/curves.py',
+        '    if torn and rows:\n        rows.pop()',
+        '    if False:\n        rows.pop()',
+        AGENTS,
+        'a torn last episodes.csv row kept'),
+    Mutant(
+        'agents/curves.py',
+        ('    changed = [k for k in mine if stored.get(k) != mine[k]] if isinstance(stored, dict'
+         ') \\\n        else list(mine)'),
+        '    changed = []',
+        AGENTS,
+        'a resume of a different sweep accepted'),
+    Mutant(
+        'hrc_env/vector.py',
+        ('            if len(pairs) == num_envs and array.dtype != object:  # every env: one ass'
+         'ignment'),
+        '            if array.dtype != object:  # every env: one assignment',
+        'tests/test_vector.py',
+        'partial info keys assigned to every env'),
+    Mutant(
+        'hrc_env/vector.py',
+        '        self._autoreset_envs = np.logical_or(self._terminations, self._truncations)',
+        '        self._autoreset_envs = self._terminations.copy()',
+        'tests/test_vector.py tests/test_sharded_vec_env.py',
+        'truncation does not autoreset'),
+    Mutant(
+        'hrc_env/safety/layer.py',
+        '        return tuple(found.clearance_margins(a) for a in alphas)',
+        '        return tuple(found.clearance_margins(a) for a in alphas[::-1])',
+        MARGINS + ' tests/test_sensor.py',
+        'clearance margins at the swapped alphas'),
+    Mutant(
+        'hrc_env/safety/layer.py',
+        '            return tuple(found.limb_margins(a) for a in alphas)',
+        '            return tuple(found.limb_margins(alphas[0]) for a in alphas)',
+        MARGINS + ' tests/test_sensor.py',
+        'fixed parked margins at alpha'),
+    Mutant(
+        'hrc_env/task.py',
+        '        self._progress = max(self._progress, value)',
+        '        self._progress = value',
+        'tests/test_task.py tests/test_failsafe.py tests/test_env.py',
+        'cycle progress can decrease'),
+    Mutant(
+        'hrc_env/motion/expmap.py',
+        '    if table.size != len(rows) * ROW_VALUES or not np.all(np.isfinite(table)):',
+        '    if table.size != len(rows) * ROW_VALUES:',
+        'tests/test_motion_expmap.py tests/test_hostile_inputs.py',
+        'non-finite expmap cells accepted'),
+    Mutant(
+        'hrc_env/motion/expmap.py',
+        '            rotations[:, j] = local[:, j] @ r_parent',
+        '            rotations[:, j] = r_parent @ local[:, j]',
+        'tests/test_motion_expmap.py',
+        'expmap rotations composed the wrong way'),
+]
+
+
+def run(index: int, mutant: Mutant, python: str) -> dict:
+    path = ROOT / mutant.path
+    source = path.read_text()
+    if source.count(mutant.old) != 1:
+        return {"mutant": index, "result": "STALE", "what": mutant.what,
+                "why": f"the text to replace is not found once in {mutant.path}"}
+    path.write_text(source.replace(mutant.old, mutant.new))
+    try:
+        done = subprocess.run([python, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
+                               *mutant.tests.split()], cwd=ROOT, capture_output=True, text=True,
+                              env={**os.environ, "MUJOCO_GL": "egl"})
+    finally:
+        path.write_text(source)
+    tail = done.stdout.strip().splitlines()[-1:] or [done.stderr.strip()[-200:]]
+    return {"mutant": index, "result": "KILLED" if done.returncode else "SURVIVED",
+            "what": mutant.what, "file": mutant.path, "pytest": tail[0]}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("indices", nargs="*", type=int, help="mutants to run (default: all)")
+    parser.add_argument("--list", action="store_true", help="list the mutants and exit")
+    parser.add_argument("--python", default=sys.executable, help="interpreter that runs pytest")
+    args = parser.parse_args()
+    if args.list:
+        for i, m in enumerate(MUTANTS):
+            print(f"{i:3d}  {m.path}: {m.what}")
+        return 0
+    bad = [i for i in args.indices if not 0 <= i < len(MUTANTS)]
+    if bad:
+        parser.error(f"no mutants {bad}; there are {len(MUTANTS)} (0-{len(MUTANTS) - 1})")
+    survived = 0
+    for i in args.indices or range(len(MUTANTS)):
+        result = run(i, MUTANTS[i], args.python)
+        survived += result["result"] != "KILLED"
+        print(json.dumps(result), flush=True)
+    return 1 if survived else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
