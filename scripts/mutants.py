@@ -256,6 +256,48 @@ MUTANTS = [
         '            rotations[:, j] = r_parent @ local[:, j]',
         'tests/test_motion_expmap.py',
         'expmap rotations composed the wrong way'),
+    Mutant(
+        'hrc_env/safety/ssm.py',
+        '        far = np.maximum(cfg.human_speed_far * human_time + fixed, cfg.near_distance)',
+        '        far = cfg.human_speed_far * human_time + fixed',
+        'tests/test_ssm.py',
+        'SSM far-field distance not floored at 0.5 m (ISO 13855)'),
+    Mutant(
+        'hrc_env/safety/ssm.py',
+        '        human_time = cfg.reaction_time + t_s',
+        '        human_time = t_s',
+        'tests/test_ssm.py',
+        "SSM operator travel without the robot's reaction time"),
+    Mutant(
+        'hrc_env/contact.py',
+        '    v = np.maximum(np.asarray(closing_speed, dtype=np.float64), 0.0)',
+        '    v = np.abs(np.asarray(closing_speed, dtype=np.float64))',
+        'tests/test_contact.py tests/test_pfl.py',
+        'separating contacts transfer energy'),
+    Mutant(
+        'hrc_env/contact.py',
+        '    return 1.0 / (1.0 / m_h + 1.0 / m_r)',
+        '    return 1.0 / (1.0 / m_h)',
+        'tests/test_contact.py tests/test_pfl.py',
+        'the reduced mass is the human mass'),
+    Mutant(
+        'hrc_env/planner.py',
+        '        inp.max_jerk = list(jerk)',
+        '        inp.max_jerk = [10.0 * j for j in jerk]',
+        'tests/test_planner.py tests/test_failsafe.py',
+        'the planner plans with ten times the jerk limit'),
+    Mutant(
+        'hrc_env/sensor.py',
+        '            seen = frame + self._offset',
+        '            seen = frame + 0.0',
+        'tests/test_sensor.py',
+        "the sensor's joint offsets are not applied"),
+    Mutant(
+        'hrc_env/sensor.py',
+        '        if lost and self._count:',
+        '        if False:',
+        'tests/test_sensor.py',
+        'the sensor loses no frame'),
 ]
 
 
