@@ -298,6 +298,18 @@ MUTANTS = [
         '        if False:',
         'tests/test_sensor.py',
         'the sensor loses no frame'),
+    Mutant(
+        'hrc_env/safety/detector.py',
+        '    if not np.isfinite(arr).all():\n        frame, joint',
+        '    if False:\n        frame, joint',
+        'tests/test_shield.py tests/test_env_robust.py tests/test_detector.py',
+        'a NaN forecast reaches the shield instead of stopping the robot'),
+    Mutant(
+        'forecaster/models.py',
+        "        return [((torch.tanh(g.temporal).abs() > threshold).float(),",
+        "        return [((torch.tanh(g.temporal).abs() >= 0).float(),",
+        'tests/test_forecaster_models.py tests/test_forecaster_train.py',
+        "SeS-GCN's temporal masks keep every weight"),
 ]
 
 

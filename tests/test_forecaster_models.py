@@ -60,6 +60,23 @@ def test_sts_is_the_smaller_four_layer_ablation():
     assert count_parameters(net) < count_parameters(GCNForecasterNet())
 
 
+def test_teacher_masks_keep_exactly_the_weights_above_the_threshold():
+    """SeS-GCN's rule, for the temporal and the spatial matrix of every layer alike:
+    ``1[|tanh(W)| > threshold]``, with weights on both sides of it in each."""
+    torch.manual_seed(0)
+    net = GCNForecasterNet()
+    with torch.no_grad():
+        for graph in net.graphs():
+            for w in (graph.temporal, graph.spatial):
+                w.uniform_(-0.08, 0.08)
+    for threshold in (0.03, 0.05):
+        for graph, (mt, ms) in zip(net.graphs(), teacher_masks(net, threshold=threshold)):
+            for w, mask in ((graph.temporal, mt), (graph.spatial, ms)):
+                expected = (torch.tanh(w).abs() > threshold).float()
+                assert torch.equal(mask, expected)
+                assert 0 < int(mask.sum()) < mask.numel()
+
+
 def test_masks_zero_the_masked_entries_exactly():
     torch.manual_seed(0)
     net = GCNForecasterNet()
