@@ -310,6 +310,24 @@ MUTANTS = [
         "        return [((torch.tanh(g.temporal).abs() >= 0).float(),",
         'tests/test_forecaster_models.py tests/test_forecaster_train.py',
         "SeS-GCN's temporal masks keep every weight"),
+    Mutant(
+        'hrc_env/env.py',
+        '            speed = min(-requested, command.speed_cap)',
+        '            speed = -requested',
+        'tests/test_failsafe.py tests/test_env.py tests/test_shield.py',
+        "an agent's back-off ignores the safety layer's speed cap"),
+    Mutant(
+        'hrc_env/env.py',
+        '        speed = min(requested, command.speed_cap)',
+        '        speed = requested',
+        'tests/test_failsafe.py tests/test_env.py tests/test_shield.py',
+        "the request ignores the safety layer's speed cap"),
+    Mutant(
+        'hrc_env/env.py',
+        '            self.program.retreat(command.retreat_q, command.speed_cap)',
+        '            pass',
+        'tests/test_failsafe.py tests/test_env.py',
+        "the shield's back-off is not executed"),
 ]
 
 
