@@ -328,6 +328,12 @@ MUTANTS = [
         '            pass',
         'tests/test_failsafe.py tests/test_env.py',
         "the shield's back-off is not executed"),
+    Mutant(
+        'forecaster/calibration.py',
+        '                "covered": [round(float(x), 5) for x in ins.all(axis=1).mean(0)],',
+        '                "covered": [round(float(x), 5) for x in ins.any(axis=1).mean(0)],',
+        'tests/test_forecaster_calibration.py tests/test_clearance.py',
+        'coverage counts a window covered if any joint group is'),
 ]
 
 
