@@ -30,6 +30,9 @@ MARGINS = "tests/test_clearance.py tests/test_failsafe.py tests/test_forecaster_
 
 @dataclass(frozen=True)
 class Mutant:
+    """One bug: ``old`` (found exactly once in ``path``) replaced by ``new``; ``tests``, the
+    pytest files that should go red; ``what``, the bug in words."""
+
     path: str
     old: str
     new: str
