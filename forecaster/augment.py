@@ -25,7 +25,8 @@ per window, seeded by run seed and epoch, so a run and its resume see the same d
    taken (as at inference, where the body frame comes from the sensed frames). The forecast
    target stays the true future, so the net learns to forecast the real body from a noisy view.
    With ``sensor_spread`` each window draws its own noise level and loss rate up to those
-   given, so one net sees sensors from exact to the noisiest.
+   given, so one net sees sensors from exact to the noisiest; ``sensor_clean`` leaves that
+   fraction of windows exact, so exact motion capture keeps its share of the loss.
 
 Left/right mirroring (:func:`mirror_poses`) stays per batch in the training loop
 (``TrainConfig.mirror``).
@@ -76,6 +77,10 @@ class AugmentConfig:
     """Draw each window's noise std and frame-loss probability uniformly in ``[0,
     input_noise]`` and ``[0, input_dropout]`` instead of using those for every window: one net
     for a range of sensors, exact motion capture included."""
+    sensor_clean: float = 0.0
+    """Fraction of training windows left exact by the sensor corruption (drawn per window): the
+    noisy windows' larger errors would otherwise dominate the loss and cost accuracy on exact
+    motion capture; 0: every window is corrupted."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.input_noise) and 0.0 <= self.input_noise <= 0.2):
@@ -85,6 +90,11 @@ class AugmentConfig:
         if self.sensor_spread and self.input_noise == 0 and self.input_dropout == 0:
             raise ForecasterError("sensor_spread draws up to input_noise and input_dropout; "
                                   "set at least one of them above 0")
+        if not (math.isfinite(self.sensor_clean) and 0.0 <= self.sensor_clean < 1.0):
+            raise ForecasterError(f"sensor_clean must be in [0, 1), got {self.sensor_clean}")
+        if self.sensor_clean > 0 and self.input_noise == 0 and self.input_dropout == 0:
+            raise ForecasterError("sensor_clean is a share of the sensor corruption; set "
+                                  "input_noise or input_dropout above 0")
         lo, hi = (float(v) for v in self.time_scale)
         if not (0.0 < lo <= hi) or not math.isfinite(hi):
             raise ForecasterError(f"time_scale must be 0 < low <= high, got {self.time_scale}")
@@ -210,7 +220,7 @@ def mirror_poses(poses, swap):
 
 def corrupt_windows(past: np.ndarray, rng: np.random.Generator, noise_m: float = 0.0,
                     dropout: float = 0.0, offset_m: float = 0.0,
-                    spread: bool = False) -> np.ndarray:
+                    spread: bool = False, clean: float = 0.0) -> np.ndarray:
     """World-frame ``(N, T, V, 3)`` observed frames as a sensor would deliver them (a new
     float32 array), vectorised over windows; the effects of :class:`hrc_env.sensor.SensorConfig`
     but latency:
@@ -221,9 +231,13 @@ def corrupt_windows(past: np.ndarray, rng: np.random.Generator, noise_m: float =
     - ``offset_m``: one constant offset of this std per joint and axis, per window.
 
     With ``spread`` each window draws its own loss rate and noise std uniformly up to the given
-    ones. Draws come in that order (rates, losses, stds, noise, offsets), each only where used.
+    ones. With ``clean`` > 0 each window stays exact with that probability (drawn first).
+    Draws come in that order (exact windows, rates, losses, stds, noise, offsets), each only
+    where used.
     """
     n, t = past.shape[:2]
+    exact = rng.random(n) < clean if clean > 0 else None
+    seen = past
     if dropout > 0:
         rate = rng.uniform(0.0, dropout, (n, 1)) if spread else dropout
         kept = rng.random((n, t)) >= rate
@@ -235,13 +249,16 @@ def corrupt_windows(past: np.ndarray, rng: np.random.Generator, noise_m: float =
         past = past + (std * rng.normal(0.0, 1.0, past.shape)).astype(np.float32)
     if offset_m > 0:
         past = past + rng.normal(0.0, offset_m, (n, 1) + past.shape[2:]).astype(np.float32)
-    return past.astype(np.float32, copy=False)
+    past = past.astype(np.float32)
+    if exact is not None:
+        past[exact] = seen[exact]
+    return past
 
 
 def _corrupt(past: np.ndarray, config: AugmentConfig, rng: np.random.Generator) -> np.ndarray:
     """The training draw of :func:`corrupt_windows` for ``config``'s noise and lost frames."""
     return corrupt_windows(past, rng, config.input_noise, config.input_dropout,
-                           spread=config.sensor_spread)
+                           spread=config.sensor_spread, clean=config.sensor_clean)
 
 
 def augment_windows(past: np.ndarray, future: np.ndarray, mask: np.ndarray,

@@ -75,6 +75,7 @@ def _train(args) -> int:
         time_scale=tuple(sorted(args.time_scale)), bone_scale=args.bone_scale,
         joint_offset=args.joint_offset, input_noise=args.input_noise,
         input_dropout=args.input_dropout, sensor_spread=args.sensor_spread,
+        sensor_clean=args.sensor_clean,
         init_student=args.init_student, distill_from=args.distill_from,
     )
     config.model_config()  # a bad --hidden / --dct-coefficients fails before the clips load
@@ -272,6 +273,10 @@ def register(groups) -> None:
                    help="augmentation: each training window draws its own noise std and loss "
                         "probability, uniform up to --input-noise and --input-dropout: one "
                         "net for a range of sensors, exact ones included")
+    p.add_argument("--sensor-clean", type=float, default=defaults.sensor_clean,
+                   metavar="FRACTION",
+                   help="augmentation: leave this fraction of training windows exact under "
+                        "--input-noise / --input-dropout (0: corrupt every window; e.g. 0.5)")
     p.add_argument("--no-adjacency-decay", nargs="?", const="both", default=None,
                    choices=("teacher", "student", "both"), metavar="PHASE",
                    help="no weight decay on the graph matrices A and T in PHASE (teacher, "

@@ -117,6 +117,8 @@ class TrainConfig:
     sensor_spread: bool = AugmentConfig.sensor_spread
     """Augmentation: each window draws its noise std and loss probability up to the two above
     (a range of sensors, exact included) instead of using them for every window."""
+    sensor_clean: float = AugmentConfig.sensor_clean
+    """Augmentation: fraction of windows the sensor corruption leaves exact; 0: none."""
     distill: float = 0.0
     """Weight ``w`` of the teacher's forecast as a second target of the student:
     ``(1 - w) MPJPE(truth) + w MPJPE(teacher)``. 0 is the official recipe, where the teacher
@@ -181,7 +183,7 @@ class TrainConfig:
         return AugmentConfig(rotate_deg=self.rotate_deg, time_scale=tuple(self.time_scale),
                              bone_scale=self.bone_scale, joint_offset=self.joint_offset,
                              input_noise=self.input_noise, input_dropout=self.input_dropout,
-                             sensor_spread=self.sensor_spread)
+                             sensor_spread=self.sensor_spread, sensor_clean=self.sensor_clean)
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -179,12 +179,14 @@ def test_cli_augmentation_options_reach_the_config(tmp_path):
                "procedural:polish:2", "--out", str(tmp_path), "--teacher-epochs", "1",
                "--student-epochs", "1", "--stride", "25", "--no-progress", "--rotate", "12",
                "--time-scale", "1.2", "0.8", "--bone-scale", "0.04", "--joint-offset", "0.02",
-               "--input-noise", "0.01", "--input-dropout", "0.05", "--sensor-spread"])
+               "--input-noise", "0.01", "--input-dropout", "0.05", "--sensor-spread",
+               "--sensor-clean", "0.25"])
     assert rc == 0
     config = json.loads((tmp_path / "config.json").read_text())
     assert (config["rotate_deg"], config["time_scale"], config["bone_scale"],
             config["joint_offset"], config["input_noise"], config["input_dropout"],
-            config["sensor_spread"]) == (12.0, [0.8, 1.2], 0.04, 0.02, 0.01, 0.05, True)
+            config["sensor_spread"], config["sensor_clean"]) == (
+        12.0, [0.8, 1.2], 0.04, 0.02, 0.01, 0.05, True, 0.25)
 
 
 def test_joint_offsets_move_each_joint_by_one_constant_and_keep_the_pelvis():
@@ -256,6 +258,27 @@ def test_sensor_spread_draws_one_noise_level_and_loss_rate_per_window():
     assert lost.mean() == pytest.approx(0.2, abs=0.02) and np.quantile(lost, 0.2) < 0.1
     with pytest.raises(ForecasterError, match="sensor_spread"):
         AugmentConfig(sensor_spread=True)
+
+
+def test_sensor_clean_leaves_that_share_of_windows_exact_and_corrupts_the_rest_as_before():
+    """``sensor_clean`` keeps about that fraction of windows exactly as recorded; the others get
+    the full corruption (with a spread, up to the bounds), never a partial one."""
+    from forecaster.augment import _corrupt
+
+    poses = _body(n=2000, frames=35).astype(np.float32)[:, :10]
+    cfg = AugmentConfig(input_noise=0.02, input_dropout=0.2, sensor_clean=0.3)
+    seen = _corrupt(poses, cfg, np.random.default_rng(0))
+    exact = np.all(seen == poses, axis=(1, 2, 3))
+    assert exact.mean() == pytest.approx(0.3, abs=0.03)
+    noise = np.std((seen - poses)[~exact], axis=(1, 2, 3))
+    assert noise.min() > 0.015  # every corrupted window carries the whole noise level
+    spread = AugmentConfig(input_noise=0.02, sensor_spread=True, sensor_clean=0.5)
+    assert np.all(_corrupt(poses, spread, np.random.default_rng(1)) == poses,
+                  axis=(1, 2, 3)).mean() == pytest.approx(0.5, abs=0.03)
+    for bad in ({"input_noise": 0.02, "sensor_clean": 1.0},
+                {"input_noise": 0.02, "sensor_clean": -0.1}, {"sensor_clean": 0.5}):
+        with pytest.raises(ForecasterError, match="sensor_clean"):
+            AugmentConfig(**bad)
 
 
 def test_sensor_offsets_are_one_constant_per_joint_and_window():
