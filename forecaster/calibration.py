@@ -81,6 +81,7 @@ SHIPPED_FILES: dict[str, str] = {
     "sesgcn": "sesgcn_student.calibration.json",
     "sts": "sts_gcn.calibration.json",
     "dctmlp": "dctmlp.calibration.json",
+    "dctmlp_gated": "dctmlp_gated.calibration.json",
     "zero_velocity": "zero_velocity.calibration.json",
     "const_velocity": "const_velocity.calibration.json",
 }
@@ -1239,6 +1240,8 @@ def resolve_forecaster(name_or_path: str) -> tuple[object, str]:
                                f"{choices(registry.MAKEABLE)} or a checkpoint path ending in .pt")
     if info.kind == "baseline":
         return forecaster.make(text), text
+    if info.kind == "gated":
+        return registry.resolve(text), text
     weights = registry.weights_path(text)
     if not weights.is_file():
         raise CalibrationError(f"no shipped {text} weights at {str(weights)!r}")

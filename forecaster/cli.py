@@ -179,6 +179,8 @@ def _learnt_models(checkpoints: list[str] | None, fast: bool) -> dict:
 
     if not checkpoints:
         return {"sesgcn": forecaster.load_pretrained(fast=fast)}
+    gated = {c: registry.resolve(c) for c in checkpoints if c in registry.GATED}
+    checkpoints = [c for c in checkpoints if c not in gated]
     paths = [registry.weights_path(c) or c for c in checkpoints]
     for name, path in zip(checkpoints, paths):
         if path != name and not Path(path).is_file():
@@ -192,7 +194,7 @@ def _learnt_models(checkpoints: list[str] | None, fast: bool) -> dict:
         if label in out:
             label = f"{arch}:{path}"
         out[label] = model
-    return out
+    return {**out, **gated}
 
 
 def _bench(args) -> int:

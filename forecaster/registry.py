@@ -5,7 +5,8 @@ Every place that names forecasters (the env's ``forecaster=``, ``chico-hrc eval 
 checks from here, so adding a forecaster is one entry in :data:`REGISTRY`::
 
     from forecaster import registry
-    registry.NAMES        # ('sesgcn', 'sts', 'dctmlp', 'zero_velocity', 'const_velocity', 'oracle')
+    registry.NAMES  # ('sesgcn', 'sts', 'dctmlp', 'dctmlp_gated', 'zero_velocity',
+                    #  'const_velocity', 'oracle')
     model = registry.resolve("sesgcn")  # the shipped student, ready for predict
     model = registry.resolve("runs/fc/best.pt")   # a checkpoint from `chico-hrc forecaster train`
 
@@ -28,11 +29,15 @@ class ForecasterInfo:
 
     name: str
     kind: str
-    """``"learnt"`` (needs trained weights), ``"baseline"`` (closed form) or ``"oracle"``."""
+    """``"learnt"`` (needs trained weights), ``"gated"`` (two shipped nets, chosen per window by
+    :mod:`forecaster.gated`), ``"baseline"`` (closed form) or ``"oracle"``."""
     description: str
     """One line for help texts and docs."""
     weights: str | None = None
-    """File in ``assets/`` holding its shipped weights (learnt forecasters)."""
+    """File in ``assets/`` holding its shipped weights (learnt forecasters; for a gated one, the
+    noisy-view net's)."""
+    exact: str | None = None
+    """Gated forecasters: the learnt name whose shipped net forecasts steady histories."""
 
 
 #: Every forecaster name, in the order tables and help texts list them.
@@ -43,12 +48,16 @@ REGISTRY: dict[str, ForecasterInfo] = {info.name: info for info in (
                    "sts_gcn.pt"),
     ForecasterInfo("dctmlp", "learnt", "residual MLP over DCT trajectory coefficients (ONNX "
                    "fast path)", "dctmlp.pt"),
+    ForecasterInfo("dctmlp_gated", "gated", "the DCT-MLP on steady histories, its twin "
+                   "trained on noisy views (--sensor-spread) on jittery ones: noisy sensors",
+                   "dctmlp_gated_noisy.pt", exact="dctmlp"),
     ForecasterInfo("zero_velocity", "baseline", "repeats the last observed pose"),
     ForecasterInfo("const_velocity", "baseline", "extrapolates the last observed velocity"),
     ForecasterInfo("oracle", "oracle", "the true future (upper bound; fed by the env)"),
 )}
 NAMES: tuple[str, ...] = tuple(REGISTRY)
 LEARNT: tuple[str, ...] = tuple(n for n, i in REGISTRY.items() if i.kind == "learnt")
+GATED: tuple[str, ...] = tuple(n for n, i in REGISTRY.items() if i.kind == "gated")
 BASELINES: tuple[str, ...] = tuple(n for n, i in REGISTRY.items() if i.kind == "baseline")
 #: Names :func:`forecaster.make` builds untrained (learnt) or ready (baselines).
 MAKEABLE: tuple[str, ...] = LEARNT + BASELINES
@@ -120,4 +129,8 @@ def resolve(name_or_model, horizon: int = 25):
         raise ForecasterError(
             f"no trained {info.name} weights at {str(weights)!r}; train them with `chico-hrc "
             f"forecaster train --arch {info.name} ...` and pass forecaster=forecaster.load(PATH)")
+    if info.kind == "gated":
+        from forecaster.gated import SensorGated
+
+        return SensorGated(resolve(info.exact), forecaster.load(weights), name=info.name)
     return forecaster.load(weights)

@@ -262,11 +262,21 @@ def test_shipped_files_load_with_horizon_25_and_no_test_data(name):
 
 
 @pytest.mark.parametrize("name, weights", [("sesgcn", "sesgcn_student.pt"),
-                                           ("sts", "sts_gcn.pt"), ("dctmlp", "dctmlp.pt")])
+                                           ("sts", "sts_gcn.pt"), ("dctmlp", "dctmlp.pt"),
+                                           ("dctmlp_gated", "dctmlp_gated_noisy.pt")])
 def test_shipped_files_match_the_shipped_weights(name, weights):
     cal = C.load(ASSETS / C.SHIPPED_FILES[name])
-    assert cal.forecaster == weights
+    assert cal.forecaster == (name if name == "dctmlp_gated" else weights)
     assert cal.checkpoint_sha256 == C.file_sha256(ASSETS / weights)
+
+
+def test_dctmlp_gated_ships_the_dctmlp_margins():
+    """On the calibration clips (exact motion capture) the gate sends every window to the
+    DCT-MLP, so the gated forecaster's margins are the DCT-MLP's."""
+    gated = C.load(ASSETS / C.SHIPPED_FILES["dctmlp_gated"])
+    dctmlp = C.load(ASSETS / C.SHIPPED_FILES["dctmlp"])
+    np.testing.assert_array_equal(gated.radii_m, dctmlp.radii_m)
+    assert gated.sources == dctmlp.sources
 
 
 def test_default_margin_bounds_zero_velocity_radii():

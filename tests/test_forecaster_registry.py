@@ -14,15 +14,18 @@ from hrc_env.safety.layer import OracleForecaster, make_forecaster
 
 
 def test_every_list_of_names_is_the_registry():
-    assert registry.NAMES == ("sesgcn", "sts", "dctmlp", "zero_velocity", "const_velocity",
-                              "oracle")
+    assert registry.NAMES == ("sesgcn", "sts", "dctmlp", "dctmlp_gated", "zero_velocity",
+                              "const_velocity", "oracle")
     assert FORECASTERS == registry.NAMES and evaluate.FORECASTERS == registry.NAMES
     assert evaluate.LEARNT == registry.LEARNT == ("sesgcn", "sts", "dctmlp")
     assert forecaster.NAMES == registry.LEARNT + registry.BASELINES
-    assert set(registry.NAMES) == set(registry.LEARNT + registry.BASELINES + ("oracle",))
+    assert registry.GATED == ("dctmlp_gated",)
+    assert set(registry.NAMES) == set(registry.LEARNT + registry.GATED + registry.BASELINES
+                                      + ("oracle",))
     for info in registry.REGISTRY.values():
-        assert info.description and info.kind in ("learnt", "baseline", "oracle")
-        assert (info.weights is not None) == (info.kind == "learnt")
+        assert info.description and info.kind in ("learnt", "gated", "baseline", "oracle")
+        assert (info.weights is not None) == (info.kind in ("learnt", "gated"))
+        assert (info.exact in registry.LEARNT) == (info.kind == "gated")
 
 
 def test_cli_choices_come_from_the_registry():
