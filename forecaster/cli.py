@@ -173,7 +173,8 @@ def _learnt_models(checkpoints: list[str] | None, fast: bool) -> dict:
     checkpoints, else each checkpoint labelled by its architecture (``sesgcn``, ``dctmlp``),
     with its folder name (``shipped`` for a name) added where two share one. A learnt registered
     name (``sesgcn``, ``dctmlp``, ``sts``) stands for its shipped weights, as in the env's
-    ``forecaster=``."""
+    ``forecaster=``; a gated name (``dctmlp_gated``) for its two shipped nets, on their fast
+    paths whatever ``fast`` says."""
     import forecaster
     from pathlib import Path
 
