@@ -337,6 +337,24 @@ MUTANTS = [
         '                "covered": [round(float(x), 5) for x in ins.any(axis=1).mean(0)],',
         'tests/test_forecaster_calibration.py tests/test_clearance.py',
         'coverage counts a window covered if any joint group is'),
+    Mutant(
+        'forecaster/gated.py',
+        '        jittery = observed_jitter(past) > self.config.threshold_m',
+        '        jittery = observed_jitter(past) < self.config.threshold_m',
+        'tests/test_forecaster_gated.py',
+        'the gate sends steady histories to the noisy-view net'),
+    Mutant(
+        'forecaster/gated.py',
+        '        out[jittery] = self.noisy.predict(past[jittery])',
+        '        out[jittery] = self.exact.predict(past[jittery])',
+        'tests/test_forecaster_gated.py',
+        'in a mixed batch the jittery windows get the exact net'),
+    Mutant(
+        'forecaster/gated.py',
+        '    k = squared.shape[1] // 2',
+        '    k = squared.shape[1] // 4',
+        'tests/test_forecaster_gated.py',
+        'the jitter is a lower quartile, not the median'),
 ]
 
 
