@@ -126,9 +126,10 @@ def resolve(name_or_model, horizon: int = 25):
         return forecaster.load_pretrained()
     weights = weights_path(info.name)
     if not weights.is_file():
+        arch = f"{info.exact} --sensor-spread" if info.kind == "gated" else info.name
         raise ForecasterError(
             f"no trained {info.name} weights at {str(weights)!r}; train them with `chico-hrc "
-            f"forecaster train --arch {info.name} ...` and pass forecaster=forecaster.load(PATH)")
+            f"forecaster train --arch {arch} ...` and pass forecaster=forecaster.load(PATH)")
     if info.kind == "gated":
         from forecaster.gated import SensorGated
 

@@ -83,3 +83,10 @@ def test_dctmlp_gated_is_the_shipped_dctmlp_on_exact_frames_and_the_spread_net_o
     spread = forecaster.load(registry.weights_path("dctmlp_gated"))
     np.testing.assert_array_equal(model.predict(seen), spread.predict(seen))
     assert model.last_noisy_fraction == 1.0
+
+
+def test_missing_noisy_view_weights_say_how_to_train_them(tmp_path, monkeypatch):
+    monkeypatch.setattr(registry, "_asset", lambda filename: tmp_path / filename)
+    with pytest.raises(ForecasterError, match="dctmlp_gated_noisy.pt.*--arch dctmlp "
+                                              "--sensor-spread"):
+        registry.resolve("dctmlp_gated")
