@@ -355,6 +355,12 @@ MUTANTS = [
         '    k = squared.shape[1] // 4',
         'tests/test_forecaster_gated.py',
         'the jitter is a lower quartile, not the median'),
+    Mutant(
+        'hrc_env/safety/layer.py',
+        '        return self.noisy if observed_jitter(past[None])[0] > self.threshold_m else None',
+        '        return None',
+        'tests/test_forecaster_gated.py',
+        "the noisy-view net's forecasts get the exact net's margins"),
 ]
 
 

@@ -270,6 +270,17 @@ def test_shipped_files_match_the_shipped_weights(name, weights):
     assert cal.checkpoint_sha256 == C.file_sha256(ASSETS / weights)
 
 
+def test_dctmlp_gated_ships_its_noisy_view_margins_calibrated_through_a_camera():
+    """The shield's margins for the windows the gate sends to the noisy-view net: that net's
+    own file beside its weights, calibrated through the modelled camera (without latency)."""
+    cal = C.load(ASSETS / "dctmlp_gated_noisy.calibration.json", horizon=25, dt=0.04)
+    assert cal.checkpoint_sha256 == C.file_sha256(ASSETS / "dctmlp_gated_noisy.pt")
+    assert cal.clearance_sensor == {"noise_m": 0.02, "dropout": 0.05, "offset_m": 0.03}
+    assert {C.data_role(s) for s in cal.sources} == {"val"}
+    exact = C.load(ASSETS / C.SHIPPED_FILES["dctmlp"], horizon=25, dt=0.04)
+    assert (cal.clearance_margins(0.07) > exact.clearance_margins(0.07)).all()
+
+
 def test_dctmlp_gated_ships_the_dctmlp_margins():
     """On the calibration clips (exact motion capture) the gate sends every window to the
     DCT-MLP, so the gated forecaster's margins are the DCT-MLP's."""

@@ -90,3 +90,71 @@ def test_missing_noisy_view_weights_say_how_to_train_them(tmp_path, monkeypatch)
     with pytest.raises(ForecasterError, match="dctmlp_gated_noisy.pt.*--arch dctmlp "
                                               "--sensor-spread"):
         registry.resolve("dctmlp_gated")
+
+
+# -- the shield's margins follow the net -----------------------------------------------------
+
+def _env(forecaster_name, **kw):
+    import gymnasium as gym
+
+    import hrc_env  # noqa: F401  (registers the env)
+
+    return gym.make("CHICO-HRC-v0", safety="forecast", forecaster=forecaster_name,
+                    motion="procedural:polish:7", **kw)
+
+
+def test_the_shield_uses_the_noisy_view_margins_only_on_steps_the_gate_sends_there():
+    from hrc_env.safety.layer import GatedMargins
+
+    env = _env("dctmlp_gated")
+    layer = env.unwrapped.safety
+    assert isinstance(layer.margin_model, GatedMargins)
+    noisy = layer.margin_model.noisy
+    assert noisy.shape == (2, 25, 17)
+    # calibrated through a camera's noise, wider than the exact net's at every look-ahead
+    assert (noisy[0] > layer.failsafe.margins).all()
+    steady = _walk(1)[0]
+    assert layer.margin_model(steady, None) is None
+    shaken = corrupt_windows(_walk(1), np.random.default_rng(0), noise_m=0.02)[0]
+    assert layer.margin_model(shaken, None) is noisy
+    # an explicit calibration serves both nets; other forecasters have no gated margins
+    from hrc_env.safety.shield import ShieldConfig
+
+    explicit = _env("dctmlp_gated", shield=ShieldConfig(
+        calibration=str(registry.weights_path("dctmlp").with_suffix(".calibration.json"))))
+    assert explicit.unwrapped.safety.margin_model is None
+    assert _env("dctmlp").unwrapped.safety.margin_model is None
+
+
+def test_on_exact_frames_an_episode_is_the_dctmlp_one_and_through_noise_its_margins_widen():
+    """The same steps, observations and shield decisions as the DCT-MLP on exact frames;
+    through 2 cm of noise the shield reports the noisy-view net's margins."""
+    runs = {}
+    for name in ("dctmlp", "dctmlp_gated"):
+        env = _env(name)
+        obs, _ = env.reset(seed=3)
+        trace = [obs]
+        for _ in range(60):
+            obs, _, _, _, info = env.step(np.array([1.0], dtype=np.float32))
+            trace.append(obs)
+        runs[name] = (np.array(trace), info["safety_margin_m"])
+    np.testing.assert_array_equal(runs["dctmlp"][0], runs["dctmlp_gated"][0])
+    noisy = _env("dctmlp_gated", sensor={"noise_m": 0.02})
+    noisy.reset(seed=3)
+    for _ in range(5):
+        _, _, _, _, info = noisy.step(np.array([1.0], dtype=np.float32))
+    expected = float(noisy.unwrapped.safety.margin_model.noisy[0][-1].max())
+    assert info["safety_margin_m"] == pytest.approx(expected)
+    assert info["safety_margin_m"] > runs["dctmlp"][1]
+
+
+def test_a_missing_noisy_view_calibration_is_refused_by_name(tmp_path, monkeypatch):
+    from forecaster import calibration as cal
+    from hrc_env.errors import ConfigError
+    from hrc_env.safety.layer import gated_margin_model
+    from hrc_env.safety.shield import ShieldConfig
+
+    monkeypatch.setattr(cal, "calibration_path",
+                        lambda spec: tmp_path / "missing.calibration.json")
+    with pytest.raises(ConfigError, match="missing.calibration.json"):
+        gated_margin_model(ShieldConfig(), "dctmlp_gated", 25, 0.04)

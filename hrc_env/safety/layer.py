@@ -293,7 +293,8 @@ class ForecastSafety(NoSafety):
         failsafe: the verified shield (None for ``ShieldConfig(kind="threshold")``).
         margin_model: per-step limb margins ``(past, forecast) -> (2, H, 17)`` at alpha and
             parked alpha (:class:`forecaster.calibration.AdaptiveMargins`, for
-            ``ShieldConfig(margins="adaptive")``); None: the failsafe's fixed margins.
+            ``ShieldConfig(margins="adaptive")``, or :class:`GatedMargins`, whose None on a
+            step means the fixed ones); None: the failsafe's fixed margins.
         shield_forecaster: the shield's own forecaster (``ShieldConfig.forecaster``); None:
             the shield decides on ``forecaster``'s forecast, the observation's.
     """
@@ -524,6 +525,50 @@ def shield_margin_model(shield_cfg: ShieldConfig, forecaster_spec, horizon: int,
     return found.margin_model((shield_cfg.alpha, shield_cfg.parked_alpha))
 
 
+class GatedMargins:
+    """Per-step margins for a gated forecaster (``forecaster="dctmlp_gated"``), in the place
+    of :class:`forecaster.calibration.AdaptiveMargins`: None (the shield's fixed margins,
+    those of the net for steady histories) while the history is steady, and the noisy-view
+    net's ``(2, H, 17)`` margins, calibrated through a noisy sensor, on a step whose history
+    the gate sends to that net. The rule is the forecaster's (:func:`forecaster.gated.
+    observed_jitter` above the threshold), so margins and forecast come from the same net."""
+
+    def __init__(self, noisy: np.ndarray, threshold_m: float) -> None:
+        self.noisy, self.threshold_m = noisy, float(threshold_m)
+
+    def __call__(self, past: np.ndarray, forecast: np.ndarray) -> np.ndarray | None:
+        from forecaster.gated import observed_jitter
+
+        return self.noisy if observed_jitter(past[None])[0] > self.threshold_m else None
+
+
+def gated_margin_model(shield_cfg: ShieldConfig, forecaster_spec, horizon: int, dt: float,
+                       lag: int = 0) -> GatedMargins | None:
+    """:class:`GatedMargins` for a gated registry name with the margins of its shipped files
+    (the noisy-view net's file beside its weights, ``X.calibration.json``); None for any other
+    forecaster, for an explicit ``ShieldConfig.calibration`` (it serves both nets, e.g. one
+    calibrated through the cell's sensor) and for ``margins="adaptive"``. A missing noisy-view
+    file is refused (ConfigError naming it): without it the exact net's margins would serve
+    forecasts made from noisy frames."""
+    from forecaster import calibration as cal
+    from forecaster import registry
+    from forecaster.gated import GateConfig
+
+    if (not isinstance(forecaster_spec, str) or forecaster_spec not in registry.GATED
+            or shield_cfg.calibration is not None or shield_cfg.margins == "adaptive"):
+        return None
+    weights = str(registry.weights_path(forecaster_spec))
+    where = cal.calibration_path(weights)
+    if not where.is_file():
+        raise ConfigError(f"forecaster {forecaster_spec!r}: no calibration of its noisy-view "
+                          f"net at {str(where)!r}; calibrate it with `chico-hrc forecaster "
+                          f"calibrate --checkpoint {weights} --sensor ...` or pass "
+                          "ShieldConfig(calibration=...)")
+    pair = shield_margins(shield_cfg, weights, horizon, dt)
+    noisy = np.stack([m[ahead(horizon, lag)] for m in pair])
+    return GatedMargins(noisy, GateConfig().threshold_m)
+
+
 def resolved_shield_config(cfg) -> ShieldConfig:
     """The shield an env with :class:`~hrc_env.config.EnvConfig` ``cfg`` runs: ``cfg.shield``,
     or the default one at the env's frame time."""
@@ -581,6 +626,8 @@ def make_safety_layer(cfg, robot, program, dynamics=None):
         failsafe = FailsafeShield(shield_cfg, robot, det_cfg.times, margins, parked,
                                   workcell=cfg.workcell)
         model = shield_margin_model(shield_cfg, shield_spec, cfg.horizon, cfg.frame_dt)
+        if model is None:
+            model = gated_margin_model(shield_cfg, shield_spec, cfg.horizon, cfg.frame_dt, lag)
     return ForecastSafety(forecaster, detector, shield, program, failsafe, model, own)
 
 
