@@ -363,6 +363,9 @@ class _BatchShy:
     {"safety": "forecast", "shield": {"kind": "threshold"}},  # no verified-shield checks
     {"safety": "forecast", "forecaster": _BatchShy()},  # a batch fails: per-env fallback
     {"safety": "ssm"},
+    # the sensor gate: at 1.3 cm of noise some histories go to each net (mixed batches), and
+    # the shield's margins follow each env's net
+    {"safety": "forecast", "forecaster": "dctmlp_gated", "sensor": {"noise_m": 0.013}},
     # PFL contacts judged per env inside the batched check; this operator makes them pass
     {"safety": "forecast", "shield": {"contact": "pfl", "margins": "fixed", "alpha": 0.1},
      "motion": ["procedural:span_light:1", "procedural:place-lp:101"]},
