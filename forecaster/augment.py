@@ -237,7 +237,7 @@ def corrupt_windows(past: np.ndarray, rng: np.random.Generator, noise_m: float =
     """
     n, t = past.shape[:2]
     exact = rng.random(n) < clean if clean > 0 else None
-    seen = past
+    recorded = past  # the exact frames, for the windows left exact
     if dropout > 0:
         rate = rng.uniform(0.0, dropout, (n, 1)) if spread else dropout
         kept = rng.random((n, t)) >= rate
@@ -251,7 +251,7 @@ def corrupt_windows(past: np.ndarray, rng: np.random.Generator, noise_m: float =
         past = past + rng.normal(0.0, offset_m, (n, 1) + past.shape[2:]).astype(np.float32)
     past = past.astype(np.float32)
     if exact is not None:
-        past[exact] = seen[exact]
+        past[exact] = recorded[exact]
     return past
 
 
