@@ -210,6 +210,10 @@ class ForecastYield(Controller):
     latency_s: float = 0.0
     """Sensor latency the shield compensates, s: forecast and margins read that much further
     ahead (``ShieldConfig.latency_s``; pair it with the env's ``--sensor latency_s``)."""
+    lost_frames: str = "restore"
+    """What the shield makes of frames the sensor lost: ``restore`` (interpolate gaps, read a
+    stale history's forecast and margins ahead) or ``hold`` (forecast from the repeated frames;
+    ``ShieldConfig.lost_frames``)."""
     name: ClassVar[str] = "forecast_yield"
     SWEEP: ClassVar = tuple({"alpha": a} for a in (0.3, 0.1, 0.07, 0.02)) + tuple(
         {"shield": "threshold", "threshold": t, "slowdown": 0.3} for t in (0.05, 0.13, 0.25))
@@ -226,6 +230,11 @@ class ForecastYield(Controller):
         if self.margins not in MARGIN_KINDS:
             raise ConfigError(f"forecast_yield margins must be one of {choices(MARGIN_KINDS)}, "
                               f"got {self.margins!r}")
+        from hrc_env.safety.shield import LOST_FRAMES
+
+        if self.lost_frames not in LOST_FRAMES:
+            raise ConfigError(f"forecast_yield lost_frames must be one of "
+                              f"{choices(LOST_FRAMES)}, got {self.lost_frames!r}")
         _check_range("forecast_yield alpha", self.alpha, 1e-6, 1.0 - 1e-6)
         _check_range("forecast_yield parked_alpha", self.parked_alpha, self.alpha, 1.0 - 1e-6)
         _check_range("forecast_yield clearance", self.clearance, 0.0, 1.0)
@@ -279,7 +288,8 @@ class ForecastYield(Controller):
                                        margins=self.margins, calibration=self.calibration or None,
                                        contact=self.contact, pfl_fraction=self.pfl_fraction,
                                        forecaster=self.shield_forecaster or None,
-                                       latency_s=self.latency_s)}
+                                       latency_s=self.latency_s,
+                                       lost_frames=self.lost_frames)}
 
 
 @dataclass(frozen=True)

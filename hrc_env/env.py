@@ -413,7 +413,11 @@ class ChicoHRCEnv(gym.Env):
         past = self.operator_past().copy()  # a copy: no layer or forecaster edits the motion
         past.setflags(write=False)
         future = self.operator_future() if self.safety.needs_future else None
-        return SafetyInput(past, q, qd, None, future)
+        delivered = None
+        if self.sensor.config.dropout:  # which frames the sensor lost (it repeats the last)
+            delivered = self.sensor.delivered(self.config.history).copy()
+            delivered.setflags(write=False)
+        return SafetyInput(past, q, qd, None, future, delivered)
 
     def operator_past(self) -> np.ndarray:
         """``(history, 15, 3)`` operator frames up to now as the robot sees them, through the

@@ -15,7 +15,9 @@ be checked against a sensor the project does not have:
   own joint placement.
 
 Only what the robot decides on goes through the sensor: the observed history, the forecast
-made from it, and every safety layer's input. Contacts, separations, costs and the oracle's
+made from it, and every safety layer's input. The sensor also says which frames it lost
+(:meth:`Sensor.delivered`, as a driver's timestamps would), so the forecast shield can put them
+back (:func:`restore_lost`, :func:`read_ahead`; ``ShieldConfig.lost_frames``). Contacts, separations, costs and the oracle's
 true future use the real body. With the defaults the sensor is exact and draws nothing, so
 episodes are those of an env without it.
 """
@@ -84,6 +86,7 @@ class Sensor:
         self.lag = config.lag_frames(frame_dt)
         self.history = history
         self._ring = np.zeros((history + self.lag, NUM_JOINTS, 3))
+        self._fresh = np.ones(history + self.lag, dtype=bool)  # False: a lost frame, repeated
         self._count = 0
         self._offset = np.zeros((NUM_JOINTS, 3))
         self._rng: np.random.Generator | None = None
@@ -102,6 +105,7 @@ class Sensor:
         """Take the ``(15, 3)`` frame just played."""
         cfg, n = self.config, len(self._ring)
         lost = cfg.dropout and self._rng.random() < cfg.dropout  # drawn every frame: repeatable
+        self._fresh[self._count % n] = not (lost and self._count)
         if lost and self._count:
             self._ring[self._count % n] = self._ring[(self._count - 1) % n]
         else:
@@ -113,8 +117,62 @@ class Sensor:
 
     def past(self, history: int) -> np.ndarray:
         """``(history, 15, 3)`` the delivered frames the robot has now, oldest first."""
+        return self._ring[self._indices(history)]
+
+    def delivered(self, history: int) -> np.ndarray:
+        """``(history,)`` bool for the frames of :meth:`past`: False where the frame was lost
+        and the one before repeats (what a driver knows from its timestamps)."""
+        return self._fresh[self._indices(history)]
+
+    def _indices(self, history: int) -> np.ndarray:
         if history > self.history:
             raise ValueError(f"the sensor keeps {self.history} frames, asked for {history}")
         end = self._count - self.lag
-        idx = np.maximum(np.arange(end - history, end), 0) % len(self._ring)
-        return self._ring[idx]
+        return np.maximum(np.arange(end - history, end), 0) % len(self._ring)
+
+
+def restore_lost(past: np.ndarray, delivered: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Histories with their lost frames put back, and how stale each one is, vectorised over
+    ``(B, T, 15, 3)`` histories and their ``(B, T)`` delivered flags (the first frame counts as
+    delivered). A lost frame repeats the one before, which a forecaster reads as the operator
+    stalling and then jumping:
+
+    - a lost frame between two delivered ones becomes their linear interpolation;
+    - the ``k`` lost frames at the end make the newest delivered frame ``k`` frames old: the
+      history is shifted to end there (its oldest frames repeat its first), and ``k`` is
+      returned, so the forecast is read ``k`` frames further ahead (:func:`read_ahead`), as
+      for a known latency.
+
+    Returns ``(histories (B, T, 15, 3) float64, k (B,) int)``; a history with every frame
+    delivered comes back unchanged with ``k`` 0."""
+    past = np.asarray(past, dtype=np.float64)
+    t = past.shape[1]
+    fresh = np.array(delivered, dtype=bool, copy=True)
+    if fresh.shape != past.shape[:2]:
+        raise ValueError(f"delivered flags of shape {fresh.shape} for histories of shape "
+                         f"{past.shape}")
+    fresh[:, 0] = True
+    idx = np.arange(t)
+    before = np.maximum.accumulate(np.where(fresh, idx, 0), axis=1)  # last delivered <= i
+    after = np.minimum.accumulate(np.where(fresh, idx, t)[:, ::-1], axis=1)[:, ::-1]
+    stale = (t - 1) - before[:, -1]
+    gap = after < t  # lost frames with a delivered one after them: interpolated
+    nxt = np.minimum(after, t - 1)
+    w = np.where(gap, (idx - before) / np.maximum(nxt - before, 1), 0.0)
+    a = np.take_along_axis(past, before[:, :, None, None], axis=1)
+    b = np.take_along_axis(past, nxt[:, :, None, None], axis=1)
+    filled = a + w[:, :, None, None] * (b - a)
+    shift = np.maximum(idx[None, :] - stale[:, None], 0)
+    return np.take_along_axis(filled, shift[:, :, None, None], axis=1), stale
+
+
+def read_ahead(forecast: np.ndarray, stale: np.ndarray) -> np.ndarray:
+    """``(B, H, ...)`` forecasts each read ``stale[b]`` frames further ahead (frame ``j`` is the
+    forecast's ``j + k``, the last frames holding the horizon's end): frame ``j`` of the result
+    is then the operator ``j`` frames after now, for a history whose newest frame is ``k``
+    frames old."""
+    forecast = np.asarray(forecast)
+    h = forecast.shape[1]
+    ix = np.minimum(np.arange(h)[None, :] + np.asarray(stale)[:, None], h - 1)
+    ix = ix.reshape(ix.shape + (1,) * (forecast.ndim - 2))
+    return np.take_along_axis(forecast, ix, axis=1)

@@ -182,3 +182,137 @@ def test_the_forecast_yield_controller_passes_the_latency_on():
     assert controller.env_kwargs()["shield"].latency_s == 0.08
     with pytest.raises(ConfigError, match="latency_s"):
         from_spec("forecast_yield:latency_s=-1")
+
+
+# -- lost frames put back (ShieldConfig.lost_frames="restore") -------------------------------
+
+def test_the_sensor_says_which_frames_it_lost():
+    env = _env(sensor={"dropout": 0.5})
+    env.reset(seed=4)
+    for _ in range(40):
+        env.step(np.array([1.0], np.float32))
+        past, delivered = env.operator_past(), env.sensor.delivered(env.config.history)
+        truth = env.operator.past(env.config.history)
+        same = np.all(past == truth, axis=(1, 2))
+        repeat = np.r_[False, np.all(past[1:] == past[:-1], axis=(1, 2))]
+        assert np.all(same[delivered])  # a delivered frame is the true one
+        assert np.all(repeat[1:][~delivered[1:]])  # a lost one repeats the frame before
+        assert 0 < (~delivered).sum() < env.config.history
+    assert _env(sensor={"noise_m": 0.01}).sensor.delivered(10).all()
+
+
+def test_restore_lost_interpolates_gaps_and_shifts_a_stale_history():
+    """Linear motion with frames lost: a gap between delivered frames comes back exactly; the
+    frames lost at the end make the history end at the newest delivered frame, k reported."""
+    from hrc_env.sensor import read_ahead, restore_lost
+
+    t = np.arange(10, dtype=float)
+    true = np.broadcast_to(t[:, None, None] * 0.01 + np.arange(45).reshape(15, 3),
+                           (10, 15, 3)).copy()
+    delivered = np.array([[1, 1, 0, 0, 1, 1, 1, 1, 1, 1],      # a gap of two
+                          [1, 1, 1, 1, 1, 1, 1, 1, 0, 0],      # the newest two lost
+                          [0, 1, 1, 1, 1, 1, 1, 1, 1, 1]], bool)  # the first always counts
+    seen = np.stack([true] * 3)
+    for b in range(3):
+        for i in range(1, 10):
+            if not delivered[b, i]:
+                seen[b, i] = seen[b, i - 1]
+    out, k = restore_lost(seen, delivered)
+    assert k.tolist() == [0, 2, 0]
+    np.testing.assert_allclose(out[0], true)
+    np.testing.assert_allclose(out[2], true)
+    np.testing.assert_allclose(out[1, 2:], true[:8])  # ends at the newest delivered frame
+    np.testing.assert_allclose(out[1, :2], true[[0, 0]])  # the oldest frames repeat the first
+    # all delivered: unchanged
+    same, k0 = restore_lost(seen[:1], np.ones((1, 10), bool))
+    assert k0.tolist() == [0] and np.array_equal(same, seen[:1])
+    with pytest.raises(ValueError, match="delivered flags"):
+        restore_lost(seen, delivered[:, :5])
+    # read ahead: frame j of the result is the forecast's j + k, held at the horizon's end
+    f = np.arange(2 * 25, dtype=float).reshape(2, 25, 1, 1) * np.ones((1, 1, 15, 3))
+    ahead = read_ahead(f, np.array([0, 3]))
+    np.testing.assert_array_equal(ahead[0], f[0])
+    np.testing.assert_array_equal(ahead[1, :, 0, 0], f[1, np.r_[3:25, 24, 24, 24], 0, 0])
+
+
+def _forecast_steps(lost_frames, steps=60, seed=4):
+    from hrc_env.safety.shield import ShieldConfig
+
+    env = _env(sensor={"dropout": 0.4}, safety="forecast", forecaster="const_velocity",
+               shield=ShieldConfig(lost_frames=lost_frames))
+    env.reset(seed=seed)
+    out = []
+    for _ in range(steps):
+        env.step(np.array([1.0], np.float32))
+        out.append((env.operator_past().copy(), env.sensor.delivered(10).copy(),
+                    env.safety.last_forecast.copy(), env.safety._checked.stale))
+    return env, out
+
+
+def test_the_shield_forecasts_from_the_restored_history():
+    """With ``lost_frames="restore"`` (the default) each step's forecast is the model's forecast
+    of the restored history read ``k`` frames ahead; with ``"hold"`` that of the frames as
+    delivered. The two agree on steps whose frames were all delivered."""
+    from hrc_env.safety.shield import ShieldConfig
+    from hrc_env.sensor import read_ahead, restore_lost
+
+    assert ShieldConfig().lost_frames == "restore"
+    env, restored = _forecast_steps("restore")
+    _, held = _forecast_steps("hold")
+    model = env.safety.forecaster
+    stale_steps = differ = 0
+    for (past, delivered, forecast, stale), (past_h, _, forecast_h, stale_h) in zip(restored,
+                                                                                   held):
+        np.testing.assert_array_equal(past, past_h)  # the same operator and sensor draws
+        assert stale_h == 0
+        hist, k = restore_lost(past[None], delivered[None])
+        assert stale == k[0]
+        stale_steps += bool(stale)
+        np.testing.assert_allclose(forecast, read_ahead(model.predict(hist), k)[0])
+        np.testing.assert_allclose(forecast_h, model.predict(past[None])[0])
+        if delivered.all():
+            np.testing.assert_allclose(forecast, forecast_h)
+        else:
+            differ += not np.allclose(forecast, forecast_h)
+    assert stale_steps > 5 and differ > 10
+
+
+def test_a_stale_history_reads_its_margins_ahead(monkeypatch):
+    """On a step whose newest frames were lost, the verified shield's margins are read as
+    far ahead as the forecast (the fixed ones, moving and parked)."""
+    from hrc_env.safety.failsafe import FailsafeShield
+
+    seen = []
+    original = FailsafeShield.decide_steps
+
+    def spy(self, forecast, requested, program, margins=None, operator_now=None):
+        seen.append(margins)
+        return (yield from original(self, forecast, requested, program, margins,
+                                    operator_now))
+
+    monkeypatch.setattr(FailsafeShield, "decide_steps", spy)
+    env, steps = _forecast_steps("restore", steps=40)
+    fs = env.safety.failsafe
+    # the margins of step i's decision come from step i - 1's forecast (made after physics)
+    for (_, _, _, stale), margins in zip(steps[:-1], seen[1:]):
+        if stale == 0:
+            assert margins is None
+        else:
+            ix = np.minimum(np.arange(25) + stale, 24)
+            np.testing.assert_array_equal(margins[0], fs.margins[ix])
+            np.testing.assert_array_equal(margins[1], fs.parked_margins[ix])
+    assert any(s[3] for s in steps[:-1])
+
+
+def test_lost_frames_setting_is_checked_and_passed_on():
+    from agents.controllers import from_spec
+    from hrc_env.safety.shield import ShieldConfig
+
+    with pytest.raises(ConfigError, match="lost_frames"):
+        ShieldConfig(lost_frames="guess")
+    with pytest.raises(ConfigError, match="lost_frames"):
+        from_spec("forecast_yield:lost_frames=guess")
+    assert from_spec("forecast_yield:lost_frames=hold").env_kwargs()["shield"].lost_frames \
+        == "hold"
+    assert not _env(safety="forecast", shield=ShieldConfig(lost_frames="hold")).safety \
+        .restore_lost

@@ -213,6 +213,7 @@ class FailsafeShield:
         self._joint_map = bodies_axis_map(self.bodies)
         self.margins = self._checked(margins)
         parked = self.margins if parked_margins is None else self._checked(parked_margins)
+        self.parked_margins = parked
         # Inflated limb radii per look-ahead frame, while moving and once at rest: the capsules
         # a candidate plan must stay clear of.
         base = np.tile(LIMB_RADII, self.bodies)[None, :] + float(config.clearance)
@@ -240,6 +241,15 @@ class FailsafeShield:
             raise ValueError(f"per-step margins must be finite, >= 0 and of shape {shape}, got "
                              f"{m.shape}")
         return self._base_radii[None] + m
+
+    def margins_ahead(self, frames: int, margins=None) -> np.ndarray:
+        """``(2, H, 17)`` this step's margins (``margins``, or the fixed ones for None) read
+        ``frames`` further ahead, the last frames holding the horizon's end: those of a
+        forecast read as far ahead (:func:`hrc_env.sensor.read_ahead`)."""
+        pair = np.stack([self.margins, self.parked_margins]) if margins is None else \
+            np.asarray(margins, dtype=np.float64)
+        ix = np.minimum(np.arange(len(self.times)) + int(frames), len(self.times) - 1)
+        return pair[:, ix]
 
     def reset(self) -> None:
         """A new episode: counters and mode cleared (the path it backs off along is the

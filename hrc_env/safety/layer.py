@@ -34,6 +34,7 @@ from hrc_env.safety.shield import (
     checked_forecast,
 )
 from hrc_env.safety.ssm import SSMConfig, SSMMonitor
+from hrc_env.sensor import read_ahead
 from hrc_env.skeleton import NUM_JOINTS
 
 
@@ -49,6 +50,9 @@ class SafetyInput:
             ``observe``). A layer's ``speed_cap`` bounds the speed either way.
         operator_future: ``(horizon, 15, 3)`` true future frames, only for layers with
             ``needs_future`` (the oracle), else None.
+        operator_delivered: ``(history,)`` bool, False where the sensor lost the frame and
+            repeats the one before (:meth:`hrc_env.sensor.Sensor.delivered`); None: every
+            frame was delivered.
     """
 
     operator_past: np.ndarray
@@ -56,6 +60,7 @@ class SafetyInput:
     robot_qd: np.ndarray
     requested: float | None = None
     operator_future: np.ndarray | None = None
+    operator_delivered: np.ndarray | None = None
 
     @property
     def operator_now(self) -> np.ndarray:
@@ -297,10 +302,15 @@ class ForecastSafety(NoSafety):
             step means the fixed ones); None: the failsafe's fixed margins.
         shield_forecaster: the shield's own forecaster (``ShieldConfig.forecaster``); None:
             the shield decides on ``forecaster``'s forecast, the observation's.
+        restore_lost: put the sensor's lost frames back before forecasting
+            (``ShieldConfig.lost_frames="restore"``, :func:`hrc_env.sensor.restore_lost`):
+            gaps interpolated, a stale history's forecast and margins read ahead.
     """
 
     def __init__(self, forecaster, detector: ForecastCollisionDetector, shield: Shield,
-                 program, failsafe=None, margin_model=None, shield_forecaster=None) -> None:
+                 program, failsafe=None, margin_model=None, shield_forecaster=None,
+                 restore_lost: bool = True) -> None:
+        self.restore_lost = bool(restore_lost)
         self.pipeline = ForecastShield(forecaster, detector, shield)
         self.forecaster = forecaster
         self.shield_forecaster = shield_forecaster
@@ -311,6 +321,7 @@ class ForecastSafety(NoSafety):
         self.margin_model = margin_model
         self.times = detector.config.times
         self._checked: CheckedForecast | None = None
+        self._history: np.ndarray | None = None  # the history forecast from (lost frames back)
         self._command = NOMINAL
 
     def reset(self, inp: SafetyInput) -> None:
@@ -332,17 +343,20 @@ class ForecastSafety(NoSafety):
         (the observation's forecast entries); the next :meth:`decide` uses the same forecast."""
         observe_batch([self], [inp])
 
-    def _predict(self, inp: SafetyInput, model=None) -> CheckedForecast:
+    def _predict(self, inp: SafetyInput, model=None, stale: int = 0) -> CheckedForecast:
         """This layer's forecast of ``inp`` by ``model`` (default: the observation's
-        forecaster), checked (a failing model gives a fault)."""
+        forecaster), read ``stale`` frames ahead (a history whose newest frames were lost),
+        checked (a failing model gives a fault)."""
         model = self.forecaster if model is None else model
         try:
             if getattr(model, "needs_future", False):
                 raw = model.predict(inp.operator_past[None], inp.operator_future)
             else:
                 raw = model.predict(inp.operator_past[None])
+                if stale:
+                    raw = read_ahead(raw, np.array([stale]))
             return checked_forecast(raw, self.pipeline.detector.config.horizon,
-                                    getattr(model, "bodies", 1))
+                                    getattr(model, "bodies", 1), stale=stale)
         except Exception as err:  # noqa: BLE001 - a failing model must stop the robot
             return CheckedForecast(None, f"forecaster raised {type(err).__name__}: {err}")
 
@@ -359,8 +373,11 @@ class ForecastSafety(NoSafety):
             self._command = shield.fault(reason)
             return self._command
         if self.failsafe is not None:
+            past = inp.operator_past if self._history is None else self._history
             margins = None if self.margin_model is None else \
-                self.margin_model(inp.operator_past, checked.forecast)
+                self.margin_model(past, checked.forecast)
+            if checked.stale:  # the forecast was read ahead: its margins too
+                margins = self.failsafe.margins_ahead(checked.stale, margins)
             self._command = yield from self.failsafe.decide_steps(
                 checked.forecast, inp.requested, self.program, margins, inp.operator_now)
             return self._command
@@ -408,11 +425,12 @@ def observe_batch(layers, inputs) -> None:
     detection come from the env's forecaster, the next decision uses the shield's.
     """
     first = layers[0]
-    checked = _forecast_batch(layers, inputs, first.forecaster)
+    inputs, stale = _restored(layers, inputs)
+    checked = _forecast_batch(layers, inputs, first.forecaster, stale)
     if first.shield_forecaster is None:
         decided = checked
     else:
-        decided = _forecast_batch(layers, inputs, first.shield_forecaster)
+        decided = _forecast_batch(layers, inputs, first.shield_forecaster, stale)
     ok = [i for i, c in enumerate(checked) if c.ok]
     detections = first.pipeline.detector.detect_many(
         [checked[i].forecast for i in ok],
@@ -420,6 +438,7 @@ def observe_batch(layers, inputs) -> None:
     found = dict(zip(ok, detections))
     for i, (layer, check) in enumerate(zip(layers, checked)):
         layer._checked = decided[i]
+        layer._history = inputs[i].operator_past
         pipeline = layer.pipeline
         if not check.ok:
             pipeline.last_forecast, pipeline.last_detection = None, None
@@ -427,9 +446,33 @@ def observe_batch(layers, inputs) -> None:
         pipeline.last_forecast, pipeline.last_detection = check.forecast, found[i]
 
 
-def _forecast_batch(layers, inputs, model) -> list[CheckedForecast]:
-    """Each layer's checked forecast by ``model``: one call for all histories (when there are
-    several and the model needs no true future), else, or if that call fails, one per layer."""
+def _restored(layers, inputs) -> tuple[list, np.ndarray]:
+    """``inputs`` with the sensor's lost frames put back (:func:`hrc_env.sensor.restore_lost`)
+    for layers with ``restore_lost``, and each history's staleness in frames (0: its newest
+    frame was delivered). Inputs whose frames were all delivered are passed on as they are."""
+    stale = np.zeros(len(inputs), dtype=int)
+    lost = [i for i, (layer, inp) in enumerate(zip(layers, inputs)) if layer.restore_lost
+            and inp.operator_delivered is not None and not inp.operator_delivered.all()]
+    if not lost:
+        return inputs, stale
+    from dataclasses import replace
+
+    from hrc_env.sensor import restore_lost
+
+    past, k = restore_lost(np.stack([inputs[i].operator_past for i in lost]),
+                           np.stack([inputs[i].operator_delivered for i in lost]))
+    past.setflags(write=False)
+    inputs = list(inputs)
+    for j, i in enumerate(lost):
+        inputs[i] = replace(inputs[i], operator_past=past[j])
+    stale[lost] = k
+    return inputs, stale
+
+
+def _forecast_batch(layers, inputs, model, stale: np.ndarray) -> list[CheckedForecast]:
+    """Each layer's checked forecast by ``model``, read ``stale`` frames ahead: one call for
+    all histories (when there are several and the model needs no true future), else, or if
+    that call fails, one per layer."""
     horizon = layers[0].pipeline.detector.config.horizon
     if not getattr(model, "needs_future", False) and len(layers) > 1:
         try:
@@ -437,12 +480,14 @@ def _forecast_batch(layers, inputs, model) -> list[CheckedForecast]:
             past.setflags(write=False)  # as in a single env: no forecaster edits its input
             raw = np.asarray(model.predict(past))
             if raw.shape[:1] == (len(layers),):
+                if stale.any():
+                    raw = read_ahead(raw, stale)
                 bodies = getattr(model, "bodies", 1)
-                return [checked_forecast(raw[i:i + 1], horizon, bodies)
+                return [checked_forecast(raw[i:i + 1], horizon, bodies, stale=int(stale[i]))
                         for i in range(len(layers))]
         except Exception:  # noqa: BLE001 - retried per layer below, where it is reported
             pass
-    return [layer._predict(inp, model) for layer, inp in zip(layers, inputs)]
+    return [layer._predict(inp, model, int(k)) for layer, inp, k in zip(layers, inputs, stale)]
 
 
 def make_forecaster(name_or_model, horizon: int = 25):
@@ -628,7 +673,8 @@ def make_safety_layer(cfg, robot, program, dynamics=None):
         model = shield_margin_model(shield_cfg, shield_spec, cfg.horizon, cfg.frame_dt)
         if model is None:
             model = gated_margin_model(shield_cfg, shield_spec, cfg.horizon, cfg.frame_dt, lag)
-    return ForecastSafety(forecaster, detector, shield, program, failsafe, model, own)
+    return ForecastSafety(forecaster, detector, shield, program, failsafe, model, own,
+                          restore_lost=shield_cfg.lost_frames == "restore")
 
 
 def _aligned(model, lag: int, horizon: int):

@@ -38,6 +38,7 @@ SAFETY_MODES = MODES + ("retreat",)
 SHIELD_KINDS = ("verified", "threshold")
 #: How the verified shield's forecast margins reach its check (``ShieldConfig.margins``).
 MARGIN_KINDS = ("fixed", "adaptive", "clearance")
+LOST_FRAMES = ("restore", "hold")
 #: How the verified shield judges a forecast contact with a moving robot: ``"none"`` (every
 #: such contact is unsafe: contact-free), ``"pfl"`` (one whose predicted energy stays under the
 #: body region's ISO/TS 15066 limit is allowed).
@@ -112,6 +113,13 @@ class ShieldConfig:
     ahead, so that frame k of both is the operator k frames from *now*, not from the sensor's
     newest frame; the last frames hold the horizon's end. The oracle's future starts now and
     is not shifted. 0: the frames are current."""
+    lost_frames: str = "restore"
+    """What the forecast makes of frames the sensor lost (it repeats the one before, and says
+    so: :meth:`hrc_env.sensor.Sensor.delivered`): ``"restore"`` (default) interpolates a gap
+    between delivered frames and, when the newest frames were lost, forecasts from the newest
+    delivered one and reads forecast and margins that many frames further ahead, as for a
+    latency (:func:`hrc_env.sensor.restore_lost`); ``"hold"`` forecasts from the repeated
+    frames as they are. Nothing changes while every frame is delivered."""
     margins: str = "clearance"
     """Verified: ``"clearance"`` (default: every limb inflated by the quantile of how much
     closer than forecast the operator truly comes to the robot, :mod:`forecaster.clearance`;
@@ -141,6 +149,9 @@ class ShieldConfig:
                                                 and self.forecaster):
             raise ConfigError(f"ShieldConfig.forecaster must be a forecaster name or checkpoint "
                               f"path (or None: the env's), got {self.forecaster!r}")
+        if self.lost_frames not in LOST_FRAMES:
+            raise ConfigError(f"ShieldConfig.lost_frames must be one of {choices(LOST_FRAMES)}, "
+                              f"got {self.lost_frames!r}")
         if self.margins not in MARGIN_KINDS:
             raise ConfigError(f"ShieldConfig.margins must be one of {choices(MARGIN_KINDS)}, got "
                               f"{self.margins!r}")
@@ -337,6 +348,8 @@ class CheckedForecast:
 
     forecast: np.ndarray | None
     reason: str = ""
+    stale: int = 0
+    """Frames the forecast was read ahead, for a history whose newest frames were lost."""
 
     @property
     def ok(self) -> bool:
@@ -348,7 +361,8 @@ class CheckedForecast:
         return None if self.ok else SafetyCommand(0.0, "stop", f"fault: {self.reason}")
 
 
-def checked_forecast(forecast, horizon: int = 25, bodies: int = 1) -> CheckedForecast:
+def checked_forecast(forecast, horizon: int = 25, bodies: int = 1,
+                     stale: int = 0) -> CheckedForecast:
     """Validate a forecaster's output for one operator: ``(horizon, 15, 3)`` (or a batch of one,
     ``(1, horizon, 15, 3)``), finite; ``(horizon, 15 bodies, 3)`` for a
     :class:`~hrc_env.safety.layer.UnionForecaster`. Never raises on bad values: the env stops
@@ -360,7 +374,8 @@ def checked_forecast(forecast, horizon: int = 25, bodies: int = 1) -> CheckedFor
     if arr.ndim == 4 and arr.shape[0] == 1:
         arr = arr[0]
     try:
-        return CheckedForecast(validate_forecast(arr, horizon, NUM_JOINTS * bodies))
+        return CheckedForecast(validate_forecast(arr, horizon, NUM_JOINTS * bodies),
+                               stale=int(stale))
     except ForecastError as err:
         return CheckedForecast(None, str(err))
 
