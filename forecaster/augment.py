@@ -220,7 +220,8 @@ def mirror_poses(poses, swap):
 
 def corrupt_windows(past: np.ndarray, rng: np.random.Generator, noise_m: float = 0.0,
                     dropout: float = 0.0, offset_m: float = 0.0,
-                    spread: bool = False, clean: float = 0.0) -> np.ndarray:
+                    spread: bool = False, clean: float = 0.0,
+                    return_delivered: bool = False):
     """World-frame ``(N, T, V, 3)`` observed frames as a sensor would deliver them (a new
     float32 array), vectorised over windows; the effects of :class:`hrc_env.sensor.SensorConfig`
     but latency:
@@ -233,11 +234,14 @@ def corrupt_windows(past: np.ndarray, rng: np.random.Generator, noise_m: float =
     With ``spread`` each window draws its own loss rate and noise std uniformly up to the given
     ones. With ``clean`` > 0 each window stays exact with that probability (drawn first).
     Draws come in that order (exact windows, rates, losses, stds, noise, offsets), each only
-    where used.
+    where used. With ``return_delivered`` it returns ``(past, delivered)``, the second
+    ``(N, T)`` bool False where a frame was lost (:func:`hrc_env.sensor.restore_lost` puts it
+    back).
     """
     n, t = past.shape[:2]
     exact = rng.random(n) < clean if clean > 0 else None
     recorded = past  # the exact frames, for the windows left exact
+    kept = np.ones((n, t), dtype=bool)
     if dropout > 0:
         rate = rng.uniform(0.0, dropout, (n, 1)) if spread else dropout
         kept = rng.random((n, t)) >= rate
@@ -252,7 +256,8 @@ def corrupt_windows(past: np.ndarray, rng: np.random.Generator, noise_m: float =
     past = past.astype(np.float32)
     if exact is not None:
         past[exact] = recorded[exact]
-    return past
+        kept[exact] = True
+    return (past, kept) if return_delivered else past
 
 
 def _corrupt(past: np.ndarray, config: AugmentConfig, rng: np.random.Generator) -> np.ndarray:

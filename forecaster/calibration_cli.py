@@ -152,7 +152,8 @@ def calibrate_command(args: argparse.Namespace) -> int:
         from forecaster import clearance
 
         scores = clearance.rollout_scores(model, specs, args.clearance_stride,
-                                          progress=not args.no_progress, sensor=sensor)
+                                          progress=not args.no_progress, sensor=sensor,
+                                          lost_frames=args.lost_frames)
         cal = dataclasses.replace(
             cal, clearance_m=clearance.clearance_radii(scores, cal.alphas, args.clearance_near),
             clearance_near_m=args.clearance_near, clearance_sensor=sensor)
@@ -254,7 +255,8 @@ def _clearance_coverage(cal, model, specs: list[str], args) -> dict:
                                "'clearance_m'); recalibrate with `forecaster calibrate "
                                "--clearance`")
     scores = clearance.rollout_scores(model, specs, args.clearance_stride,
-                                      progress=not args.no_progress, sensor=_sensor(args))
+                                      progress=not args.no_progress, sensor=_sensor(args),
+                                      lost_frames=args.lost_frames)
     return clearance.clearance_coverage(scores, cal.clearance_m, cal.alphas,
                                         cal.clearance_near_m)
 
@@ -292,6 +294,10 @@ def _clearance_args(p: argparse.ArgumentParser, near: bool) -> None:
                         "rollouts (hrc_env.sensor.SensorConfig: noise_m, dropout, offset_m; "
                         "latency is the shield's ShieldConfig.latency_s), scored against the "
                         "true future; default: an exact sensor")
+    p.add_argument("--lost-frames", default="restore", choices=["restore", "hold"],
+                   help="with --sensor dropout: put lost frames back as the shield does "
+                        "(restore, the default; ShieldConfig.lost_frames) or forecast from the "
+                        "repeated frames (hold, as before 2026-12-25's tenth session)")
 
 
 def _normalise(spec: str) -> str:

@@ -75,7 +75,8 @@ class ClearanceScores:
 
 def rollout_scores(model, specs: Sequence[str], stride: int = DEFAULT_STRIDE,
                    seconds: float = 60.0, progress: bool = False,
-                   sensor: Mapping[str, float] | None = None) -> ClearanceScores:
+                   sensor: Mapping[str, float] | None = None,
+                   lost_frames: str = "restore") -> ClearanceScores:
     """Clearance scores of ``model`` on each clip of ``specs``: one full-speed rollout per clip
     (the env's default cell), windows every ``stride`` steps, all forecast in one batch per clip.
     The operators play as scripted (``OperatorConfig(turn_taking="scripted")``), as when the
@@ -83,7 +84,9 @@ def rollout_scores(model, specs: Sequence[str], stride: int = DEFAULT_STRIDE,
 
     ``sensor`` (:class:`hrc_env.sensor.SensorConfig` fields): the model forecasts from the
     history as that sensor delivers it (late, noisy), scored against the true future, so the
-    radii cover what the sensor adds to the forecast's error.
+    radii cover what the sensor adds to the forecast's error. Its lost frames are put back
+    as the shield does (``lost_frames="restore"``, ``ShieldConfig.lost_frames``) or left
+    repeated (``"hold"``).
     """
     import gymnasium as gym
 
@@ -113,10 +116,12 @@ def rollout_scores(model, specs: Sequence[str], stride: int = DEFAULT_STRIDE,
         env.reset(seed=i, options={"motion": spec})
         caps = [env.scene.robot_capsules().copy()]
         seen = [env.operator_past()]  # the history the robot has at each step
+        delivered = [env.sensor.delivered(history).copy()]  # and which frames were lost
         for _ in range(int(round(seconds / env.config.frame_dt))):
             _, _, terminated, truncated, _ = env.step(full)
             caps.append(env.scene.robot_capsules().copy())
             seen.append(env.operator_past())
+            delivered.append(env.sensor.delivered(history).copy())
             if terminated or truncated:
                 break
         starts = np.arange(0, len(caps) - horizon, stride)
@@ -127,7 +132,14 @@ def rollout_scores(model, specs: Sequence[str], stride: int = DEFAULT_STRIDE,
         past = np.stack([seen[s] for s in starts])
         true = pos[t[:, None] + np.arange(1, horizon + 1)]
         robot = np.asarray(caps)[starts[:, None] + np.arange(1, horizon + 1)]
+        stale, kept = None, np.stack([delivered[s] for s in starts])
+        if lost_frames == "restore" and not kept.all():
+            from hrc_env.sensor import read_ahead, restore_lost
+
+            past, stale = restore_lost(past, kept)
         pred = np.asarray(model.predict(past), dtype=np.float64)
+        if stale is not None and stale.any():
+            pred = read_ahead(pred, stale)
         if pred.shape != true.shape or not np.isfinite(pred).all():
             raise ForecasterError(f"forecaster returned {pred.shape} (finite: "
                                   f"{bool(np.isfinite(pred).all())}) for "

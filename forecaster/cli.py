@@ -133,12 +133,12 @@ def _eval(args) -> int:
 
         sensor = {k: v for k, v in sensor_fields(args.sensor).items() if k != "latency_s"}
     learnt = _learnt_models(args.checkpoint, fast=not args.eager)  # bad files fail before loading
-    windows = _through_sensor(make_windows(load_motions(specs), stride=args.stride), sensor,
-                              args.seed)
+    windows, stale = _through_sensor(make_windows(load_motions(specs), stride=args.stride),
+                                     sensor, args.seed, restore=args.lost_frames == "restore")
     models = {**learnt, **{name: forecaster.make(name) for name in registry.BASELINES}}
     if linear is not None:
         models["linear"] = linear
-    report = evaluate(models, windows, group=args.group)
+    report = evaluate(models, windows, group=args.group, stale=stale)
     print(format_table(report))
     if args.json:
         write_json(report, args.json)
@@ -152,20 +152,28 @@ def _eval(args) -> int:
     return 0
 
 
-def _through_sensor(windows, sensor: dict[str, float] | None, seed: int):
-    """``windows`` with their observed frames as ``sensor`` (noise_m, dropout, offset_m)
-    delivers them, drawn with ``seed``; the future stays true. Unchanged for no sensor or an
-    all-zero one."""
+def _through_sensor(windows, sensor: dict[str, float] | None, seed: int, restore: bool = True):
+    """``(windows, stale)``: ``windows`` with their observed frames as ``sensor`` (noise_m,
+    dropout, offset_m) delivers them, drawn with ``seed``; the future stays true. With
+    ``restore`` the lost frames are put back as the shield does (``ShieldConfig.lost_frames``)
+    and ``stale`` ``(N,)`` says how far to read each forecast ahead; else None. Unchanged for
+    no sensor or an all-zero one."""
     if not sensor or not any(sensor.values()):
-        return windows
+        return windows, None
     import dataclasses
 
     import numpy as np
 
     from forecaster.augment import corrupt_windows
 
-    seen = corrupt_windows(windows.past, np.random.default_rng(seed), **sensor)
-    return dataclasses.replace(windows, past=seen.astype(np.float64))
+    seen, delivered = corrupt_windows(windows.past, np.random.default_rng(seed), **sensor,
+                                      return_delivered=True)
+    stale = None
+    if restore and not delivered.all():
+        from hrc_env.sensor import restore_lost
+
+        seen, stale = restore_lost(seen, delivered)
+    return dataclasses.replace(windows, past=seen.astype(np.float64)), stale
 
 
 def _learnt_models(checkpoints: list[str] | None, fast: bool) -> dict:
@@ -364,6 +372,10 @@ def register(groups) -> None:
                         "drawn per window), scored against the true future; default: exact")
     p.add_argument("--seed", type=int, default=0,
                    help="seed of the --sensor draws (default 0)")
+    p.add_argument("--lost-frames", default="restore", choices=["restore", "hold"],
+                   help="with --sensor dropout: put lost frames back and read a stale "
+                        "window's forecast ahead, as the shield does (restore, the default), "
+                        "or forecast from the repeated frames (hold)")
     p.add_argument("--fit-linear", nargs="*", default=None, metavar="SPEC",
                    help="also report a ridge-regression baseline fitted on the training-split "
                         "clips of these specs (none given: of --data), windows every 2 frames")

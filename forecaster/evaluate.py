@@ -109,8 +109,11 @@ def model_size(model) -> dict:
 
 
 def evaluate(models: Mapping[str, object], windows: Windows, group: str = "clip",
-             chunk: int = 4096) -> EvalReport:
-    """MPJPE of every model on ``windows``, grouped by clip (or action) within each source."""
+             chunk: int = 4096, stale: np.ndarray | None = None) -> EvalReport:
+    """MPJPE of every model on ``windows``, grouped by clip (or action) within each source.
+    ``stale`` ``(N,)``: frames each window's newest observed frame is old (its last frames
+    were lost, :func:`hrc_env.sensor.restore_lost`); its forecasts are read that far ahead,
+    as the shield reads them."""
     if group not in GROUPINGS:
         raise ForecasterError(f"unknown grouping {group!r}; valid: {choices(GROUPINGS)}")
     if len(windows) == 0:
@@ -128,6 +131,10 @@ def evaluate(models: Mapping[str, object], windows: Windows, group: str = "clip"
     rows, per_joint, sizes = [], {}, []
     for name, model in models.items():
         pred = _predict(model, windows.past, chunk)
+        if stale is not None and np.any(stale):
+            from hrc_env.sensor import read_ahead
+
+            pred = read_ahead(pred, stale)
         if pred.shape != windows.future.shape:
             raise ForecasterError(f"model {name!r} returned {pred.shape}, expected "
                                   f"{windows.future.shape}")

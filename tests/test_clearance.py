@@ -272,3 +272,39 @@ def test_shipped_forecasters_ship_clearance_radii(name):
                    shield=ShieldConfig(margins="clearance", alpha=0.02))
     np.testing.assert_allclose(env.unwrapped.safety.failsafe.margins[:, 0],
                                cal.clearance_m[cal.alpha_index(0.02)])
+
+
+def test_rollout_scores_through_a_lossy_sensor_put_lost_frames_back():
+    """Through a sensor that loses frames the model forecasts, by default, from the histories
+    with their lost frames put back, as the shield does: no repeated frame is left past the
+    front padding of a stale history, and histories with every frame delivered are those of
+    ``lost_frames="hold"``; the truth is the same either way."""
+    from hrc_env.motion import procedural
+
+    class Spy(ZeroVelocity):
+        def __init__(self):
+            super().__init__()
+            self.pasts = []
+
+        def predict(self, past):
+            self.pasts.append(np.array(past))
+            return super().predict(past)
+
+    moving = [procedural.generate("hammer", 3)]
+    runs = {}
+    for mode in ("restore", "hold"):
+        spy = Spy()
+        runs[mode] = clearance.rollout_scores(spy, moving, stride=5, seconds=6.0,
+                                              sensor={"dropout": 0.3}, lost_frames=mode), \
+            np.concatenate(spy.pasts)
+    (restored, r_past), (held, h_past) = runs["restore"], runs["hold"]
+    np.testing.assert_array_equal(restored.true, held.true)
+    repeats = np.all(h_past[:, 1:] == h_past[:, :-1], axis=(2, 3))
+    assert repeats.any()
+    clean = ~repeats.any(axis=1)
+    np.testing.assert_array_equal(r_past[clean], h_past[clean])
+    r_repeats = np.all(r_past[:, 1:] == r_past[:, :-1], axis=(2, 3))
+    for row in r_repeats:  # repeats only in the front padding of a shifted history
+        k = int(np.argmin(row)) if row.any() else 0
+        assert not row[k:].any()
+    assert not np.array_equal(r_past, h_past)

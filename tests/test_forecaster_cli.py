@@ -193,3 +193,40 @@ def test_eval_takes_learnt_names_for_their_shipped_weights(tmp_path, capsys):
     assert main(["forecaster", "eval", "--checkpoint", "zero_velocity", "--data",
                  "procedural:polish:2"]) == 2
     assert "zero_velocity" in capsys.readouterr().err
+
+
+def test_eval_through_a_lossy_sensor_puts_lost_frames_back_like_the_shield(tmp_path):
+    """With ``--sensor dropout`` the windows' lost frames are put back and a stale window's
+    forecast read ahead (the default, as the shield does): constant velocity's error falls
+    against ``--lost-frames hold`` (it no longer reads a repeat as a stop), while zero
+    velocity, which only reads the newest delivered frame, is the same either way."""
+    pytest.importorskip("hrc_env.motion.procedural")
+    import numpy as np
+
+    from forecaster.augment import corrupt_windows
+    from forecaster.cli import _through_sensor
+    from forecaster.data import load_motions, make_windows
+    from hrc_env.sensor import restore_lost
+
+    def mpjpe(*extra):
+        out = tmp_path / f"eval_{len(list(tmp_path.iterdir()))}.json"
+        assert main(["forecaster", "eval", "--data", "procedural:hammer:2", "--stride", "5",
+                     "--json", str(out), "--plot", str(out.with_suffix(".png")),
+                     "--sensor", "dropout=0.3", *extra]) == 0
+        rows = json.loads(out.read_text())["results"]
+        return {r["model"]: r["mpjpe_1000ms"] for r in rows if r["clip"] == "ALL"}
+
+    restored, held = mpjpe(), mpjpe("--lost-frames", "hold")
+    assert restored["const_velocity"] < held["const_velocity"] - 5
+    assert restored["zero_velocity"] == pytest.approx(held["zero_velocity"])
+    windows = make_windows(load_motions(["procedural:hammer:2"]), stride=5)
+    seen, stale = _through_sensor(windows, {"dropout": 0.3}, seed=0)
+    raw, delivered = corrupt_windows(windows.past, np.random.default_rng(0), dropout=0.3,
+                                     return_delivered=True)
+    expected, k = restore_lost(raw, delivered)
+    np.testing.assert_allclose(seen.past, expected)
+    np.testing.assert_array_equal(stale, k)
+    assert stale.max() > 0
+    plain, none = _through_sensor(windows, {"dropout": 0.3}, seed=0, restore=False)
+    np.testing.assert_allclose(plain.past, raw)
+    assert none is None
