@@ -361,6 +361,30 @@ MUTANTS = [
         '        return None',
         'tests/test_forecaster_gated.py',
         "the noisy-view net's forecasts get the exact net's margins"),
+    Mutant(
+        'hrc_env/sensor.py',
+        '    shift = np.maximum(idx[None, :] - stale[:, None], 0)',
+        '    shift = np.broadcast_to(idx[None, :], stale.shape + idx.shape)',
+        'tests/test_sensor.py',
+        "a stale history is forecast as if its repeated newest frames were current"),
+    Mutant(
+        'hrc_env/safety/layer.py',
+        '            if checked.stale:  # the forecast was read ahead: its margins too',
+        '            if False:  # the forecast was read ahead: its margins too',
+        'tests/test_sensor.py',
+        "a forecast read ahead keeps the margins of the frames it no longer stands for"),
+    Mutant(
+        'hrc_env/env.py',
+        '        if self.sensor.config.dropout:  # which frames the sensor lost (it repeats the last)',
+        '        if False:  # which frames the sensor lost (it repeats the last)',
+        'tests/test_sensor.py',
+        "the env does not tell the shield which frames the sensor lost"),
+    Mutant(
+        'hrc_env/safety/layer.py',
+        '                if stale.any():\n                    raw = read_ahead(raw, stale)',
+        '                pass',
+        'tests/test_vector.py',
+        "the vector env's batched forecast is not read ahead for stale histories"),
 ]
 
 
