@@ -135,7 +135,9 @@ class ChicoHRCEnv(gym.Env):
     frame_dt)`` frames old, each joint of each frame carries Gaussian noise, a lost frame
     repeats the last delivered one, and each joint carries one offset per episode. The
     observed ``operator_history``, the forecast and every safety layer see the sensed frames;
-    contacts, separations, costs and the oracle's future use the true body.
+    contacts, separations, costs and the oracle's future use the true body. The sensor says
+    which frames it lost, and the forecast shield puts them back before it forecasts
+    (``ShieldConfig.lost_frames``).
 
     ## Info
     | key | meaning |

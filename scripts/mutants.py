@@ -127,8 +127,8 @@ MUTANTS = [
         'time to collision one frame early'),
     Mutant(
         'hrc_env/sensor.py',
-        '        idx = np.maximum(np.arange(end - history, end), 0) % len(self._ring)',
-        '        idx = np.maximum(np.arange(end - history + 1, end + 1), 0) % len(self._ring)',
+        '        return np.maximum(np.arange(end - history, end), 0) % len(self._ring)',
+        '        return np.maximum(np.arange(end - history + 1, end + 1), 0) % len(self._ring)',
         'tests/test_sensor.py tests/test_env.py',
         'the sensor delivers one frame too new'),
     Mutant(
