@@ -159,11 +159,11 @@ def restore_lost(past: np.ndarray, delivered: np.ndarray) -> tuple[np.ndarray, n
     gap = after < t  # lost frames with a delivered one after them: interpolated
     nxt = np.minimum(after, t - 1)
     w = np.where(gap, (idx - before) / np.maximum(nxt - before, 1), 0.0)
-    a = np.take_along_axis(past, before[:, :, None, None], axis=1)
-    b = np.take_along_axis(past, nxt[:, :, None, None], axis=1)
-    filled = a + w[:, :, None, None] * (b - a)
-    shift = np.maximum(idx[None, :] - stale[:, None], 0)
-    return np.take_along_axis(filled, shift[:, :, None, None], axis=1), stale
+    shift = np.maximum(idx[None, :] - stale[:, None], 0)  # then end at the newest delivered
+    before, nxt, w = (np.take_along_axis(x, shift, axis=1) for x in (before, nxt, w))
+    rows = np.arange(len(past))[:, None]
+    a, b = past[rows, before], past[rows, nxt]
+    return a + w[:, :, None, None] * (b - a), stale
 
 
 def read_ahead(forecast: np.ndarray, stale: np.ndarray) -> np.ndarray:
@@ -174,5 +174,4 @@ def read_ahead(forecast: np.ndarray, stale: np.ndarray) -> np.ndarray:
     forecast = np.asarray(forecast)
     h = forecast.shape[1]
     ix = np.minimum(np.arange(h)[None, :] + np.asarray(stale)[:, None], h - 1)
-    ix = ix.reshape(ix.shape + (1,) * (forecast.ndim - 2))
-    return np.take_along_axis(forecast, ix, axis=1)
+    return forecast[np.arange(len(forecast))[:, None], ix]
