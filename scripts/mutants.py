@@ -385,6 +385,24 @@ MUTANTS = [
         '                pass',
         'tests/test_vector.py',
         "the vector env's batched forecast is not read ahead for stale histories"),
+    Mutant(
+        'agents/distributed.py',
+        '    remote = ray.remote(num_cpus=num_cpus, max_retries=retries,',
+        '    remote = ray.remote(num_cpus=num_cpus, max_retries=0,',
+        'tests/test_agents_sweeps.py',
+        "a Ray task that fails once is not retried"),
+    Mutant(
+        'agents/distributed.py',
+        '                    yield Outcome(job, error=_describe(exc))',
+        '                    continue',
+        'tests/test_agents_sweeps.py',
+        "a Ray task that keeps failing is dropped without a report"),
+    Mutant(
+        'agents/curves.py',
+        '    torn = not text.endswith("\\n")  # every finished row ends its line',
+        '    torn = False  # every finished row ends its line',
+        'tests/test_agents_sweeps.py',
+        "a resume keeps the torn last row of a sweep killed mid-write"),
 ]
 
 

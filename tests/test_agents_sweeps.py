@@ -248,3 +248,27 @@ def test_seeds_train_on_ray_as_they_do_locally(tmp_path, ray_instance):
 
     (again,) = train_seeds(replace(local_cfg, resume=True), (1,))  # finished: not retrained
     assert again.skipped and again.result.timesteps == 128
+
+
+def test_ray_map_retries_a_task_that_failed_and_reports_one_that_keeps_failing(tmp_path,
+                                                                              ray_instance):
+    """A task that fails on its first attempt and succeeds on its retry gives its result; one
+    that fails every attempt is reported with its error, after its retries, and the others
+    still finish."""
+    from agents.distributed import ray_map
+
+    marks = tmp_path / "attempts"
+    marks.mkdir()
+
+    def flaky(job):  # defined here, so Ray ships it by value
+        import uuid
+
+        (marks / f"{job}-{uuid.uuid4().hex}").touch()
+        if job == "always" or len(list(marks.glob(f"{job}-*"))) == 1:
+            raise RuntimeError(f"attempt of {job} failed")
+        return job.upper()
+
+    outcomes = {o.job: o for o in ray_map(flaky, ["once", "always"], retries=1)}
+    assert outcomes["once"].ok and outcomes["once"].result == "ONCE"
+    assert not outcomes["always"].ok and "attempt of always failed" in outcomes["always"].error
+    assert len(list(marks.glob("once-*"))) == 2 and len(list(marks.glob("always-*"))) == 2
