@@ -221,7 +221,8 @@ def mirror_poses(poses, swap):
 def corrupt_windows(past: np.ndarray, rng: np.random.Generator, noise_m: float = 0.0,
                     dropout: float = 0.0, offset_m: float = 0.0,
                     spread: bool = False, clean: float = 0.0,
-                    return_delivered: bool = False):
+                    return_delivered: bool = False, occlusion: float = 0.0,
+                    occlusion_s: float = 0.2, frame_dt: float = 0.04):
     """World-frame ``(N, T, V, 3)`` observed frames as a sensor would deliver them (a new
     float32 array), vectorised over windows; the effects of :class:`hrc_env.sensor.SensorConfig`
     but latency:
@@ -229,14 +230,17 @@ def corrupt_windows(past: np.ndarray, rng: np.random.Generator, noise_m: float =
     - ``dropout``: each frame but the first is lost with this probability and the previous one
       repeats;
     - ``noise_m``: Gaussian noise of this std on every joint and axis;
-    - ``offset_m``: one constant offset of this std per joint and axis, per window.
+    - ``offset_m``: one constant offset of this std per joint and axis, per window;
+    - ``occlusion``: each joint hidden this fraction of the time, in spells of ``occlusion_s``
+      on average (the sensor's Markov chain, started in its stationary state); a hidden joint
+      keeps its last delivered position.
 
     With ``spread`` each window draws its own loss rate and noise std uniformly up to the given
     ones. With ``clean`` > 0 each window stays exact with that probability (drawn first).
     Draws come in that order (exact windows, rates, losses, stds, noise, offsets), each only
-    where used. With ``return_delivered`` it returns ``(past, delivered)``, the second
-    ``(N, T)`` bool False where a frame was lost (:func:`hrc_env.sensor.restore_lost` puts it
-    back).
+    where used, occlusions last. With ``return_delivered`` it returns ``(past, delivered)``, the
+    second ``(N, T, V)`` bool False where a frame was lost or a joint hidden
+    (:func:`hrc_env.sensor.restore_lost` puts them back).
     """
     n, t = past.shape[:2]
     exact = rng.random(n) < clean if clean > 0 else None
@@ -254,6 +258,18 @@ def corrupt_windows(past: np.ndarray, rng: np.random.Generator, noise_m: float =
     if offset_m > 0:
         past = past + rng.normal(0.0, offset_m, (n, 1) + past.shape[2:]).astype(np.float32)
     past = past.astype(np.float32)
+    kept = np.repeat(kept[:, :, None], past.shape[2], axis=2)
+    if occlusion > 0:
+        from hrc_env.sensor import SensorConfig
+
+        hide, show = SensorConfig(occlusion=occlusion, occlusion_s=occlusion_s) \
+            .occlusion_rates(frame_dt)
+        hidden = rng.random((n,) + past.shape[2:3]) < occlusion
+        for i in range(1, t):  # the chain is sequential in time, vectorised over windows
+            u = rng.random(hidden.shape)
+            hidden = np.where(hidden, u >= show, u < hide)
+            past[:, i] = np.where(hidden[:, :, None], past[:, i - 1], past[:, i])
+            kept[:, i] &= ~hidden
     if exact is not None:
         past[exact] = recorded[exact]
         kept[exact] = True

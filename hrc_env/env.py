@@ -129,14 +129,15 @@ class ChicoHRCEnv(gym.Env):
     cycle (the benchmark before reactive operators). Recorded clips play unchanged.
 
     ## Sensor
-    ``sensor={"latency_s": ..., "noise_m": ..., "dropout": ..., "offset_m": ...}``
-    (:class:`hrc_env.sensor.SensorConfig`, default exact) puts a model of the operator sensor
-    between the played frames and the robot: the newest frame it has is ``ceil(latency_s /
-    frame_dt)`` frames old, each joint of each frame carries Gaussian noise, a lost frame
-    repeats the last delivered one, and each joint carries one offset per episode. The
+    ``sensor={"latency_s": ..., "noise_m": ..., "dropout": ..., "offset_m": ...,
+    "occlusion": ..., "occlusion_s": ...}`` (:class:`hrc_env.sensor.SensorConfig`, default
+    exact) puts a model of the operator sensor between the played frames and the robot: the
+    newest frame it has is ``ceil(latency_s / frame_dt)`` frames old, each joint of each frame
+    carries Gaussian noise, a lost frame repeats the last delivered one, each joint carries one
+    offset per episode, and a hidden joint keeps its last delivered position. The
     observed ``operator_history``, the forecast and every safety layer see the sensed frames;
     contacts, separations, costs and the oracle's future use the true body. The sensor says
-    which frames it lost, and the forecast shield puts them back before it forecasts
+    which frames and joints it lost, and the forecast shield puts them back before it forecasts
     (``ShieldConfig.lost_frames``).
 
     ## Info
@@ -416,7 +417,7 @@ class ChicoHRCEnv(gym.Env):
         past.setflags(write=False)
         future = self.operator_future() if self.safety.needs_future else None
         delivered = None
-        if self.sensor.config.dropout:  # which frames the sensor lost (it repeats the last)
+        if self.sensor.config.dropout or self.sensor.config.occlusion:  # what it lost
             delivered = self.sensor.delivered(self.config.history).copy()
             delivered.setflags(write=False)
         return SafetyInput(past, q, qd, None, future, delivered)

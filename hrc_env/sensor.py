@@ -2,8 +2,9 @@
 
 The recorded clips are clean motion capture, replayed without delay. A camera or depth-sensor
 skeleton in a real cell is late, noisy, loses frames and puts the joints where its own model
-puts them. :class:`SensorConfig` models those four effects, so a shield tuned on clean data can
-be checked against a sensor the project does not have:
+puts them, and hides joints behind the body or the robot. :class:`SensorConfig` models those
+five effects, so a shield tuned on clean data can be checked against a sensor the project does
+not have:
 
 - ``latency_s``: the newest frame the robot has is the one taken ``ceil(latency_s /
   frame_dt)`` frames ago (frames arrive whole, so a 60 ms latency at 40 ms frames is two
@@ -12,13 +13,17 @@ be checked against a sensor the project does not have:
 - ``dropout``: the probability that a frame is lost; the sensor then repeats the last frame it
   delivered (the forecaster sees the operator stall);
 - ``offset_m``: one constant offset per joint, drawn per episode (std per axis): the sensor's
-  own joint placement.
+  own joint placement;
+- ``occlusion``: the fraction of the time each joint is hidden, in spells of ``occlusion_s``
+  on average (a two-state Markov chain per joint and frame); a hidden joint keeps its last
+  delivered position.
 
 Only what the robot decides on goes through the sensor: the observed history, the forecast
-made from it, and every safety layer's input. The sensor also says which frames it lost
-(:meth:`Sensor.delivered`, as a driver's timestamps would), so the forecast shield can put them
-back (:func:`restore_lost`, :func:`read_ahead`; ``ShieldConfig.lost_frames``). Contacts, separations, costs and the oracle's
-true future use the real body. With the defaults the sensor is exact and draws nothing, so
+made from it, and every safety layer's input. The sensor also says which frames and joints it
+lost (:meth:`Sensor.delivered`, as a driver's timestamps and joint confidences would), so the
+forecast shield can put them back (:func:`restore_lost`, :func:`read_ahead`;
+``ShieldConfig.lost_frames``). Contacts, separations, costs and the oracle's true future use
+the real body. With the defaults the sensor is exact and draws nothing, so
 episodes are those of an env without it.
 """
 
@@ -46,6 +51,11 @@ class SensorConfig:
     """Probability that a frame is lost (the previous delivered frame repeats), in [0, 1)."""
     offset_m: float = 0.0
     """Std per axis of one constant offset per joint, drawn per episode (m)."""
+    occlusion: float = 0.0
+    """Fraction of the time each joint is hidden (its last delivered position repeats), in
+    [0, 1)."""
+    occlusion_s: float = 0.2
+    """Mean length of a hidden spell (s), > 0; spells begin and end at random, per joint."""
 
     def __post_init__(self) -> None:
         check_fields(self)  # finite real numbers
@@ -53,14 +63,29 @@ class SensorConfig:
             if getattr(self, f.name) < 0:
                 raise ConfigError(f"SensorConfig.{f.name} must be >= 0, got "
                                   f"{getattr(self, f.name)!r}")
-        if self.dropout >= 1:
-            raise ConfigError(f"SensorConfig.dropout must be below 1 (a sensor that delivers "
-                              f"frames), got {self.dropout!r}")
+        for name in ("dropout", "occlusion"):
+            if getattr(self, name) >= 1:
+                raise ConfigError(f"SensorConfig.{name} must be below 1 (a sensor that delivers "
+                                  f"something), got {getattr(self, name)!r}")
+        if self.occlusion_s <= 0:
+            raise ConfigError(f"SensorConfig.occlusion_s must be > 0 s, got {self.occlusion_s!r}")
 
     @property
     def exact(self) -> bool:
         """True for the defaults: the robot sees the played frames themselves."""
-        return not (self.latency_s or self.noise_m or self.dropout or self.offset_m)
+        return not (self.latency_s or self.noise_m or self.dropout or self.offset_m
+                    or self.occlusion)
+
+    def occlusion_rates(self, frame_dt: float) -> tuple[float, float]:
+        """Per-frame probabilities that a visible joint becomes hidden and a hidden one visible:
+        spells of ``occlusion_s`` on average, hidden ``occlusion`` of the time."""
+        spell = max(self.occlusion_s / frame_dt, 1.0)
+        hide = self.occlusion / ((1.0 - self.occlusion) * spell)
+        if hide > 1.0:
+            raise ConfigError(f"SensorConfig.occlusion {self.occlusion} cannot be reached with "
+                              f"spells of {self.occlusion_s} s at {frame_dt} s frames; lower it "
+                              f"or lengthen occlusion_s")
+        return hide, 1.0 / spell
 
     def lag_frames(self, frame_dt: float) -> int:
         """Frames between the newest delivered frame and now."""
@@ -86,7 +111,10 @@ class Sensor:
         self.lag = config.lag_frames(frame_dt)
         self.history = history
         self._ring = np.zeros((history + self.lag, NUM_JOINTS, 3))
-        self._fresh = np.ones(history + self.lag, dtype=bool)  # False: a lost frame, repeated
+        # False: a lost frame or hidden joint, whose last delivered position repeats
+        self._fresh = np.ones((history + self.lag, NUM_JOINTS), dtype=bool)
+        self._rates = config.occlusion_rates(frame_dt) if config.occlusion else None
+        self._hidden = np.zeros(NUM_JOINTS, dtype=bool)
         self._count = 0
         self._offset = np.zeros((NUM_JOINTS, 3))
         self._rng: np.random.Generator | None = None
@@ -98,21 +126,33 @@ class Sensor:
         self._count = 0
         self._offset = rng.normal(scale=cfg.offset_m, size=(NUM_JOINTS, 3)) if cfg.offset_m \
             else 0.0
+        if cfg.occlusion:  # the chains start in their stationary state
+            self._hidden = rng.random(NUM_JOINTS) < cfg.occlusion
         for frame in frames:
             self.record(frame)
 
     def record(self, frame: np.ndarray) -> None:
         """Take the ``(15, 3)`` frame just played."""
-        cfg, n = self.config, len(self._ring)
+        cfg, n, i = self.config, len(self._ring), self._count % len(self._ring)
         lost = cfg.dropout and self._rng.random() < cfg.dropout  # drawn every frame: repeatable
-        self._fresh[self._count % n] = not (lost and self._count)
-        if lost and self._count:
-            self._ring[self._count % n] = self._ring[(self._count - 1) % n]
+        if self._rates is not None:  # every frame too, lost or not: time passes
+            hide, show = self._rates
+            u = self._rng.random(NUM_JOINTS)
+            self._hidden = np.where(self._hidden, u >= show, u < hide)
+        first = self._count == 0  # nothing delivered before it to repeat
+        if lost and not first:
+            self._ring[i] = self._ring[(self._count - 1) % n]
+            self._fresh[i] = False
         else:
             seen = frame + self._offset
             if cfg.noise_m:
                 seen = seen + self._rng.normal(scale=cfg.noise_m, size=frame.shape)
-            self._ring[self._count % n] = seen
+            if self._rates is not None and not first:
+                seen = np.where(self._hidden[:, None], self._ring[(self._count - 1) % n], seen)
+                self._fresh[i] = ~self._hidden
+            else:
+                self._fresh[i] = True
+            self._ring[i] = seen
         self._count += 1
 
     def past(self, history: int) -> np.ndarray:
@@ -120,8 +160,9 @@ class Sensor:
         return self._ring[self._indices(history)]
 
     def delivered(self, history: int) -> np.ndarray:
-        """``(history,)`` bool for the frames of :meth:`past`: False where the frame was lost
-        and the one before repeats (what a driver knows from its timestamps)."""
+        """``(history, 15)`` bool for the joints of :meth:`past`: False where the frame was lost
+        or the joint hidden, and its last delivered position repeats (what a driver knows from
+        its timestamps and joint confidences)."""
         return self._fresh[self._indices(history)]
 
     def _indices(self, history: int) -> np.ndarray:
@@ -132,38 +173,42 @@ class Sensor:
 
 
 def restore_lost(past: np.ndarray, delivered: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Histories with their lost frames put back, and how stale each one is, vectorised over
-    ``(B, T, 15, 3)`` histories and their ``(B, T)`` delivered flags (the first frame counts as
-    delivered). A lost frame repeats the one before, which a forecaster reads as the operator
-    stalling and then jumping:
+    """Histories with their lost frames and hidden joints put back, and how stale each one is,
+    vectorised over ``(B, T, 15, 3)`` histories and their delivered flags, ``(B, T, 15)`` per
+    joint or ``(B, T)`` per frame (the first frame counts as delivered). A lost frame or a
+    hidden joint repeats its last delivered position, which a forecaster reads as the operator
+    (or the joint) stalling and then jumping:
 
-    - a lost frame between two delivered ones becomes their linear interpolation;
-    - the ``k`` lost frames at the end make the newest delivered frame ``k`` frames old: the
-      history is shifted to end there (its oldest frames repeat its first), and ``k`` is
-      returned, so the forecast is read ``k`` frames further ahead (:func:`read_ahead`), as
-      for a known latency.
+    - a lost stretch of a joint between two delivered positions becomes their linear
+      interpolation; one with no delivered position after it keeps the last one;
+    - the ``k`` frames at the end in which no joint was delivered make the newest delivered
+      frame ``k`` frames old: the history is shifted to end there (its oldest frames repeat
+      its first), and ``k`` is returned, so the forecast is read ``k`` frames further ahead
+      (:func:`read_ahead`), as for a known latency.
 
-    Returns ``(histories (B, T, 15, 3) float64, k (B,) int)``; a history with every frame
+    Returns ``(histories (B, T, 15, 3) float64, k (B,) int)``; a history with everything
     delivered comes back unchanged with ``k`` 0."""
     past = np.asarray(past, dtype=np.float64)
-    t = past.shape[1]
+    n, t, v = past.shape[:3]
     fresh = np.array(delivered, dtype=bool, copy=True)
-    if fresh.shape != past.shape[:2]:
-        raise ValueError(f"delivered flags of shape {fresh.shape} for histories of shape "
-                         f"{past.shape}")
+    if fresh.shape == (n, t):
+        fresh = np.repeat(fresh[:, :, None], v, axis=2)
+    if fresh.shape != (n, t, v):
+        raise ValueError(f"delivered flags of shape {np.shape(delivered)} for histories of "
+                         f"shape {past.shape}")
     fresh[:, 0] = True
-    idx = np.arange(t)
+    idx = np.arange(t)[None, :, None]
     before = np.maximum.accumulate(np.where(fresh, idx, 0), axis=1)  # last delivered <= i
     after = np.minimum.accumulate(np.where(fresh, idx, t)[:, ::-1], axis=1)[:, ::-1]
-    stale = (t - 1) - before[:, -1]
-    gap = after < t  # lost frames with a delivered one after them: interpolated
+    stale = (t - 1) - before[:, -1].max(axis=1)  # frames since any joint was delivered
+    gap = after < t  # lost with a delivered position after them: interpolated
     nxt = np.minimum(after, t - 1)
     w = np.where(gap, (idx - before) / np.maximum(nxt - before, 1), 0.0)
-    shift = np.maximum(idx[None, :] - stale[:, None], 0)  # then end at the newest delivered
+    shift = np.maximum(np.arange(t)[None, :] - stale[:, None], 0)[:, :, None]  # newest: end
     before, nxt, w = (np.take_along_axis(x, shift, axis=1) for x in (before, nxt, w))
-    rows = np.arange(len(past))[:, None]
-    a, b = past[rows, before], past[rows, nxt]
-    return a + w[:, :, None, None] * (b - a), stale
+    rows, cols = np.arange(n)[:, None, None], np.arange(v)[None, None, :]
+    a, b = past[rows, before, cols], past[rows, nxt, cols]
+    return a + w[..., None] * (b - a), stale
 
 
 def read_ahead(forecast: np.ndarray, stale: np.ndarray) -> np.ndarray:

@@ -371,3 +371,23 @@ def test_fine_tuning_a_student_keeps_its_masks(tmp_path):
     with pytest.raises(ForecasterError, match="this run trains"):
         train(tw, vw, tmp_path / "y", TrainConfig(init_student=str(first.student_path),
                                                   arch="sts", progress=False))
+
+
+def test_sensor_occlusion_hides_joints_in_spells_and_flags_them():
+    """``corrupt_windows(occlusion=...)``: each joint of each window is hidden about that
+    fraction of the frames (not the first), keeps its last delivered position while hidden,
+    and the delivered flags say which; with no occlusion nothing more is drawn."""
+    from forecaster.augment import corrupt_windows
+
+    poses = _body(n=600, frames=10).astype(np.float32)
+    seen, flags = corrupt_windows(poses, np.random.default_rng(0), occlusion=0.3,
+                                  return_delivered=True)
+    assert flags.shape == poses.shape[:3] and flags[:, 0].all()
+    np.testing.assert_array_equal(seen[flags], poses[flags])
+    lost = ~flags
+    prev = np.concatenate([seen[:, :1], seen[:, :-1]], axis=1)
+    np.testing.assert_array_equal(seen[lost], prev[lost])
+    assert 0.25 < lost[:, 1:].mean() < 0.35
+    plain = corrupt_windows(poses, np.random.default_rng(0), noise_m=0.01)
+    again = corrupt_windows(poses, np.random.default_rng(0), noise_m=0.01, occlusion_s=0.5)
+    np.testing.assert_array_equal(plain, again)

@@ -191,7 +191,10 @@ def test_the_sensor_says_which_frames_it_lost():
     env.reset(seed=4)
     for _ in range(40):
         env.step(np.array([1.0], np.float32))
-        past, delivered = env.operator_past(), env.sensor.delivered(env.config.history)
+        past, flags = env.operator_past(), env.sensor.delivered(env.config.history)
+        assert flags.shape == (env.config.history, 15)
+        assert np.all(flags.all(axis=1) | ~flags.any(axis=1))  # a frame is lost whole
+        delivered = flags.all(axis=1)
         truth = env.operator.past(env.config.history)
         same = np.all(past == truth, axis=(1, 2))
         repeat = np.r_[False, np.all(past[1:] == past[:-1], axis=(1, 2))]
@@ -244,7 +247,7 @@ def _forecast_steps(lost_frames, steps=60, seed=4):
     out = []
     for _ in range(steps):
         env.step(np.array([1.0], np.float32))
-        out.append((env.operator_past().copy(), env.sensor.delivered(10).copy(),
+        out.append((env.operator_past().copy(), env.sensor.delivered(10).all(axis=1),
                     env.safety.last_forecast.copy(), env.safety._checked.stale))
     return env, out
 
@@ -316,3 +319,82 @@ def test_lost_frames_setting_is_checked_and_passed_on():
         == "hold"
     assert not _env(safety="forecast", shield=ShieldConfig(lost_frames="hold")).safety \
         .restore_lost
+
+
+def test_a_hidden_joint_keeps_its_last_delivered_position_for_spells_of_the_set_length():
+    """Occlusion: each joint is hidden about ``occlusion`` of the time, in spells of about
+    ``occlusion_s``; a hidden joint repeats its last delivered position while the others move
+    on, and the sensor flags it. Without occlusion nothing is drawn (episodes unchanged)."""
+    cfg = {"occlusion": 0.3, "occlusion_s": 0.2}
+    env = _env(sensor=cfg)
+    seen, truth, _ = _run(env, 600)
+    newest = np.stack([s[-1] for s in seen])
+    true_now = truth[env.config.history - 1:]
+    delivered = np.all(newest == true_now, axis=2)  # (steps, 15)
+    held = np.r_[[np.zeros(15, bool)], np.all(newest[1:] == newest[:-1], axis=2)]
+    assert np.all((delivered | held)[1:])  # from the first step on (reset fills the ring)
+    hidden = ~delivered[1:]
+    assert 0.22 < hidden.mean() < 0.38
+    starts = (hidden[1:] & ~hidden[:-1]).sum()
+    assert 3.5 < hidden.sum() / max(starts, 1) < 7.0  # spells of about 0.2 s / 0.04 s = 5 frames
+    assert (hidden.all(axis=1)).mean() < 0.01  # joints hide on their own, not whole frames
+    env2 = _env(sensor=cfg)
+    env2.reset(seed=4)
+    for _ in range(20):
+        env2.step(np.array([1.0], np.float32))
+        flags, past = env2.sensor.delivered(10)[-1], env2.operator_past()
+        np.testing.assert_array_equal(past[-1][flags], env2.operator.now()[flags])
+        np.testing.assert_array_equal(past[-1][~flags], past[-2][~flags])
+    a, b = _env(sensor={"occlusion_s": 0.5}), _env()
+    assert a.sensor.exact and _run(a, 5)[0][-1].tolist() == _run(b, 5)[0][-1].tolist()
+    with pytest.raises(ConfigError, match="occlusion"):
+        _env(sensor={"occlusion": 0.95, "occlusion_s": 0.04})
+    for bad in ({"occlusion": 1.0}, {"occlusion_s": 0.0}, {"occlusion": -0.1}):
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            SensorConfig(**bad)
+
+
+def test_restore_lost_puts_each_hidden_joint_back_on_its_own():
+    """Per-joint flags: a joint hidden between two deliveries is interpolated, one still hidden
+    at the end keeps its last position, and only frames in which no joint arrived make the
+    history stale."""
+    from hrc_env.sensor import restore_lost
+
+    t = np.arange(10, dtype=float)
+    true = t[:, None, None] * 0.01 + np.arange(45, dtype=float).reshape(1, 15, 3)
+    flags = np.ones((1, 10, 15), bool)
+    flags[0, 3:6, 2] = False  # joint 2 hidden in the middle
+    flags[0, 7:, 5] = False  # joint 5 hidden at the end
+    seen = true.copy()
+    seen[3:6, 2] = true[2, 2]
+    seen[7:, 5] = true[6, 5]
+    out, k = restore_lost(seen[None], flags)
+    assert k.tolist() == [0]
+    np.testing.assert_allclose(out[0, :, 2], true[:, 2])
+    np.testing.assert_allclose(out[0, 7:, 5], np.broadcast_to(true[6, 5], (3, 3)))
+    np.testing.assert_array_equal(out[0, :, 0], true[:, 0])
+    whole = flags.copy()
+    whole[0, 8:] = False  # the last two frames lost whole: stale by two
+    assert restore_lost(seen[None], whole)[1].tolist() == [2]
+    with pytest.raises(ValueError, match="delivered flags"):
+        restore_lost(seen[None], flags[:, :, :5])
+
+
+def test_the_shield_restores_hidden_joints_in_single_and_vector_envs():
+    """Through an occluding sensor the forecast is made from the restored history, and the
+    vector env replays single envs (its batched restoration and forecast)."""
+    from hrc_env.sensor import restore_lost
+
+    env = _env(sensor={"occlusion": 0.3}, safety="forecast", forecaster="const_velocity")
+    env.reset(seed=2)
+    changed = 0
+    for _ in range(30):
+        env.step(np.array([1.0], np.float32))
+        past, flags = env.operator_past(), env.sensor.delivered(10)
+        hist, k = restore_lost(past[None], flags[None])
+        from hrc_env.sensor import read_ahead
+
+        expected = read_ahead(env.safety.forecaster.predict(hist), k)[0]
+        np.testing.assert_allclose(env.safety.last_forecast, expected)
+        changed += not np.allclose(hist[0], past)
+    assert changed > 10

@@ -41,12 +41,13 @@ SENSOR = {"latency_s": 0.08, "noise_m": 0.01, "dropout": 0.2, "offset_m": 0.02}
 
 @pytest.mark.parametrize("safety, shield_forecaster, sensor", [
     ("forecast", None, None), ("none", None, None), ("forecast", "const_velocity", None),
-    ("forecast", "zero_velocity+const_velocity", None), ("forecast", None, SENSOR)])
+    ("forecast", "zero_velocity+const_velocity", None), ("forecast", None, SENSOR),
+    ("forecast", None, {"occlusion": 0.3, "noise_m": 0.005})])
 def test_same_episodes_as_single_envs(safety, shield_forecaster, sensor):
     """Observations, rewards, ends and every info value of each env equal those of a single
     env reset with seed + i and given the same actions, across a next-step autoreset (also
-    with a shield forecaster of its own: two batched forecasts per step; and through a noisy,
-    late sensor)."""
+    with a shield forecaster of its own: two batched forecasts per step; through a noisy,
+    late sensor that loses frames; and through one that hides joints)."""
     from hrc_env.safety.shield import ShieldConfig
 
     kw = {} if shield_forecaster is None else {"shield": ShieldConfig(

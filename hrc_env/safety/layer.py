@@ -50,9 +50,9 @@ class SafetyInput:
             ``observe``). A layer's ``speed_cap`` bounds the speed either way.
         operator_future: ``(horizon, 15, 3)`` true future frames, only for layers with
             ``needs_future`` (the oracle), else None.
-        operator_delivered: ``(history,)`` bool, False where the sensor lost the frame and
-            repeats the one before (:meth:`hrc_env.sensor.Sensor.delivered`); None: every
-            frame was delivered.
+        operator_delivered: ``(history, 15)`` bool, False where the sensor lost the frame or
+            the joint was hidden, and its last delivered position repeats
+            (:meth:`hrc_env.sensor.Sensor.delivered`); None: everything was delivered.
     """
 
     operator_past: np.ndarray

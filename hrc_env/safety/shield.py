@@ -114,12 +114,13 @@ class ShieldConfig:
     newest frame; the last frames hold the horizon's end. The oracle's future starts now and
     is not shifted. 0: the frames are current."""
     lost_frames: str = "restore"
-    """What the forecast makes of frames the sensor lost (it repeats the one before, and says
-    so: :meth:`hrc_env.sensor.Sensor.delivered`): ``"restore"`` (default) interpolates a gap
-    between delivered frames and, when the newest frames were lost, forecasts from the newest
-    delivered one and reads forecast and margins that many frames further ahead, as for a
-    latency (:func:`hrc_env.sensor.restore_lost`); ``"hold"`` forecasts from the repeated
-    frames as they are. Nothing changes while every frame is delivered."""
+    """What the forecast makes of frames and joints the sensor lost (it repeats their last
+    delivered positions, and says so: :meth:`hrc_env.sensor.Sensor.delivered`):
+    ``"restore"`` (default) interpolates a gap between delivered positions and, when the
+    newest frames were lost, forecasts from the newest delivered one and reads forecast and
+    margins that many frames further ahead, as for a latency
+    (:func:`hrc_env.sensor.restore_lost`); ``"hold"`` forecasts from the repeated positions as
+    they are. Nothing changes while everything is delivered."""
     margins: str = "clearance"
     """Verified: ``"clearance"`` (default: every limb inflated by the quantile of how much
     closer than forecast the operator truly comes to the robot, :mod:`forecaster.clearance`;
