@@ -172,6 +172,11 @@ class Sensor:
         return np.maximum(np.arange(end - history, end), 0) % len(self._ring)
 
 
+#: The joint a hidden joint is carried along with (its parent towards the pelvis; -1: none).
+CARRIER = (-1, 0, 1, 2, 0, 4, 5, 8, 0, 8, 9, 10, 8, 12, 13)
+CARRY_ORDER = (1, 2, 3, 4, 5, 6, 8, 7, 9, 10, 11, 12, 13, 14)  # parents first; not the pelvis
+
+
 def restore_lost(past: np.ndarray, delivered: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Histories with their lost frames and hidden joints put back, and how stale each one is,
     vectorised over ``(B, T, 15, 3)`` histories and their delivered flags, ``(B, T, 15)`` per
@@ -204,11 +209,30 @@ def restore_lost(past: np.ndarray, delivered: np.ndarray) -> tuple[np.ndarray, n
     gap = after < t  # lost with a delivered position after them: interpolated
     nxt = np.minimum(after, t - 1)
     w = np.where(gap, (idx - before) / np.maximum(nxt - before, 1), 0.0)
+    still = ~gap & (before < idx)  # lost with no delivered position after them
     shift = np.maximum(np.arange(t)[None, :] - stale[:, None], 0)[:, :, None]  # newest: end
-    before, nxt, w = (np.take_along_axis(x, shift, axis=1) for x in (before, nxt, w))
+    before, nxt, w, still = (np.take_along_axis(x, shift, axis=1)
+                             for x in (before, nxt, w, still))
     rows, cols = np.arange(n)[:, None, None], np.arange(v)[None, None, :]
     a, b = past[rows, before, cols], past[rows, nxt, cols]
-    return a + w[..., None] * (b - a), stale
+    out = a + w[..., None] * (b - a)
+    if v == len(CARRIER) and still.any():  # joints still hidden move with their parents
+        for j in CARRY_ORDER:
+            parent = CARRIER[j]
+            if not still[:, :, j].any():
+                continue
+            f = before[:, :, j] + stale[:, None]  # where it was last seen, once shifted
+            moved = out[:, :, parent] - out[rows[:, :, 0], f, parent]
+            out[:, :, j] = np.where(still[:, :, j, None], out[:, :, j] + moved, out[:, :, j])
+    return out, stale
+
+
+def joint_ages(delivered: np.ndarray) -> np.ndarray:
+    """``(B, 15)`` frames since each joint was last delivered (0: in the newest frame), from
+    ``(B, T, 15)`` delivered flags (the first frame counts as delivered)."""
+    fresh = np.array(delivered, dtype=bool, copy=True)
+    fresh[:, 0] = True
+    return np.argmax(fresh[:, ::-1], axis=1)  # the first delivered frame, counted from now
 
 
 def read_ahead(forecast: np.ndarray, stale: np.ndarray) -> np.ndarray:

@@ -356,8 +356,9 @@ def test_a_hidden_joint_keeps_its_last_delivered_position_for_spells_of_the_set_
 
 def test_restore_lost_puts_each_hidden_joint_back_on_its_own():
     """Per-joint flags: a joint hidden between two deliveries is interpolated, one still hidden
-    at the end keeps its last position, and only frames in which no joint arrived make the
-    history stale."""
+    at the end moves on with its parent joint from where it was last seen (the whole body
+    translates here, so exactly), and only frames in which no joint arrived make the history
+    stale."""
     from hrc_env.sensor import restore_lost
 
     t = np.arange(10, dtype=float)
@@ -371,11 +372,22 @@ def test_restore_lost_puts_each_hidden_joint_back_on_its_own():
     out, k = restore_lost(seen[None], flags)
     assert k.tolist() == [0]
     np.testing.assert_allclose(out[0, :, 2], true[:, 2])
-    np.testing.assert_allclose(out[0, 7:, 5], np.broadcast_to(true[6, 5], (3, 3)))
+    np.testing.assert_allclose(out[0, :, 5], true[:, 5])  # carried along by its hip
     np.testing.assert_array_equal(out[0, :, 0], true[:, 0])
-    whole = flags.copy()
+    whole, lost = flags.copy(), seen.copy()
     whole[0, 8:] = False  # the last two frames lost whole: stale by two
-    assert restore_lost(seen[None], whole)[1].tolist() == [2]
+    lost[8:] = lost[7]
+    back, k2 = restore_lost(lost[None], whole)
+    assert k2.tolist() == [2]
+    np.testing.assert_allclose(back[0, 2:], true[:8])
+    # a hidden wrist whose elbow stands still stays where it was last seen
+    still = true.copy()
+    still[:, 10] = true[0, 10]
+    still[6:, 11] = still[5, 11]
+    hand = np.ones((1, 10, 15), bool)
+    hand[0, 6:, 11] = False
+    np.testing.assert_allclose(restore_lost(still[None], hand)[0][0, 6:, 11],
+                               np.broadcast_to(still[5, 11], (4, 3)))
     with pytest.raises(ValueError, match="delivered flags"):
         restore_lost(seen[None], flags[:, :, :5])
 
@@ -398,3 +410,49 @@ def test_the_shield_restores_hidden_joints_in_single_and_vector_envs():
         np.testing.assert_allclose(env.safety.last_forecast, expected)
         changed += not np.allclose(hist[0], past)
     assert changed > 10
+
+
+def test_a_hidden_joint_reads_its_limbs_margins_ahead(monkeypatch):
+    """``joint_ages`` counts the frames since each joint was delivered; the verified shield
+    reads the margins of every limb with a hidden end joint that many frames further ahead
+    (the others keep theirs), so the limb forecast from a stale position gets the margin of
+    a longer look-ahead."""
+    from hrc_env.safety.failsafe import FailsafeShield
+    from hrc_env.sensor import joint_ages
+    from hrc_env.skeleton import LIMB_JOINTS
+
+    flags = np.ones((1, 10, 15), bool)
+    flags[0, 7:, 11] = False
+    flags[0, 1:, 3] = False
+    assert joint_ages(flags).tolist() == [[0, 0, 0, 9] + [0] * 7 + [3] + [0] * 3]
+    env = _env(sensor={"occlusion": 0.3}, safety="forecast")
+    fs = env.safety.failsafe
+    age = np.zeros(15, int)
+    age[11] = 3
+    out = fs.limb_margins_ahead(age)
+    touched = (LIMB_JOINTS == 11).any(axis=1)
+    assert touched.any() and not touched.all()
+    ix = np.minimum(np.arange(25) + 3, 24)
+    np.testing.assert_array_equal(out[0][:, touched], fs.margins[ix][:, touched])
+    np.testing.assert_array_equal(out[1][:, ~touched], fs.parked_margins[:, ~touched])
+    seen = []
+    original = FailsafeShield.decide_steps
+
+    def spy(self, forecast, requested, program, margins=None, operator_now=None):
+        seen.append((margins, None if env.safety._joint_age is None
+                     else env.safety._joint_age.copy()))
+        return (yield from original(self, forecast, requested, program, margins,
+                                    operator_now))
+
+    monkeypatch.setattr(FailsafeShield, "decide_steps", spy)
+    env.reset(seed=5)
+    for _ in range(30):
+        env.step(np.array([1.0], np.float32))
+    checked = 0
+    for margins, ages in seen:
+        if ages is None:
+            assert margins is None
+        else:
+            np.testing.assert_array_equal(margins, fs.limb_margins_ahead(ages))
+            checked += 1
+    assert checked > 10
