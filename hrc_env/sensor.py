@@ -227,14 +227,6 @@ def restore_lost(past: np.ndarray, delivered: np.ndarray) -> tuple[np.ndarray, n
     return out, stale
 
 
-def joint_ages(delivered: np.ndarray) -> np.ndarray:
-    """``(B, 15)`` frames since each joint was last delivered (0: in the newest frame), from
-    ``(B, T, 15)`` delivered flags (the first frame counts as delivered)."""
-    fresh = np.array(delivered, dtype=bool, copy=True)
-    fresh[:, 0] = True
-    return np.argmax(fresh[:, ::-1], axis=1)  # the first delivered frame, counted from now
-
-
 def read_ahead(forecast: np.ndarray, stale: np.ndarray) -> np.ndarray:
     """``(B, H, ...)`` forecasts each read ``stale[b]`` frames further ahead (frame ``j`` is the
     forecast's ``j + k``, the last frames holding the horizon's end): frame ``j`` of the result

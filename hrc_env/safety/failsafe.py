@@ -61,7 +61,7 @@ from hrc_env.geometry import (
     swept_separations,
 )
 from hrc_env.safety.shield import SafetyCommand
-from hrc_env.skeleton import LIMB_JOINTS, LIMB_NAMES, LIMB_RADII, bodies_axis_map, limb_segments
+from hrc_env.skeleton import LIMB_NAMES, LIMB_RADII, bodies_axis_map, limb_segments
 from hrc_env.task import PathMemory
 from hrc_env.workcell import DEFAULT_WORKCELL, Workcell
 
@@ -250,18 +250,6 @@ class FailsafeShield:
             np.asarray(margins, dtype=np.float64)
         ix = np.minimum(np.arange(len(self.times)) + int(frames), len(self.times) - 1)
         return pair[:, ix]
-
-    def limb_margins_ahead(self, joint_age: np.ndarray, margins=None) -> np.ndarray:
-        """``(2, H, 17 bodies)`` this step's margins (``margins``, or the fixed ones for None)
-        with each limb's read as many frames further ahead as its staler end joint has gone
-        undelivered (``joint_age`` ``(15,)`` frames, :func:`hrc_env.sensor.joint_ages`): the
-        forecast of a hidden joint starts from where it was last seen."""
-        pair = np.stack([self.margins, self.parked_margins]) if margins is None else \
-            np.asarray(margins, dtype=np.float64)
-        age = np.tile(np.asarray(joint_age)[LIMB_JOINTS].max(axis=1), self.bodies)
-        h = len(self.times)
-        ix = np.minimum(np.arange(h)[:, None] + age[None, :], h - 1)
-        return pair[:, ix, np.arange(len(age))[None, :]]
 
     def reset(self) -> None:
         """A new episode: counters and mode cleared (the path it backs off along is the

@@ -322,7 +322,6 @@ class ForecastSafety(NoSafety):
         self.times = detector.config.times
         self._checked: CheckedForecast | None = None
         self._history: np.ndarray | None = None  # the history forecast from (lost frames back)
-        self._joint_age: np.ndarray | None = None  # frames each joint was hidden beyond that
         self._command = NOMINAL
 
     def reset(self, inp: SafetyInput) -> None:
@@ -379,8 +378,6 @@ class ForecastSafety(NoSafety):
                 self.margin_model(past, checked.forecast)
             if checked.stale:  # the forecast was read ahead: its margins too
                 margins = self.failsafe.margins_ahead(checked.stale, margins)
-            if self._joint_age is not None:  # hidden joints: their limbs' margins further on
-                margins = self.failsafe.limb_margins_ahead(self._joint_age, margins)
             self._command = yield from self.failsafe.decide_steps(
                 checked.forecast, inp.requested, self.program, margins, inp.operator_now)
             return self._command
@@ -428,7 +425,7 @@ def observe_batch(layers, inputs) -> None:
     detection come from the env's forecaster, the next decision uses the shield's.
     """
     first = layers[0]
-    inputs, stale, hidden = _restored(layers, inputs)
+    inputs, stale = _restored(layers, inputs)
     checked = _forecast_batch(layers, inputs, first.forecaster, stale)
     if first.shield_forecaster is None:
         decided = checked
@@ -442,7 +439,6 @@ def observe_batch(layers, inputs) -> None:
     for i, (layer, check) in enumerate(zip(layers, checked)):
         layer._checked = decided[i]
         layer._history = inputs[i].operator_past
-        layer._joint_age = hidden.get(i)
         pipeline = layer.pipeline
         if not check.ok:
             pipeline.last_forecast, pipeline.last_detection = None, None
@@ -450,33 +446,28 @@ def observe_batch(layers, inputs) -> None:
         pipeline.last_forecast, pipeline.last_detection = check.forecast, found[i]
 
 
-def _restored(layers, inputs) -> tuple[list, np.ndarray, dict]:
+def _restored(layers, inputs) -> tuple[list, np.ndarray]:
     """``inputs`` with the sensor's lost frames and hidden joints put back
-    (:func:`hrc_env.sensor.restore_lost`) for layers with ``restore_lost``; each history's
-    staleness in frames (0: its newest frame was delivered); and, by input index, the
-    ``(15,)`` frames each joint went undelivered beyond that, where one did. Inputs with
-    everything delivered are passed on as they are."""
+    (:func:`hrc_env.sensor.restore_lost`) for layers with ``restore_lost``, and each history's
+    staleness in frames (0: its newest frame was delivered). Inputs with everything delivered
+    are passed on as they are."""
     stale = np.zeros(len(inputs), dtype=int)
     lost = [i for i, (layer, inp) in enumerate(zip(layers, inputs)) if layer.restore_lost
             and inp.operator_delivered is not None and not inp.operator_delivered.all()]
     if not lost:
-        return inputs, stale, {}
+        return inputs, stale
     from dataclasses import replace
 
-    from hrc_env.sensor import joint_ages, restore_lost
+    from hrc_env.sensor import restore_lost
 
-    flags = np.stack([inputs[i].operator_delivered for i in lost])
-    past, k = restore_lost(np.stack([inputs[i].operator_past for i in lost]), flags)
+    past, k = restore_lost(np.stack([inputs[i].operator_past for i in lost]),
+                           np.stack([inputs[i].operator_delivered for i in lost]))
     past.setflags(write=False)
-    ages = joint_ages(flags) - k[:, None] if flags.ndim == 3 else \
-        np.zeros((len(lost), 1), dtype=int)  # per-frame flags: no joint hidden on its own
-    inputs, hidden = list(inputs), {}
+    inputs = list(inputs)
     for j, i in enumerate(lost):
         inputs[i] = replace(inputs[i], operator_past=past[j])
-        if ages[j].any():
-            hidden[i] = ages[j]
     stale[lost] = k
-    return inputs, stale, hidden
+    return inputs, stale
 
 
 def _forecast_batch(layers, inputs, model, stale: np.ndarray) -> list[CheckedForecast]:
