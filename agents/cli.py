@@ -312,7 +312,8 @@ def register(groups) -> None:
                         "before reactive operators)")
     p.add_argument("--sensor", nargs="+", metavar="FIELD=VALUE",
                    help="what the robot sees of the operator, fields of hrc_env.sensor."
-                        "SensorConfig: latency_s, noise_m, dropout, offset_m (e.g. --sensor "
+                        "SensorConfig: latency_s, noise_m, dropout, offset_m, occlusion, "
+                        "occlusion_s (e.g. --sensor "
                         "latency_s=0.08 noise_m=0.01; default: an exact sensor)")
     p.add_argument("--replot", action="store_true",
                    help="only redo curves.csv and curves.png from DIR/episodes.csv")

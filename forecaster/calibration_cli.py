@@ -291,7 +291,8 @@ def _clearance_args(p: argparse.ArgumentParser, near: bool) -> None:
                             f"{DEFAULT_NEAR_M})")
     p.add_argument("--sensor", nargs="+", metavar="FIELD=VALUE",
                    help="forecast from the history as this sensor delivers it in the clearance "
-                        "rollouts (hrc_env.sensor.SensorConfig: noise_m, dropout, offset_m; "
+                        "rollouts (hrc_env.sensor.SensorConfig: noise_m, dropout, offset_m, "
+                        "occlusion, occlusion_s; "
                         "latency is the shield's ShieldConfig.latency_s), scored against the "
                         "true future; default: an exact sensor")
     p.add_argument("--lost-frames", default="restore", choices=["restore", "hold"],

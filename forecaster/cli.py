@@ -368,7 +368,8 @@ def register(groups) -> None:
     p.add_argument("--eager", action="store_true", help="evaluate the eager torch model")
     p.add_argument("--sensor", nargs="+", metavar="FIELD=VALUE",
                    help="forecast from the observed frames as this sensor delivers them "
-                        "(hrc_env.sensor.SensorConfig: noise_m, dropout, offset_m, the offset "
+                        "(hrc_env.sensor.SensorConfig: noise_m, dropout, offset_m, occlusion, "
+                        "occlusion_s; the offset "
                         "drawn per window), scored against the true future; default: exact")
     p.add_argument("--seed", type=int, default=0,
                    help="seed of the --sensor draws (default 0)")

@@ -40,3 +40,8 @@ M="$G,forecaster=dctmlp,calibration=runs/lost/dctmlp_camera_restore.calibration.
 N="$G,forecaster=dctmlp_gated,calibration=runs/lost/dctmlp_gated_camera_restore.calibration.json"
 run validation gated_cal_val "$M,$N" $CAM
 run test gated_cal_test "$M,$N" $CAM
+# hidden joints (SensorConfig.occlusion: 30 % of the time, spells of 0.2 s on average)
+run validation occl30_final_val "$F" occlusion=0.3
+run test occl30_test "$F,$F,lost_frames=hold" occlusion=0.3
+# (occl30_val, occl30_limb_val, occl30_carry_val: the same command at the commits of the
+#  candidates in sensor.md; hold on validation is occl30_val's second point)
