@@ -403,6 +403,24 @@ MUTANTS = [
         '    torn = False  # every finished row ends its line',
         'tests/test_agents_sweeps.py',
         "a resume keeps the torn last row of a sweep killed mid-write"),
+    Mutant(
+        'hrc_env/sensor.py',
+        '                self._fresh[i] = ~self._hidden',
+        '                self._fresh[i] = True',
+        'tests/test_sensor.py',
+        "the sensor does not flag the joints it hides"),
+    Mutant(
+        'hrc_env/sensor.py',
+        '            out[:, :, j] = np.where(still[:, :, j, None], out[:, :, j] + moved, out[:, :, j])',
+        '            out[:, :, j] = np.where(still[:, :, j, None], out[:, :, j], out[:, :, j])',
+        'tests/test_sensor.py',
+        "a joint still hidden stays where it was last seen instead of moving with its parent"),
+    Mutant(
+        'hrc_env/sensor.py',
+        '            f = before[:, :, j] + stale[:, None]  # where it was last seen, once shifted',
+        '            f = before[:, :, j]  # where it was last seen, once shifted',
+        'tests/test_sensor.py',
+        "a hidden joint of a stale history is carried from the wrong frame"),
 ]
 
 
