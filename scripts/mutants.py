@@ -297,7 +297,7 @@ MUTANTS = [
         "the sensor's joint offsets are not applied"),
     Mutant(
         'hrc_env/sensor.py',
-        '        if lost and self._count:',
+        '        if lost and not first:',
         '        if False:',
         'tests/test_sensor.py',
         'the sensor loses no frame'),
@@ -363,8 +363,8 @@ MUTANTS = [
         "the noisy-view net's forecasts get the exact net's margins"),
     Mutant(
         'hrc_env/sensor.py',
-        '    shift = np.maximum(idx[None, :] - stale[:, None], 0)',
-        '    shift = np.broadcast_to(idx[None, :], stale.shape + idx.shape)',
+        '    shift = np.maximum(np.arange(t)[None, :] - stale[:, None], 0)[:, :, None]  # newest: end',
+        '    shift = np.broadcast_to(np.arange(t)[None, :, None], (n, t, 1))  # newest: end',
         'tests/test_sensor.py',
         "a stale history is forecast as if its repeated newest frames were current"),
     Mutant(
@@ -375,8 +375,8 @@ MUTANTS = [
         "a forecast read ahead keeps the margins of the frames it no longer stands for"),
     Mutant(
         'hrc_env/env.py',
-        '        if self.sensor.config.dropout:  # which frames the sensor lost (it repeats the last)',
-        '        if False:  # which frames the sensor lost (it repeats the last)',
+        '        if self.sensor.config.dropout or self.sensor.config.occlusion:  # what it lost',
+        '        if False:  # what it lost',
         'tests/test_sensor.py',
         "the env does not tell the shield which frames the sensor lost"),
     Mutant(
