@@ -185,7 +185,9 @@ def restore_lost(past: np.ndarray, delivered: np.ndarray) -> tuple[np.ndarray, n
     (or the joint) stalling and then jumping:
 
     - a lost stretch of a joint between two delivered positions becomes their linear
-      interpolation; one with no delivered position after it keeps the last one;
+      interpolation;
+    - a joint still hidden at the end moves on with its parent joint (:data:`CARRIER`) from
+      where it was last seen; a still parent leaves it there;
     - the ``k`` frames at the end in which no joint was delivered make the newest delivered
       frame ``k`` frames old: the history is shifted to end there (its oldest frames repeat
       its first), and ``k`` is returned, so the forecast is read ``k`` frames further ahead

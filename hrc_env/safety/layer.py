@@ -302,9 +302,10 @@ class ForecastSafety(NoSafety):
             step means the fixed ones); None: the failsafe's fixed margins.
         shield_forecaster: the shield's own forecaster (``ShieldConfig.forecaster``); None:
             the shield decides on ``forecaster``'s forecast, the observation's.
-        restore_lost: put the sensor's lost frames back before forecasting
+        restore_lost: put the sensor's lost frames and hidden joints back before forecasting
             (``ShieldConfig.lost_frames="restore"``, :func:`hrc_env.sensor.restore_lost`):
-            gaps interpolated, a stale history's forecast and margins read ahead.
+            gaps interpolated, joints still hidden carried by their parents, a stale
+            history's forecast and margins read ahead.
     """
 
     def __init__(self, forecaster, detector: ForecastCollisionDetector, shield: Shield,

@@ -116,9 +116,10 @@ class ShieldConfig:
     lost_frames: str = "restore"
     """What the forecast makes of frames and joints the sensor lost (it repeats their last
     delivered positions, and says so: :meth:`hrc_env.sensor.Sensor.delivered`):
-    ``"restore"`` (default) interpolates a gap between delivered positions and, when the
-    newest frames were lost, forecasts from the newest delivered one and reads forecast and
-    margins that many frames further ahead, as for a latency
+    ``"restore"`` (default) interpolates a gap between delivered positions, moves a joint
+    still hidden with its parent joint and, when the newest frames were lost, forecasts from
+    the newest delivered one and reads forecast and margins that many frames further ahead,
+    as for a latency
     (:func:`hrc_env.sensor.restore_lost`); ``"hold"`` forecasts from the repeated positions as
     they are. Nothing changes while everything is delivered."""
     margins: str = "clearance"
