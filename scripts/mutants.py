@@ -363,7 +363,8 @@ MUTANTS = [
         "the noisy-view net's forecasts get the exact net's margins"),
     Mutant(
         'hrc_env/sensor.py',
-        '    shift = np.maximum(np.arange(t)[None, :] - stale[:, None], 0)[:, :, None]  # newest: end',
+        '    shift = np.maximum(np.arange(t)[None, :] - stale[:, None], 0)[:, :, None]'
+        '  # newest: end',
         '    shift = np.broadcast_to(np.arange(t)[None, :, None], (n, t, 1))  # newest: end',
         'tests/test_sensor.py',
         "a stale history is forecast as if its repeated newest frames were current"),
@@ -411,8 +412,10 @@ MUTANTS = [
         "the sensor does not flag the joints it hides"),
     Mutant(
         'hrc_env/sensor.py',
-        '            out[:, :, j] = np.where(still[:, :, j, None], out[:, :, j] + moved, out[:, :, j])',
-        '            out[:, :, j] = np.where(still[:, :, j, None], out[:, :, j], out[:, :, j])',
+        '            out[:, :, j] = np.where(still[:, :, j, None], out[:, :, j] + moved,'
+        ' out[:, :, j])',
+        '            out[:, :, j] = np.where(still[:, :, j, None], out[:, :, j],'
+        ' out[:, :, j])',
         'tests/test_sensor.py',
         "a joint still hidden stays where it was last seen instead of moving with its parent"),
     Mutant(
