@@ -32,21 +32,10 @@ def _controller_list(text: str) -> tuple[str, ...]:
 
 
 def _shield_fields(items, option: str = "--shield-config") -> dict | None:
-    """``FIELD=VALUE`` words -> a dict (values that parse as numbers become floats)."""
-    from hrc_env.errors import ConfigError
+    """``FIELD=VALUE`` words -> a dict (:func:`hrc_env.config.field_words`)."""
+    from hrc_env.config import field_words
 
-    if not items:
-        return None
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise ConfigError(f"{option} wants FIELD=VALUE, got {item!r}")
-        try:
-            out[key] = float(value)
-        except ValueError:
-            out[key] = value
-    return out
+    return field_words(items, option)
 
 
 def _train_ppo(args: argparse.Namespace) -> int:

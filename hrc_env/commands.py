@@ -15,9 +15,12 @@ _CHUNK = 10
 
 
 def bench_env(steps: int = 2000, safety: str = "none", forecaster: str = "sesgcn",
-              motion: str = "procedural:span_light:0", seed: int = 0, warmup: int = 50) -> dict:
+              motion: str = "procedural:span_light:0", seed: int = 0, warmup: int = 50,
+              sensor: dict | None = None, lost_frames: str = "restore") -> dict:
     """Time ``steps`` env steps at full speed (one core) and ``mj_step`` of the same model,
-    after ``warmup`` untimed steps (first-call costs: kernel compilation, ONNX allocations).
+    after ``warmup`` untimed steps (first-call costs: kernel compilation, ONNX allocations);
+    through ``sensor`` (:class:`hrc_env.sensor.SensorConfig` fields) if given, with the
+    shield's ``lost_frames`` setting.
 
     Returns a dict of env steps/s, mj_step/s, physics-only env-equivalent steps/s and the
     per-stage breakdown in microseconds per env step.
@@ -28,9 +31,14 @@ def bench_env(steps: int = 2000, safety: str = "none", forecaster: str = "sesgcn
 
     import hrc_env  # noqa: F401  registers the env
 
+    from hrc_env.safety.shield import ShieldConfig
+
     torch.set_num_threads(1)
+    extra = {"sensor": dict(sensor)} if sensor else {}
+    if safety == "forecast":
+        extra["shield"] = ShieldConfig(lost_frames=lost_frames)
     env = gym.make("CHICO-HRC-v0", safety=safety, forecaster=forecaster, motion=motion,
-                   disable_env_checker=True)
+                   disable_env_checker=True, **extra)
     core = env.unwrapped
     core.clock.enabled = True
     action = np.ones(1, dtype=np.float32)
@@ -61,6 +69,7 @@ def bench_env(steps: int = 2000, safety: str = "none", forecaster: str = "sesgcn
         "benchmark": "env",
         "safety": safety,
         "forecaster": forecaster if safety == "forecast" else None,
+        **({"sensor": dict(sensor), "lost_frames": lost_frames} if sensor else {}),
         "steps": done_steps,
         "resets": resets,
         "env_steps_per_s": done_steps / wall,
@@ -155,7 +164,12 @@ def _bench_env_command(args: argparse.Namespace) -> int:
     if args.steps < 1 or args.warmup < 0:
         raise ConfigError(f"--steps must be >= 1 and --warmup >= 0, got {args.steps}, "
                           f"{args.warmup}")
+    from hrc_env.config import field_words
+
+    sensor = field_words(args.sensor, "--sensor")
     if args.num_envs is not None:
+        if sensor:
+            raise ConfigError("--sensor times one env; leave out --num-envs")
         if args.num_envs < 1:
             raise ConfigError(f"--num-envs must be >= 1 (the number of envs stepped together), "
                               f"got {args.num_envs}")
@@ -167,7 +181,7 @@ def _bench_env_command(args: argparse.Namespace) -> int:
     baseline = None
     for safety in safeties:
         result = bench_env(args.steps, safety, args.forecaster, args.motion, args.seed,
-                           args.warmup)
+                           args.warmup, sensor, args.lost_frames)
         if baseline is None:
             baseline = result["env_steps_per_s"]
         result["ratio_to_none"] = round(result["env_steps_per_s"] / baseline, 3)
@@ -199,4 +213,10 @@ def register(groups) -> None:
     p.add_argument("--num-envs", type=int, default=None,
                    help="time the batched vector env of N envs (hrc_env.vector) beside N single "
                         "envs stepped in a loop, in the same run; prints both rates and the ratio")
+    p.add_argument("--sensor", nargs="+", metavar="FIELD=VALUE",
+                   help="see the operator through this sensor (hrc_env.sensor.SensorConfig "
+                        "fields, e.g. dropout=0.3 occlusion=0.3), in both runs")
+    p.add_argument("--lost-frames", default="restore", choices=["restore", "hold"],
+                   help="with --safety forecast and --sensor: the shield's ShieldConfig."
+                        "lost_frames (default restore)")
     p.set_defaults(func=_bench_env_command)

@@ -124,6 +124,24 @@ def _tuples(value: Any) -> Any:
     return value
 
 
+def field_words(items, option: str) -> dict | None:
+    """``FIELD=VALUE`` words of a command-line option -> a dict (values that parse as numbers
+    become floats); None for no words. A word without ``=`` is a ConfigError naming
+    ``option``."""
+    if not items:
+        return None
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"{option} wants FIELD=VALUE, got {item!r}")
+        try:
+            out[key] = float(value)
+        except ValueError:
+            out[key] = value
+    return out
+
+
 def as_config(cls: type, value: Any, where: str) -> Any:
     """``value`` as a ``cls`` dataclass: an instance is kept, a dict builds one (unknown keys
     are a clear error), anything else is refused. The fields are then checked

@@ -411,3 +411,22 @@ def test_the_shield_restores_hidden_joints_in_single_and_vector_envs():
         changed += not np.allclose(hist[0], past)
     assert changed > 10
 
+
+
+def test_bench_env_times_the_env_through_a_sensor(capsys):
+    """``chico-hrc bench env --sensor ...`` times both runs through the sensor and says so;
+    with ``--num-envs`` it is refused, and a bad field is named."""
+    import json
+
+    from hrc_env.cli import main
+
+    args = ["bench", "env", "--steps", "20", "--warmup", "0", "--safety", "forecast",
+            "--forecaster", "const_velocity", "--sensor", "dropout=0.3", "--lost-frames", "hold"]
+    assert main(args) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [r["safety"] for r in rows] == ["none", "forecast"]
+    assert all(r["sensor"] == {"dropout": 0.3} and r["lost_frames"] == "hold" for r in rows)
+    assert main(["bench", "env", "--num-envs", "2", "--sensor", "dropout=0.3"]) == 2
+    assert "--num-envs" in capsys.readouterr().err
+    assert main(["bench", "env", "--steps", "5", "--sensor", "bogus=1"]) == 2
+    assert "bogus" in capsys.readouterr().err
