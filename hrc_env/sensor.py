@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+import numba
 import numpy as np
 
 from hrc_env.config import check_fields
@@ -178,6 +179,90 @@ CARRY_ORDER = (1, 2, 3, 4, 5, 6, 8, 7, 9, 10, 11, 12, 13, 14)  # parents first; 
 
 
 def restore_lost(past: np.ndarray, delivered: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Histories with their lost frames and hidden joints put back, and how stale each one is,
+    vectorised over ``(B, T, 15, 3)`` histories and their delivered flags, ``(B, T, 15)`` per
+    joint or ``(B, T)`` per frame (the first frame counts as delivered). A lost frame or a
+    hidden joint repeats its last delivered position, which a forecaster reads as the operator
+    (or the joint) stalling and then jumping:
+
+    - a lost stretch of a joint between two delivered positions becomes their linear
+      interpolation;
+    - a joint still hidden at the end moves on with its parent joint (:data:`CARRIER`) from
+      where it was last seen; a still parent leaves it there;
+    - the ``k`` frames at the end in which no joint was delivered make the newest delivered
+      frame ``k`` frames old: the history is shifted to end there (its oldest frames repeat
+      its first), and ``k`` is returned, so the forecast is read ``k`` frames further ahead
+      (:func:`read_ahead`), as for a known latency.
+
+    Returns ``(histories (B, T, 15, 3) float64, k (B,) int)``; a history with everything
+    delivered comes back unchanged with ``k`` 0. One compiled loop (it runs on the hot path of
+    every step with something lost); :func:`_restore_lost_numpy` is the same rule in numpy,
+    which a test holds it to."""
+    past = np.ascontiguousarray(past, dtype=np.float64)
+    n, t, v = past.shape[:3]
+    fresh = np.asarray(delivered, dtype=bool)
+    if fresh.shape == (n, t):
+        fresh = np.repeat(fresh[:, :, None], v, axis=2)
+    if fresh.shape != (n, t, v) or past.shape[3:] != (3,):
+        raise ValueError(f"delivered flags of shape {np.shape(delivered)} for histories of "
+                         f"shape {past.shape}")
+    carry = v == len(CARRIER)
+    return _restore_kernel(past, np.ascontiguousarray(fresh), carry)
+
+
+@numba.njit(cache=True, nogil=True)
+def _restore_kernel(past, fresh, carry):  # pragma: no cover  (compiled)
+    n, t, v = fresh.shape
+    out = np.empty_like(past)
+    stale = np.zeros(n, dtype=np.int64)
+    filled = np.empty((t, v, 3))
+    before = np.empty((t, v), dtype=np.int64)
+    still = np.zeros((t, v), dtype=np.bool_)
+    for b in range(n):
+        newest = 0
+        for j in range(v):
+            last = 0
+            for i in range(t):
+                if i == 0 or fresh[b, i, j]:
+                    last = i
+                before[i, j] = last
+            if last > newest:
+                newest = last
+            nxt = -1  # the next delivered frame after i (-1: none)
+            for i in range(t - 1, -1, -1):
+                if i == 0 or fresh[b, i, j]:
+                    nxt = i
+                lo = before[i, j]
+                still[i, j] = nxt < 0 and lo < i
+                if nxt >= 0 and nxt > lo:
+                    w = (i - lo) / (nxt - lo)
+                else:
+                    w = 0.0
+                hi = nxt if nxt >= 0 else t - 1
+                for c in range(3):
+                    a = past[b, lo, j, c]
+                    filled[i, j, c] = a + w * (past[b, hi, j, c] - a)
+        k = t - 1 - newest
+        stale[b] = k
+        for p in range(t):
+            src = p - k if p >= k else 0
+            for j in range(v):
+                for c in range(3):
+                    out[b, p, j, c] = filled[src, j, c]
+        if carry:
+            for j in CARRY_ORDER:
+                parent = CARRIER[j]
+                for p in range(t):
+                    src = p - k if p >= k else 0
+                    if still[src, j]:
+                        f = before[src, j] + k
+                        for c in range(3):
+                            out[b, p, j, c] = out[b, p, j, c] + (out[b, p, parent, c]
+                                                                   - out[b, f, parent, c])
+    return out, stale
+
+
+def _restore_lost_numpy(past: np.ndarray, delivered: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Histories with their lost frames and hidden joints put back, and how stale each one is,
     vectorised over ``(B, T, 15, 3)`` histories and their delivered flags, ``(B, T, 15)`` per
     joint or ``(B, T)`` per frame (the first frame counts as delivered). A lost frame or a

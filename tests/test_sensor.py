@@ -430,3 +430,20 @@ def test_bench_env_times_the_env_through_a_sensor(capsys):
     assert "--num-envs" in capsys.readouterr().err
     assert main(["bench", "env", "--steps", "5", "--sensor", "bogus=1"]) == 2
     assert "bogus" in capsys.readouterr().err
+
+
+def test_the_compiled_restore_is_the_numpy_rule_bit_for_bit():
+    """``restore_lost`` (one compiled loop) gives exactly what its numpy statement
+    ``_restore_lost_numpy`` gives, for per-frame and per-joint flags, stale or not."""
+    from hrc_env.sensor import _restore_lost_numpy, restore_lost
+
+    rng = np.random.default_rng(3)
+    for it in range(200):
+        b = int(rng.integers(1, 9))
+        past = rng.normal(size=(b, 10, 15, 3))
+        shape = (b, 10, 15) if it % 2 else (b, 10)
+        flags = rng.random(shape) > rng.random()
+        expected, k_expected = _restore_lost_numpy(past, flags)
+        got, k = restore_lost(past, flags)
+        np.testing.assert_array_equal(k, k_expected)
+        np.testing.assert_array_equal(got, expected)
