@@ -363,9 +363,8 @@ MUTANTS = [
         "the noisy-view net's forecasts get the exact net's margins"),
     Mutant(
         'hrc_env/sensor.py',
-        '    shift = np.maximum(np.arange(t)[None, :] - stale[:, None], 0)[:, :, None]'
-        '  # newest: end',
-        '    shift = np.broadcast_to(np.arange(t)[None, :, None], (n, t, 1))  # newest: end',
+        '            src = p - k if p >= k else 0\n            for j in range(v):',
+        '            src = p\n            for j in range(v):',
         'tests/test_sensor.py',
         "a stale history is forecast as if its repeated newest frames were current"),
     Mutant(
@@ -412,16 +411,14 @@ MUTANTS = [
         "the sensor does not flag the joints it hides"),
     Mutant(
         'hrc_env/sensor.py',
-        '            out[:, :, j] = np.where(still[:, :, j, None], out[:, :, j] + moved,'
-        ' out[:, :, j])',
-        '            out[:, :, j] = np.where(still[:, :, j, None], out[:, :, j],'
-        ' out[:, :, j])',
+        '        if carry:',
+        '        if False:',
         'tests/test_sensor.py',
         "a joint still hidden stays where it was last seen instead of moving with its parent"),
     Mutant(
         'hrc_env/sensor.py',
-        '            f = before[:, :, j] + stale[:, None]  # where it was last seen, once shifted',
-        '            f = before[:, :, j]  # where it was last seen, once shifted',
+        '                        f = before[src, j] + k',
+        '                        f = before[src, j]',
         'tests/test_sensor.py',
         "a hidden joint of a stale history is carried from the wrong frame"),
 ]
