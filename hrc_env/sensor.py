@@ -263,23 +263,8 @@ def _restore_kernel(past, fresh, carry):  # pragma: no cover  (compiled)
 
 
 def _restore_lost_numpy(past: np.ndarray, delivered: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Histories with their lost frames and hidden joints put back, and how stale each one is,
-    vectorised over ``(B, T, 15, 3)`` histories and their delivered flags, ``(B, T, 15)`` per
-    joint or ``(B, T)`` per frame (the first frame counts as delivered). A lost frame or a
-    hidden joint repeats its last delivered position, which a forecaster reads as the operator
-    (or the joint) stalling and then jumping:
-
-    - a lost stretch of a joint between two delivered positions becomes their linear
-      interpolation;
-    - a joint still hidden at the end moves on with its parent joint (:data:`CARRIER`) from
-      where it was last seen; a still parent leaves it there;
-    - the ``k`` frames at the end in which no joint was delivered make the newest delivered
-      frame ``k`` frames old: the history is shifted to end there (its oldest frames repeat
-      its first), and ``k`` is returned, so the forecast is read ``k`` frames further ahead
-      (:func:`read_ahead`), as for a known latency.
-
-    Returns ``(histories (B, T, 15, 3) float64, k (B,) int)``; a history with everything
-    delivered comes back unchanged with ``k`` 0."""
+    """:func:`restore_lost`'s rule stated in numpy, array by array: the reference that a test
+    holds the compiled loop to, bit for bit."""
     past = np.asarray(past, dtype=np.float64)
     n, t, v = past.shape[:3]
     fresh = np.array(delivered, dtype=bool, copy=True)
