@@ -116,12 +116,12 @@ def rollout_scores(model, specs: Sequence[str], stride: int = DEFAULT_STRIDE,
         env.reset(seed=i, options={"motion": spec})
         caps = [env.scene.robot_capsules().copy()]
         seen = [env.operator_past()]  # the history the robot has at each step
-        delivered = [env.sensor.delivered(history).copy()]  # and which frames were lost
+        delivered = [env.sensor.delivered(history)]  # and which frames were lost
         for _ in range(int(round(seconds / env.config.frame_dt))):
             _, _, terminated, truncated, _ = env.step(full)
             caps.append(env.scene.robot_capsules().copy())
             seen.append(env.operator_past())
-            delivered.append(env.sensor.delivered(history).copy())
+            delivered.append(env.sensor.delivered(history))
             if terminated or truncated:
                 break
         starts = np.arange(0, len(caps) - horizon, stride)

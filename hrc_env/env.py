@@ -418,7 +418,7 @@ class ChicoHRCEnv(gym.Env):
         future = self.operator_future() if self.safety.needs_future else None
         delivered = None
         if self.sensor.config.dropout or self.sensor.config.occlusion:  # what it lost
-            delivered = self.sensor.delivered(self.config.history).copy()
+            delivered = self.sensor.delivered(self.config.history)  # a new array
             delivered.setflags(write=False)
         return SafetyInput(past, q, qd, None, future, delivered)
 

@@ -196,8 +196,8 @@ def restore_lost(past: np.ndarray, delivered: np.ndarray) -> tuple[np.ndarray, n
 
     Returns ``(histories (B, T, 15, 3) float64, k (B,) int)``; a history with everything
     delivered comes back unchanged with ``k`` 0. One compiled loop (it runs on the hot path of
-    every step with something lost); :func:`_restore_lost_numpy` is the same rule in numpy,
-    which a test holds it to."""
+    every step with something lost); ``tests/test_sensor.py`` states the same rule in numpy
+    and holds it to that, bit for bit."""
     past = np.ascontiguousarray(past, dtype=np.float64)
     n, t, v = past.shape[:3]
     fresh = np.asarray(delivered, dtype=bool)
@@ -262,41 +262,9 @@ def _restore_kernel(past, fresh, carry):  # pragma: no cover  (compiled)
     return out, stale
 
 
-def _restore_lost_numpy(past: np.ndarray, delivered: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`restore_lost`'s rule stated in numpy, array by array: the reference that a test
-    holds the compiled loop to, bit for bit."""
-    past = np.asarray(past, dtype=np.float64)
-    n, t, v = past.shape[:3]
-    fresh = np.array(delivered, dtype=bool, copy=True)
-    if fresh.shape == (n, t):
-        fresh = np.repeat(fresh[:, :, None], v, axis=2)
-    if fresh.shape != (n, t, v):
-        raise ValueError(f"delivered flags of shape {np.shape(delivered)} for histories of "
-                         f"shape {past.shape}")
-    fresh[:, 0] = True
-    idx = np.arange(t)[None, :, None]
-    before = np.maximum.accumulate(np.where(fresh, idx, 0), axis=1)  # last delivered <= i
-    after = np.minimum.accumulate(np.where(fresh, idx, t)[:, ::-1], axis=1)[:, ::-1]
-    stale = (t - 1) - before[:, -1].max(axis=1)  # frames since any joint was delivered
-    gap = after < t  # lost with a delivered position after them: interpolated
-    nxt = np.minimum(after, t - 1)
-    w = np.where(gap, (idx - before) / np.maximum(nxt - before, 1), 0.0)
-    still = ~gap & (before < idx)  # lost with no delivered position after them
-    shift = np.maximum(np.arange(t)[None, :] - stale[:, None], 0)[:, :, None]  # newest: end
-    before, nxt, w, still = (np.take_along_axis(x, shift, axis=1)
-                             for x in (before, nxt, w, still))
-    rows, cols = np.arange(n)[:, None, None], np.arange(v)[None, None, :]
-    a, b = past[rows, before, cols], past[rows, nxt, cols]
-    out = a + w[..., None] * (b - a)
-    if v == len(CARRIER) and still.any():  # joints still hidden move with their parents
-        for j in CARRY_ORDER:
-            parent = CARRIER[j]
-            if not still[:, :, j].any():
-                continue
-            f = before[:, :, j] + stale[:, None]  # where it was last seen, once shifted
-            moved = out[:, :, parent] - out[rows[:, :, 0], f, parent]
-            out[:, :, j] = np.where(still[:, :, j, None], out[:, :, j] + moved, out[:, :, j])
-    return out, stale
+def ahead(horizon: int, lag: int) -> np.ndarray:
+    """Look-ahead frame indices ``k + lag``, held at the horizon's last frame."""
+    return np.minimum(np.arange(horizon) + lag, horizon - 1)
 
 
 def read_ahead(forecast: np.ndarray, stale: np.ndarray) -> np.ndarray:

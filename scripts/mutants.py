@@ -160,7 +160,7 @@ MUTANTS = [
         AGENTS,
         'split_motion draws from 0'),
     Mutant(
-        'hrc_env/safety/layer.py',
+        'hrc_env/sensor.py',
         '    return np.minimum(np.arange(horizon) + lag, horizon - 1)',
         '    return np.minimum(np.arange(horizon), horizon - 1)',
         MARGINS + ' tests/test_sensor.py',

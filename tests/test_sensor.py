@@ -9,7 +9,7 @@ import pytest
 
 import hrc_env
 from hrc_env.errors import ConfigError
-from hrc_env.sensor import Sensor, SensorConfig
+from hrc_env.sensor import CARRIER, CARRY_ORDER, Sensor, SensorConfig
 
 
 def _env(sensor=None, safety="none", **kw):
@@ -435,7 +435,7 @@ def test_bench_env_times_the_env_through_a_sensor(capsys):
 def test_the_compiled_restore_is_the_numpy_rule_bit_for_bit():
     """``restore_lost`` (one compiled loop) gives exactly what its numpy statement
     ``_restore_lost_numpy`` gives, for per-frame and per-joint flags, stale or not."""
-    from hrc_env.sensor import _restore_lost_numpy, restore_lost
+    from hrc_env.sensor import restore_lost
 
     rng = np.random.default_rng(3)
     for it in range(200):
@@ -447,3 +447,40 @@ def test_the_compiled_restore_is_the_numpy_rule_bit_for_bit():
         got, k = restore_lost(past, flags)
         np.testing.assert_array_equal(k, k_expected)
         np.testing.assert_array_equal(got, expected)
+
+
+def _restore_lost_numpy(past, delivered):
+    """:func:`hrc_env.sensor.restore_lost`'s rule stated in numpy, array by array: the
+    reference the compiled loop is held to, bit for bit."""
+    past = np.asarray(past, dtype=np.float64)
+    n, t, v = past.shape[:3]
+    fresh = np.array(delivered, dtype=bool, copy=True)
+    if fresh.shape == (n, t):
+        fresh = np.repeat(fresh[:, :, None], v, axis=2)
+    if fresh.shape != (n, t, v):
+        raise ValueError(f"delivered flags of shape {np.shape(delivered)} for histories of "
+                         f"shape {past.shape}")
+    fresh[:, 0] = True
+    idx = np.arange(t)[None, :, None]
+    before = np.maximum.accumulate(np.where(fresh, idx, 0), axis=1)  # last delivered <= i
+    after = np.minimum.accumulate(np.where(fresh, idx, t)[:, ::-1], axis=1)[:, ::-1]
+    stale = (t - 1) - before[:, -1].max(axis=1)  # frames since any joint was delivered
+    gap = after < t  # lost with a delivered position after them: interpolated
+    nxt = np.minimum(after, t - 1)
+    w = np.where(gap, (idx - before) / np.maximum(nxt - before, 1), 0.0)
+    still = ~gap & (before < idx)  # lost with no delivered position after them
+    shift = np.maximum(np.arange(t)[None, :] - stale[:, None], 0)[:, :, None]  # newest: end
+    before, nxt, w, still = (np.take_along_axis(x, shift, axis=1)
+                             for x in (before, nxt, w, still))
+    rows, cols = np.arange(n)[:, None, None], np.arange(v)[None, None, :]
+    a, b = past[rows, before, cols], past[rows, nxt, cols]
+    out = a + w[..., None] * (b - a)
+    if v == len(CARRIER) and still.any():  # joints still hidden move with their parents
+        for j in CARRY_ORDER:
+            parent = CARRIER[j]
+            if not still[:, :, j].any():
+                continue
+            f = before[:, :, j] + stale[:, None]  # where it was last seen, once shifted
+            moved = out[:, :, parent] - out[rows[:, :, 0], f, parent]
+            out[:, :, j] = np.where(still[:, :, j, None], out[:, :, j] + moved, out[:, :, j])
+    return out, stale

@@ -246,10 +246,11 @@ class FailsafeShield:
         """``(2, H, 17)`` this step's margins (``margins``, or the fixed ones for None) read
         ``frames`` further ahead, the last frames holding the horizon's end: those of a
         forecast read as far ahead (:func:`hrc_env.sensor.read_ahead`)."""
+        from hrc_env.sensor import ahead
+
         pair = np.stack([self.margins, self.parked_margins]) if margins is None else \
             np.asarray(margins, dtype=np.float64)
-        ix = np.minimum(np.arange(len(self.times)) + int(frames), len(self.times) - 1)
-        return pair[:, ix]
+        return pair[:, ahead(len(self.times), int(frames))]
 
     def reset(self) -> None:
         """A new episode: counters and mode cleared (the path it backs off along is the

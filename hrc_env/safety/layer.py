@@ -34,7 +34,7 @@ from hrc_env.safety.shield import (
     checked_forecast,
 )
 from hrc_env.safety.ssm import SSMConfig, SSMMonitor
-from hrc_env.sensor import read_ahead
+from hrc_env.sensor import ahead, read_ahead
 from hrc_env.skeleton import NUM_JOINTS
 
 
@@ -278,11 +278,6 @@ class LatencyAligned:
 
     def predict(self, past: np.ndarray) -> np.ndarray:
         return np.asarray(self.model.predict(past))[:, self.index]
-
-
-def ahead(horizon: int, lag: int) -> np.ndarray:
-    """Look-ahead frame indices ``k + lag``, held at the horizon's last frame."""
-    return np.minimum(np.arange(horizon) + lag, horizon - 1)
 
 
 class ForecastSafety(NoSafety):
